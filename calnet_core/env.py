@@ -1,0 +1,178 @@
+"""The batched environment: N copies of one composed task, stepped at once by mujoco.batch.
+
+Observations are per attribute instance (the paper's s_0, s_1, ...): a dict from instance id to an
+(n, k) float32 array, each the agent state followed by the attribute's own fields. The reward is
+the sum of named per-attribute terms, returned in ``info["reward_terms"]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from mujoco import batch as mjbatch
+
+from calnet_core.compose import ComposedTask, compose
+from calnet_core.registry import Registry
+from calnet_core.robot import InitMode, StateField
+from calnet_core.sim import Sim
+from calnet_core.task import TaskSpec
+
+OBS_BOUND = np.inf
+
+
+class BatchEnv:
+    """N environments of one task. ``step`` takes an (n, nu) action in [-1, 1].
+
+    With ``autoreset=True`` an environment that terminates or truncates is reset within the same
+    step: the returned observation is the new episode's first, and the last one of the finished
+    episode is in ``info["final_obs"]`` (valid where ``info["_final_obs"]``), so that a learner can
+    bootstrap its value at truncation.
+    """
+
+    def __init__(self, task: TaskSpec | ComposedTask, num_envs: int = 1, seed: int | None = None,
+                 nthread: int = 0, autoreset: bool = True, registry: Registry | None = None):
+        self.task = task if isinstance(task, ComposedTask) else compose(task, registry)
+        self.spec: TaskSpec = self.task.spec
+        self.robot = self.task.robot
+        self.attributes = self.task.attributes
+        self.model = self.task.model
+        self.num_envs = num_envs
+        self.autoreset = autoreset
+        self.max_episode_steps = self.spec.max_episode_steps
+        # persistent: each simulation keeps its MjData, so a step that ends at the velocity
+        # stage leaves positions and sensors current at no extra cost
+        self.batch = mjbatch.Batch(self.model, num_envs, nthread=nthread, persistent=True)
+        self.sim = Sim(self.model, self.batch, self.robot, np.random.default_rng(seed),
+                       dt=self.spec.control_dt, substeps=self.spec.substeps,
+                       random_level=self.spec.random_level, init_mode=self.spec.init_mode)
+        self.robot.bind(self.sim)
+        for attribute in self.attributes:
+            attribute.bind(self.sim)
+        self.ids = [a.instance for a in self.attributes]
+        self.state_fields: dict[str, list[StateField]] = {
+            a.instance: self.robot.state_fields() + a.state_fields() for a in self.attributes}
+        self.observation_spaces = {
+            i: gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (sum(f.size for f in fields),), np.float32)
+            for i, fields in self.state_fields.items()}
+        self.observation_space = gym.spaces.Dict(self.observation_spaces)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (self.robot.nu,), np.float32)
+        self.reward_term_names = [f"{a.instance}/{t}" for a in self.attributes for t in a.reward_terms]
+        self._renderer: mujoco.Renderer | None = None
+        self._render_data: mujoco.MjData | None = None
+
+    # --- curriculum -------------------------------------------------------------------------
+    @property
+    def random_level(self) -> float:
+        return self.sim.random_level
+
+    def set_random_level(self, level: float, init_mode: InitMode | None = None) -> None:
+        """Change Algorithm 1's random level; it applies from each environment's next reset."""
+        if not 0.0 <= level <= 1.0:
+            raise ValueError(f"random level must be in [0, 1], found {level}")
+        self.sim.random_level = float(level)
+        if init_mode is not None:
+            self.sim.init_mode = init_mode
+
+    # --- episodes ---------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        if seed is not None:
+            self.sim.rng = np.random.default_rng(seed)
+        self._reset_ids(np.arange(self.num_envs))
+        return self._observe(), {}
+
+    def _reset_ids(self, ids: np.ndarray) -> None:
+        sim, robot = self.sim, self.robot
+        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        sim.steps[ids] = 0
+        base, *others = self.attributes
+        base.initialize_episode(sim, ids)  # sets sim.goal, which reverse curriculum centers on
+        centers = (sim.goal[ids] if sim.init_mode == "reverse"
+                   else np.broadcast_to(robot.home_ee(), (len(ids), 3)))
+        robot.qpos[ids] = robot.initial_qpos(sim.rng, sim.random_level, centers)
+        robot.qvel[ids] = 0.0
+        self.batch.forward(ids)
+        sim.start[ids] = robot.ee_pos[ids]
+        for attribute in others:
+            attribute.initialize_episode(sim, ids)
+        for attribute in self.attributes:
+            attribute.before_step(sim)  # time-dependent parts (a door, a force) at t = 0
+        self.batch.forward(ids)
+
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray,
+                                                np.ndarray, dict[str, Any]]:
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (self.num_envs, self.robot.nu):
+            raise ValueError(f"action shape mismatch: expected ({self.num_envs}, {self.robot.nu}), "
+                             f"found {action.shape}")
+        sim = self.sim
+        self.robot.apply_action(action)
+        for attribute in self.attributes:
+            attribute.before_step(sim)
+        self.batch.step(nstep=sim.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        sim.steps += 1
+
+        reward = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        terms: dict[str, np.ndarray] = {}
+        violation: dict[str, np.ndarray] = {}
+        attr_info: dict[str, np.ndarray] = {}
+        success = np.zeros(self.num_envs, dtype=bool)
+        for attribute in self.attributes:
+            out = attribute.after_step(sim)
+            for name, value in out.rewards.items():
+                terms[f"{attribute.instance}/{name}"] = value
+                reward += value
+            if out.terminated is not None:
+                terminated |= out.terminated
+            if out.success is not None:
+                success |= out.success
+            if out.violation is not None:
+                violation[attribute.instance] = out.violation
+            for name, value in out.info.items():
+                attr_info[f"{attribute.instance}/{name}"] = value
+        truncated = (sim.steps >= self.max_episode_steps) & ~terminated
+        obs = self._observe()
+        info: dict[str, Any] = {"reward_terms": terms, "success": success, "violation": violation,
+                                "attribute_info": attr_info, "episode_step": sim.steps.copy()}
+        done = terminated | truncated
+        if self.autoreset and done.any():
+            ids = np.flatnonzero(done)
+            info["final_obs"] = {k: v.copy() for k, v in obs.items()}
+            info["_final_obs"] = done
+            self._reset_ids(ids)
+            fresh = self._observe()
+            for k in obs:
+                obs[k][ids] = fresh[k][ids]
+        return obs, reward, terminated, truncated, info
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        agent = self.robot.agent_state()
+        out = {}
+        for attribute in self.attributes:
+            own = attribute.observe(self.sim)
+            out[attribute.instance] = (np.concatenate([agent, own], axis=1) if own.shape[1]
+                                       else agent).astype(np.float32)
+        return out
+
+    # --- rendering --------------------------------------------------------------------------
+    def render(self, env_index: int = 0, width: int = 480, height: int = 480,
+               shadows: bool = False) -> np.ndarray:
+        """An RGB image (height, width, 3) of one environment, from the task's camera."""
+        if self._renderer is None or self._renderer.width != width or self._renderer.height != height:
+            if self._renderer is not None:
+                self._renderer.close()
+            self._renderer = mujoco.Renderer(self.model, height, width)
+        data = self.batch.get_data(env_index, self._render_data)
+        self._render_data = data
+        mujoco.mj_forward(self.model, data)
+        self._renderer.update_scene(data, camera="view")
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
+        return self._renderer.render()
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

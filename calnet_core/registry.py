@@ -1,0 +1,206 @@
+"""Plugin loading and the registry of robots and attributes.
+
+The plugin manager is built by :func:`get_registry` on first use, never at import time. Entry
+points in the group ``calnet`` are loaded one by one in our own loop so that a plugin that fails
+to import, or whose hook raises or registers something invalid, is recorded as broken and the
+others still load. Setting ``CALNET_DISABLE_PLUGIN_AUTOLOAD=1`` loads only the plugins that the
+``calnet`` distribution itself declares.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata as md
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import pluggy
+
+from calnet_core import hookspecs
+from calnet_core.attribute import Attribute, AttributeParams
+from calnet_core.errors import DuplicateNameError, PluginError, UnknownNameError
+from calnet_core.robot import Robot, RobotParams
+
+ENTRY_POINT_GROUP = "calnet"
+DISABLE_AUTOLOAD_ENV = "CALNET_DISABLE_PLUGIN_AUTOLOAD"
+CORE_DISTRIBUTION = "calnet"
+
+
+@dataclass(frozen=True)
+class Provider:
+    """Who provides a robot or attribute: the plugin (entry point) and its distribution."""
+
+    plugin: str
+    distribution: str
+    version: str
+
+
+@dataclass(frozen=True)
+class Entry:
+    kind: str  # "robot" or "attribute"
+    name: str
+    cls: type
+    provider: Provider
+
+
+@dataclass(frozen=True)
+class BrokenPlugin:
+    plugin: str
+    distribution: str
+    error: str
+
+
+@dataclass
+class Registry:
+    """Every robot and attribute known to this process, and every plugin that failed."""
+
+    robots: dict[str, Entry] = field(default_factory=dict)
+    attributes: dict[str, Entry] = field(default_factory=dict)
+    broken: list[BrokenPlugin] = field(default_factory=list)
+    plugin_manager: pluggy.PluginManager | None = None
+
+    def robot(self, name: str) -> type[Robot]:
+        if name not in self.robots:
+            raise UnknownNameError("robot", name, self.robots)
+        return self.robots[name].cls
+
+    def attribute(self, name: str) -> type[Attribute]:
+        if name not in self.attributes:
+            raise UnknownNameError("attribute", name, self.attributes)
+        return self.attributes[name].cls
+
+    def entries(self) -> list[Entry]:
+        return [*self.robots.values(), *self.attributes.values()]
+
+    # --- registering -----------------------------------------------------------------------
+    def _add(self, kind: str, cls: Any, provider: Provider) -> None:
+        base, params_base, table = {
+            "robot": (Robot, RobotParams, self.robots),
+            "attribute": (Attribute, AttributeParams, self.attributes),
+        }[kind]
+        if not (isinstance(cls, type) and issubclass(cls, base)):
+            raise PluginError(f"plugin {provider.plugin!r} registered {cls!r} as a {kind}; "
+                              f"expected a subclass of calnet_core.{base.__name__}")
+        name = getattr(cls, "name", None)
+        if not isinstance(name, str) or not name.isidentifier():
+            raise PluginError(f"plugin {provider.plugin!r}: {kind} {cls.__name__} needs a `name` "
+                              f"that is an identifier, found {name!r}")
+        params = getattr(cls, "Params", None)
+        if not (isinstance(params, type) and issubclass(params, params_base)):
+            raise PluginError(f"plugin {provider.plugin!r}: {kind} {name!r} needs `Params`, a "
+                              f"subclass of {params_base.__name__}, found {params!r}")
+        try:
+            params()
+        except Exception as exc:  # a Params model without defaults cannot make a default task
+            raise PluginError(f"plugin {provider.plugin!r}: {kind} {name!r}: every field of "
+                              f"Params needs a default ({exc.__class__.__name__})") from exc
+        if name in table:
+            other = table[name].provider
+            raise DuplicateNameError(
+                f"{kind} {name!r} is registered twice: by plugin {other.plugin!r} "
+                f"({other.distribution} {other.version}) and by plugin {provider.plugin!r} "
+                f"({provider.distribution} {provider.version}); uninstall one of them")
+        table[name] = Entry(kind, name, cls, provider)
+
+    def register_plugin(self, plugin: object, provider: Provider) -> None:
+        """Register one plugin object and run its hooks; on failure nothing of it is kept."""
+        pm = self.plugin_manager
+        assert pm is not None
+        staged: list[tuple[str, Any]] = []
+
+        def collect(kind: str) -> Callable[[Any], None]:
+            return lambda cls: staged.append((kind, cls))
+
+        pm.register(plugin, name=provider.plugin)
+        try:
+            pm.check_pending()  # a hook name this plugin misspelled fails this plugin alone
+            impls = {impl.plugin_name for impl in pm.hook.calnet_register_robots.get_hookimpls()}
+            if provider.plugin in impls:
+                _call_one(pm, "calnet_register_robots", provider.plugin, collect("robot"))
+            impls = {impl.plugin_name for impl in pm.hook.calnet_register_attributes.get_hookimpls()}
+            if provider.plugin in impls:
+                _call_one(pm, "calnet_register_attributes", provider.plugin, collect("attribute"))
+            before = (dict(self.robots), dict(self.attributes))
+            try:
+                for kind, cls in staged:
+                    self._add(kind, cls, provider)
+            except Exception:
+                self.robots, self.attributes = before
+                raise
+        except Exception:
+            pm.unregister(name=provider.plugin)
+            raise
+
+
+def _call_one(pm: pluggy.PluginManager, hook: str, plugin_name: str, register: Callable) -> None:
+    """Call one plugin's implementation of a hook, so that its failure is its own."""
+    subset = pm.subset_hook_caller(hook, remove_plugins=[
+        p for name, p in pm.list_name_plugin() if name != plugin_name])
+    result = subset(register=register)
+    if any(r is not None for r in result):
+        raise PluginError(f"plugin {plugin_name!r}: hook {hook} must return None and register "
+                          f"through the callback; it returned {result!r}")
+
+
+def new_plugin_manager() -> pluggy.PluginManager:
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    return pm
+
+
+def load_registry(extra_plugins: list[tuple[str, object]] | None = None,
+                  autoload: bool | None = None) -> Registry:
+    """Build a fresh registry from the entry points (and ``extra_plugins``, for tests)."""
+    if autoload is None:
+        autoload = os.environ.get(DISABLE_AUTOLOAD_ENV, "") in ("", "0")
+    registry = Registry(plugin_manager=new_plugin_manager())
+    for ep in sorted(md.entry_points(group=ENTRY_POINT_GROUP), key=_builtin_first):
+        dist = ep.dist.name if ep.dist is not None else "(unknown)"
+        version = ep.dist.version if ep.dist is not None else "?"
+        if not autoload and _canonical(dist) != CORE_DISTRIBUTION:
+            continue
+        if registry.plugin_manager.has_plugin(ep.name):
+            registry.broken.append(BrokenPlugin(ep.name, dist, f"another plugin is already named {ep.name!r}"))
+            continue
+        try:
+            plugin = ep.load()
+            registry.register_plugin(plugin, Provider(ep.name, dist, version))
+        except Exception as exc:  # any failure of a plugin is recorded, never fatal
+            registry.broken.append(BrokenPlugin(ep.name, dist, _describe(exc)))
+    for name, plugin in extra_plugins or []:
+        try:
+            registry.register_plugin(plugin, Provider(name, "(in process)", "-"))
+        except Exception as exc:
+            registry.broken.append(BrokenPlugin(name, "(in process)", _describe(exc)))
+    return registry
+
+
+def _builtin_first(ep: md.EntryPoint) -> tuple[int, str]:
+    dist = ep.dist.name if ep.dist is not None else ""
+    return (0 if _canonical(dist) == CORE_DISTRIBUTION else 1, ep.name)
+
+
+def _canonical(name: str) -> str:
+    return name.lower().replace("_", "-")
+
+
+def _describe(exc: BaseException) -> str:
+    return f"{exc.__class__.__name__}: {exc}".splitlines()[0]
+
+
+_REGISTRY: Registry | None = None
+
+
+def get_registry() -> Registry:
+    """The process's registry, loaded on first call."""
+    global _REGISTRY
+    if _REGISTRY is None:
+        _REGISTRY = load_registry()
+    return _REGISTRY
+
+
+def reset_registry() -> None:
+    """Forget the loaded registry (tests, or after installing a plugin in-process)."""
+    global _REGISTRY
+    _REGISTRY = None

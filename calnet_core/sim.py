@@ -1,0 +1,54 @@
+"""The run-time context every robot and attribute of one batched environment shares."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from mujoco import batch as mjbatch
+
+from calnet_core.robot import InitMode, Robot
+
+
+@dataclass
+class Sim:
+    """n simulations of one compiled model, and the per-episode facts attributes may read.
+
+    ``goal`` is set by the base attribute at each reset (the point to reach); ``start`` is the
+    end-effector position at the episode's start. Both are (n, 3).
+    """
+
+    model: mujoco.MjModel
+    batch: mjbatch.Batch
+    robot: Robot
+    rng: np.random.Generator
+    dt: float
+    substeps: int
+    random_level: float = 1.0
+    init_mode: InitMode = "curriculum"
+    steps: np.ndarray = field(init=False)
+    goal: np.ndarray = field(init=False)
+    start: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        n = self.batch.nsim
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.goal = np.zeros((n, 3))
+        self.start = np.zeros((n, 3))
+
+    @property
+    def n(self) -> int:
+        return self.batch.nsim
+
+    @property
+    def time(self) -> np.ndarray:
+        """(n,) seconds since each environment's episode started."""
+        return self.steps * self.dt
+
+    def plane(self, points: np.ndarray) -> np.ndarray:
+        """Put points on the plane of a planar robot; leave them alone for a spatial one."""
+        if self.robot.planar:
+            points = points.copy()
+            points[..., 2] = self.robot.plane_z
+        return points

@@ -1,0 +1,96 @@
+"""door (time phase): a door closes the target off and opens only at certain times.
+
+The door is a solid box around the target. It is open for ``open_duration`` seconds of every
+``period``, from a phase drawn each episode; while it is closed the target cannot be touched, and
+hitting the door is penalized. Going the right way at the wrong time is punished, which makes this
+attribute harder than an obstacle (paper, section IV-A). s_i is the agent state plus the door's
+position, its offset from the end effector, whether it is open and how long until it toggles.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from pydantic import Field, model_validator
+
+from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
+from calnet_core.sim import Sim
+
+from calnet_plugins.schedule import cycle_position, random_phase
+
+OPEN_LIFT = 5.0  # an open door is moved this far up, out of every robot's reach
+
+
+class DoorParams(AttributeParams):
+    half_size: float = Field(0.16, gt=0, description="half the edge of the box around the target (m)")
+    period: float = Field(4.0, gt=0, description="seconds between openings")
+    open_duration: float = Field(1.5, gt=0, description="seconds the door stays open each period")
+    randomize_phase: bool = Field(True, description="draw the opening time each episode")
+    hit_penalty: float = Field(1.0, ge=0, description="penalty for each step touching the closed door")
+
+    @model_validator(mode="after")
+    def _fits(self) -> DoorParams:
+        if self.open_duration >= self.period:
+            raise ValueError(f"open_duration must be shorter than period, found {self.open_duration} >= {self.period}")
+        return self
+
+
+class Door(Attribute):
+    name = "door"
+    Params = DoorParams
+    reward_terms = ("hit",)
+    has_violation = True
+    description = "a time-controlled door closing off the target (time phase)"
+    params: DoorParams
+
+    def mjcf(self) -> mujoco.MjSpec:
+        spec = mujoco.MjSpec()
+        body = spec.worldbody.add_body(name="door", mocap=True)
+        h = self.params.half_size
+        body.add_geom(name="panel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[h, h, h],
+                      rgba=[0.25, 0.45, 0.95, 0.45])
+        return spec
+
+    def connect(self, spec: mujoco.MjSpec) -> None:
+        self.contact_sensor(spec, "contact", "panel")
+
+    def state_fields(self) -> list[StateField]:
+        d = self.robot.dim
+        return [StateField("door_pos", d), StateField("door_rel", d), StateField("door_open", 1),
+                StateField("door_time_to_toggle", 1)]
+
+    def bind(self, sim: Sim) -> None:
+        self.mocap = self.mocap_pos(sim, "door")
+        self.contact = sim.batch.sensor(self.name_of("contact")).data
+        self.home = np.zeros((sim.n, 3))
+        self.phase = np.zeros(sim.n)
+        self.lift = np.array([0.0, 0.0, OPEN_LIFT])
+
+    def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
+        self.home[ids] = sim.goal[ids]
+        self.phase[ids] = random_phase(sim.rng, len(ids), self.params.randomize_phase)
+
+    def is_open(self, sim: Sim) -> np.ndarray:
+        cycle = cycle_position(sim.time, self.params.period, self.phase)
+        return cycle < self.params.open_duration / self.params.period
+
+    def before_step(self, sim: Sim) -> None:
+        self.mocap[:] = self.home + self.is_open(sim)[:, None] * self.lift
+
+    def after_step(self, sim: Sim) -> AttributeStep:
+        hit = self.contact[:, 0] > 0
+        return AttributeStep(rewards={"hit": -self.params.hit_penalty * hit}, violation=hit)
+
+    def observe(self, sim: Sim) -> np.ndarray:
+        d, p = self.robot.dim, self.params
+        cycle = cycle_position(sim.time, p.period, self.phase) * p.period
+        is_open = cycle < p.open_duration
+        to_toggle = np.where(is_open, p.open_duration - cycle, p.period - cycle)
+        home = self.home[:, :d]
+        return np.concatenate([home, home - self.robot.ee_pos[:, :d], is_open[:, None],
+                               to_toggle[:, None]], axis=1)
+
+
+@hookimpl
+def calnet_register_attributes(register):
+    register(Door)

@@ -1,0 +1,104 @@
+"""obstacle (position phase): a rigid ball in the workspace; touching it is penalized.
+
+Several instances may be in one task, each its own ball with its own state. s_i is the agent
+state plus this obstacle's position, its offset from the end effector and its radius; it does
+not include the target.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import mujoco
+import numpy as np
+from pydantic import Field
+
+from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
+from calnet_core.sim import Sim
+
+
+class ObstacleParams(AttributeParams):
+    radius: float = Field(0.15, gt=0, description="radius of the obstacle ball (m)")
+    collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
+    terminate_on_collision: bool = False
+    placement: Literal["between", "uniform", "fixed"] = Field(
+        "between", description="'between': on the way from the start to the target, with jitter; "
+        "'uniform': anywhere in the workspace; 'fixed': at `position`")
+    position: tuple[float, float, float] | None = Field(None, description="the position for placement='fixed'")
+    between_range: tuple[float, float] = Field((0.3, 0.7), description="fraction of the way from start to target")
+    jitter: float = Field(0.1, ge=0, description="sideways jitter for 'between' placement (m)")
+    clearance: float = Field(0.05, ge=0, description="free margin kept around the start and the target (m)")
+
+
+class Obstacle(Attribute):
+    name = "obstacle"
+    Params = ObstacleParams
+    reward_terms = ("collision",)
+    has_violation = True
+    description = "a rigid ball to avoid (position phase)"
+    params: ObstacleParams
+
+    def mjcf(self) -> mujoco.MjSpec:
+        spec = mujoco.MjSpec()
+        body = spec.worldbody.add_body(name="obstacle", mocap=True)
+        body.add_geom(name="ball", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.params.radius, 0, 0],
+                      rgba=[0.85, 0.25, 0.2, 1])
+        return spec
+
+    def connect(self, spec: mujoco.MjSpec) -> None:
+        self.contact_sensor(spec, "contact", "ball")
+
+    def state_fields(self) -> list[StateField]:
+        d = self.robot.dim
+        return [StateField("obstacle_pos", d), StateField("obstacle_rel", d), StateField("obstacle_radius", 1)]
+
+    def bind(self, sim: Sim) -> None:
+        self.pos = self.mocap_pos(sim, "obstacle")
+        self.contact = sim.batch.sensor(self.name_of("contact")).data
+        self.radius_column = np.full((sim.n, 1), self.params.radius)
+
+    def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
+        p, k = self.params, len(ids)
+        if p.placement == "fixed":
+            where = p.position if p.position is not None else self.robot.default_goal
+            self.pos[ids] = sim.plane(np.broadcast_to(np.asarray(where, float), (k, 3)))
+            return
+        start, goal = sim.start[ids], sim.goal[ids]
+        keep_out = p.radius + self.robot.ee_radius + p.clearance
+        placed = np.zeros((k, 3))
+        todo = np.arange(k)
+        for _ in range(20):  # rejection rounds, each over all still unplaced environments
+            if p.placement == "between":
+                frac = sim.rng.uniform(*p.between_range, size=(len(todo), 1))
+                points = start[todo] + frac * (goal[todo] - start[todo])
+                points = points + sim.rng.normal(0.0, p.jitter, size=(len(todo), 3))
+            else:
+                points = self.robot.workspace_points(sim.rng, len(todo))
+            points = sim.plane(points)
+            ok = ((np.linalg.norm(points - start[todo], axis=1) > keep_out)
+                  & (np.linalg.norm(points - goal[todo], axis=1) > keep_out - self.robot.ee_radius))
+            placed[todo[ok]] = points[ok]
+            todo = todo[~ok]
+            if not len(todo):
+                break
+        if len(todo):  # start and target too close for the obstacle between them: put it aside
+            side = np.array([0.0, 0.0, 10.0])
+            placed[todo] = goal[todo] + side
+        self.pos[ids] = placed
+
+    def after_step(self, sim: Sim) -> AttributeStep:
+        touching = self.contact[:, 0] > 0
+        return AttributeStep(
+            rewards={"collision": -self.params.collision_penalty * touching},
+            terminated=touching if self.params.terminate_on_collision else None,
+            violation=touching)
+
+    def observe(self, sim: Sim) -> np.ndarray:
+        d = self.robot.dim
+        pos = self.pos[:, :d]
+        return np.concatenate([pos, pos - self.robot.ee_pos[:, :d], self.radius_column], axis=1)
+
+
+@hookimpl
+def calnet_register_attributes(register):
+    register(Obstacle)

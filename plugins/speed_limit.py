@@ -1,0 +1,75 @@
+"""speed_limit (velocity phase): a time-variant limit on the end effector's speed.
+
+limit(t) = base + amplitude * sin(2 pi (t / period + phase)). Exceeding it is penalized; going too
+slowly may not finish the task in one episode. s_i is the agent state plus the current limit, its
+rate of change and the margin between the limit and the current speed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
+from calnet_core.sim import Sim
+
+from calnet_plugins.schedule import random_phase
+
+
+class SpeedLimitParams(AttributeParams):
+    base: float = Field(0.6, gt=0, description="mean speed limit (m/s)")
+    amplitude: float = Field(0.3, ge=0, description="amplitude of the limit's variation (m/s)")
+    period: float = Field(4.0, gt=0, description="seconds per cycle of the limit")
+    randomize_phase: bool = True
+    penalty: float = Field(0.1, ge=0, description="penalty for each step over the limit")
+    excess_penalty: float = Field(1.0, ge=0, description="penalty per m/s over the limit, each step")
+
+    @model_validator(mode="after")
+    def _positive(self) -> SpeedLimitParams:
+        if self.amplitude >= self.base:
+            raise ValueError(f"amplitude must be below base so the limit stays positive, found "
+                             f"{self.amplitude} >= {self.base}")
+        return self
+
+
+class SpeedLimit(Attribute):
+    name = "speed_limit"
+    Params = SpeedLimitParams
+    reward_terms = ("over_limit",)
+    has_violation = True
+    description = "a time-variant limit on the end effector's speed (velocity phase)"
+    params: SpeedLimitParams
+
+    def state_fields(self) -> list[StateField]:
+        return [StateField("speed_limit", 1), StateField("speed_limit_rate", 1), StateField("speed_margin", 1)]
+
+    def bind(self, sim: Sim) -> None:
+        self.phase = np.zeros(sim.n)
+
+    def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
+        self.phase[ids] = random_phase(sim.rng, len(ids), self.params.randomize_phase)
+
+    def limit(self, sim: Sim) -> tuple[np.ndarray, np.ndarray]:
+        p = self.params
+        angle = 2 * np.pi * (sim.time / p.period + self.phase)
+        return p.base + p.amplitude * np.sin(angle), p.amplitude * 2 * np.pi / p.period * np.cos(angle)
+
+    def speed(self) -> np.ndarray:
+        return np.linalg.norm(self.robot.ee_vel, axis=1)
+
+    def after_step(self, sim: Sim) -> AttributeStep:
+        limit, _ = self.limit(sim)
+        excess = np.maximum(self.speed() - limit, 0.0)
+        over = excess > 0
+        return AttributeStep(
+            rewards={"over_limit": -(self.params.penalty * over + self.params.excess_penalty * excess)},
+            violation=over, info={"excess": excess})
+
+    def observe(self, sim: Sim) -> np.ndarray:
+        limit, rate = self.limit(sim)
+        return np.stack([limit, rate, limit - self.speed()], axis=1)
+
+
+@hookimpl
+def calnet_register_attributes(register):
+    register(SpeedLimit)
