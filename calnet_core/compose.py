@@ -86,7 +86,7 @@ def _world(spec: TaskSpec, robot: Robot) -> mujoco.MjSpec:
     root.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     root.visual.global_.offwidth = 640
     root.visual.global_.offheight = 480
-    radius = robot.reach_radius()
+    radius = robot.view_extent
     cx, cy, cz = robot.view_center
     floor = root.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE,
                                     size=[2 * radius + 0.5, 2 * radius + 0.5, 0.05],
@@ -94,13 +94,16 @@ def _world(spec: TaskSpec, robot: Robot) -> mujoco.MjSpec:
                                     rgba=[0.85, 0.87, 0.9, 1])
     floor.contype = 0  # visual only: attributes and robots never rest on it
     floor.conaffinity = 0
-    light = root.worldbody.add_light(name="sun", pos=[cx, cy, cz + 4 * radius + 2], dir=[0, 0, -1])
+    light = root.worldbody.add_light(name="sun", pos=[cx, cy, cz + 4 * radius + 2], dir=[0, 0, -1],
+                                     diffuse=[0.6, 0.6, 0.6], specular=[0.1, 0.1, 0.1])
     light.castshadow = False  # software renderers here are ~8x slower with shadows
+    root.visual.headlight.ambient = [0.3, 0.3, 0.3]
+    root.visual.headlight.diffuse = [0.3, 0.3, 0.3]
     if robot.planar:
-        root.worldbody.add_camera(name="view", pos=[cx, cy, cz + 2.6 * radius + 0.3])
+        root.worldbody.add_camera(name="view", pos=[cx, cy, cz + 2.45 * radius])
     else:
-        cam = root.worldbody.add_camera(name="view", pos=[cx + 2.2 * radius, cy - 2.2 * radius,
-                                                          cz + 1.6 * radius])
+        cam = root.worldbody.add_camera(name="view", pos=[cx + 1.5 * radius, cy - 1.5 * radius,
+                                                          cz + 1.2 * radius])
         cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY
         cam.targetbody = "world"
     return root

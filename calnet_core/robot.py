@@ -67,6 +67,8 @@ class Robot(ABC):
 
     view_center: ClassVar[tuple[float, float, float]] = (0.0, 0.0, 0.0)
     """Where the default camera looks."""
+    view_extent: ClassVar[float] = 1.0
+    """Half the width of the area the default camera shows (m)."""
     prefix: ClassVar[str] = "robot/"
 
     def __init__(self, params: RobotParams | None = None, control: ControlMode = "position"):

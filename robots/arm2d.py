@@ -21,6 +21,7 @@ class Arm2D(Robot):
     home_qpos = (-math.pi / 2, 1.2)
     default_goal = (0.1, 0.6, 0.0)
     force_gear = (2.0, 1.0)
+    view_extent = 0.95
     ee_radius = 0.035
 
     def reach_radius(self) -> float:

@@ -24,6 +24,7 @@ class Arm3D(Robot):
     home_qpos = (0.0, -0.6, 1.4)
     default_goal = (0.3, 0.4, 0.4)
     force_gear = (3.0, 4.0, 2.0)
+    view_extent = 0.9
     ee_radius = 0.035
     view_center = (0.0, 0.0, 0.25)
 

@@ -19,6 +19,7 @@ class Ball2D(Robot):
     home_qpos = (-0.6, -0.6)
     default_goal = (0.6, 0.6, 0.0)
     force_gear = (5.0, 5.0)
+    view_extent = 1.05
     ee_radius = 0.05
 
     def reach_radius(self) -> float:
