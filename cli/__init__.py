@@ -1,0 +1,1 @@
+"""The `calnet` command line: a thin typer layer over calnet_core."""
