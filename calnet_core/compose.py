@@ -81,6 +81,7 @@ def compose(spec: TaskSpec, registry: Registry | None = None) -> ComposedTask:
 def _world(spec: TaskSpec, robot: Robot) -> mujoco.MjSpec:
     """The scene every task shares: options, a visual floor, a light and a camera."""
     root = mujoco.MjSpec()
+    root.compiler.degree = False
     root.modelname = f"{spec.robot}-" + "-".join(a.id or a.name for a in spec.attributes)
     root.option.timestep = spec.timestep
     root.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST

@@ -29,6 +29,7 @@ class Arm2D(Robot):
 
     def mjcf(self) -> mujoco.MjSpec:
         spec = mujoco.MjSpec()
+        spec.compiler.degree = False  # joint ranges below are in radians
         base = spec.worldbody.add_body(name="base", pos=[0, 0, self.plane_z])
         pillar = base.add_geom(name="pillar", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.05, 0.03, 0],
                                rgba=[0.3, 0.3, 0.35, 1])

@@ -42,6 +42,7 @@ class Arm3D(Robot):
 
     def mjcf(self) -> mujoco.MjSpec:
         spec = mujoco.MjSpec()
+        spec.compiler.degree = False  # joint ranges below are in radians
         base = spec.worldbody.add_body(name="base", pos=[0, 0, 0])
         pillar = base.add_geom(name="pillar", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                                size=[0.06, SHOULDER_HEIGHT / 2, 0], pos=[0, 0, SHOULDER_HEIGHT / 2],

@@ -27,6 +27,7 @@ class Ball2D(Robot):
 
     def mjcf(self) -> mujoco.MjSpec:
         spec = mujoco.MjSpec()
+        spec.compiler.degree = False  # joint ranges below are in radians
         base = spec.worldbody.add_body(name="base", pos=[0, 0, self.plane_z])
         for joint, axis in zip(self.joints, ([1, 0, 0], [0, 1, 0]), strict=True):
             base.add_joint(name=joint, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=2.0,

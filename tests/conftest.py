@@ -1,0 +1,30 @@
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from calnet_core.registry import load_registry  # noqa: E402
+
+ROBOTS = ("ball2d", "arm2d", "arm3d")
+TASKS = {
+    "reaching": ("reaching",),
+    "obstacle": ("reaching", "obstacle"),
+    "two_obstacles": ("reaching", "obstacle", "obstacle"),
+    "door": ("reaching", "door"),
+    "speed_limit": ("reaching", "speed_limit"),
+    "force_disturbance": ("reaching", "force_disturbance"),
+}
+
+
+@pytest.fixture
+def registry():
+    """A fresh registry of the installed plugins, independent of the process-wide one."""
+    return load_registry()
+
+
+def random_actions(env, steps, seed=0):
+    rng = np.random.default_rng(seed)
+    for _ in range(steps):
+        yield env.step(rng.uniform(-1, 1, (env.num_envs, env.robot.nu)))

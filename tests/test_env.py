@@ -1,0 +1,223 @@
+"""Every robot x attribute combination composes, steps and passes Gymnasium's checker; the batch
+semantics (reward terms, autoreset, random level, seeding) hold."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from calnet_core import BatchEnv, CalnetEnv, simple_task
+from calnet_core.task import AttributeSpec, TaskSpec
+
+from conftest import ROBOTS, TASKS, random_actions
+
+
+@pytest.mark.parametrize("control", ["position", "force"])
+@pytest.mark.parametrize("task", list(TASKS))
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_every_combination_passes_check_env(robot, task, control):
+    env = CalnetEnv(robot=robot, attributes=TASKS[task], control=control, render_mode="rgb_array",
+                    width=64, height=64)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*infinity.*")  # as Gymnasium's own MuJoCo envs
+        check_env(env, skip_render_check=False)
+    obs, _ = env.reset(seed=0)
+    assert set(obs) == {a.id for a in env.task_spec.attributes}
+    for _ in range(20):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs)
+        assert np.isclose(reward, sum(v for k, v in info.items() if k.startswith("reward_")))
+        if terminated or truncated:
+            env.reset()
+    env.close()
+
+
+def test_registered_ids_make_envs_and_vector_envs():
+    env = gym.make("calnet/Arm3D-Door-v0", control="force")
+    assert env.unwrapped.task_spec.control == "force"
+    venv = gym.make_vec("calnet/Ball2D-TwoObstacles-v0", num_envs=3, vectorization_mode="vector_entry_point")
+    obs, _ = venv.reset(seed=0)
+    assert obs["obstacle_1"].shape == (3, 13)
+    assert venv.observation_space.contains(obs)
+    obs, reward, term, trunc, info = venv.step(venv.action_space.sample())
+    assert reward.shape == (3,) and venv.observation_space.contains(obs)
+    spec = simple_task("arm2d", "reaching", "speed_limit")
+    env = gym.make("calnet/Task-v0", task=spec)
+    assert set(env.reset(seed=1)[0]) == {"reaching", "speed_limit"}
+
+
+def _collision_task(robot):
+    """Obstacles at the home position, so that contacts certainly happen."""
+    return TaskSpec(robot=robot, random_level=0.0, max_episode_steps=30, attributes=[
+        AttributeSpec(name="reaching", params={"shaping": 1.0}),
+        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": None}),
+        AttributeSpec(name="door"), AttributeSpec(name="speed_limit", params={"base": 0.05, "amplitude": 0.0}),
+        AttributeSpec(name="force_disturbance")])
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_reward_is_the_sum_of_its_terms_for_every_attribute(robot):
+    env = BatchEnv(_collision_task(robot), num_envs=16, seed=3)
+    # put the obstacle on the end effector's home position: collisions must occur
+    obstacle = env.attributes[1]
+    home = env.robot.home_ee()
+    obstacle.params = obstacle.params.model_copy(update={"position": tuple(home)})
+    env.reset(seed=3)
+    seen = {name: False for name in env.reward_term_names}
+    for obs, reward, terminated, truncated, info in random_actions(env, 60):
+        terms = info["reward_terms"]
+        assert set(terms) <= set(env.reward_term_names)
+        np.testing.assert_allclose(reward, sum(terms.values()), rtol=0, atol=1e-12)
+        for name, value in terms.items():
+            seen[name] |= bool(np.any(value != 0))
+    # every term that can be non-zero was, so the check above is not vacuous
+    assert seen["obstacle/collision"] and seen["speed_limit/over_limit"] and seen["reaching/shaping"]
+    assert set(env.reward_term_names) == {"reaching/success", "reaching/shaping", "obstacle/collision",
+                                          "door/hit", "speed_limit/over_limit"}
+
+
+def test_obstacle_is_rigid_and_collisions_are_flagged():
+    spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching"),
+        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (-0.3, -0.6, 0.0), "radius": 0.1})])
+    env = BatchEnv(spec, num_envs=2, seed=0)
+    env.reset()
+    hits = 0
+    for _ in range(80):  # push the ball (home -0.6, -0.6) along +x into the obstacle
+        _, reward, _, _, info = env.step(np.tile([1.0, 0.0], (2, 1)))
+        hits += info["violation"]["obstacle"].sum()
+        assert np.all(env.robot.ee_pos[:, 0] < -0.3 - 0.1)  # never passes through it
+    assert hits > 0
+
+
+def test_door_blocks_the_target_until_it_opens():
+    spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
+        AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
+        AttributeSpec(name="door", params={"randomize_phase": False, "period": 6.0, "open_duration": 1.0})])
+    env = BatchEnv(spec, num_envs=1, seed=0)
+    obs, _ = env.reset()
+    # phase 0: open for t < 1 s; push the ball toward the target from t = 1.2 s on
+    door = env.attributes[1]
+    for _ in range(30):
+        obs, *_ = env.step(np.zeros((1, 2)))
+    assert obs["door"][0, -2] == 0.0  # closed
+    hit = reached_while_closed = False
+    for _ in range(200):  # the door opens again at t = 6 s
+        t_before = env.sim.time[0]
+        obs, reward, terminated, _, info = env.step(np.array([[1.0, 0.0]]))
+        hit |= bool(info["violation"]["door"][0])
+        if terminated[0]:
+            reached_while_closed = not door.params.open_duration > (t_before % door.params.period)
+            break
+    assert hit
+    assert terminated[0] and not reached_while_closed  # reached only once the door opened
+
+
+def test_speed_limit_flags_fast_motion():
+    spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching"), AttributeSpec(name="speed_limit", params={"base": 0.3, "amplitude": 0.1})])
+    env = BatchEnv(spec, num_envs=2, seed=0)
+    env.reset()
+    _, _, _, _, info = env.step(np.zeros((2, 2)))
+    assert not info["violation"]["speed_limit"].any()
+    for _ in range(15):
+        _, _, _, _, info = env.step(np.tile([1.0, 1.0], (2, 1)))
+    assert info["violation"]["speed_limit"].all()
+    assert (info["reward_terms"]["speed_limit/over_limit"] < 0).all()
+
+
+def test_force_disturbance_pushes_the_robot():
+    spec = TaskSpec(robot="arm2d", control="force", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching"), AttributeSpec(name="force_disturbance", params={"amplitude": 1.0})])
+    env = BatchEnv(spec, num_envs=4, seed=0)
+    obs, _ = env.reset()
+    q0 = env.robot.qpos.copy()
+    for _ in range(10):
+        obs, *_ = env.step(np.zeros((4, 2)))
+    assert np.abs(env.robot.qfrc_applied).max() > 0
+    np.testing.assert_allclose(obs["force_disturbance"][:, -2:] * env.robot.force_gear,
+                               env.robot.qfrc_applied, rtol=1e-5)
+    assert np.abs(env.robot.qpos - q0).max() > 1e-3  # zero action, yet it moved
+
+
+@pytest.mark.parametrize("robot", ROBOTS)
+def test_random_level_controls_the_spread_of_initial_states(robot):
+    env = BatchEnv(simple_task(robot, "reaching", random_level=0.0), num_envs=64, seed=0)
+    env.reset()
+    home = env.robot.home_ee()
+    np.testing.assert_allclose(env.sim.start, np.broadcast_to(home, (64, 3)), atol=1e-9)
+    env.set_random_level(0.1)
+    env.reset()
+    radius = 0.1 * env.robot.reach_radius()
+    spread_small = np.linalg.norm(env.sim.start - home, axis=1)
+    assert spread_small.max() <= radius + 1e-9 and spread_small.max() > 0
+    env.set_random_level(1.0)
+    env.reset()
+    assert np.linalg.norm(env.sim.start - home, axis=1).max() > 3 * spread_small.max()
+    env.set_random_level(0.05, init_mode="reverse")  # reverse curriculum: around the target
+    env.reset()
+    to_goal = np.linalg.norm(env.sim.start - env.sim.goal, axis=1)
+    assert to_goal.max() <= max(0.05 * env.robot.reach_radius(), to_goal.min()) + 1e-9
+    with pytest.raises(ValueError):
+        env.set_random_level(1.5)
+
+
+def test_autoreset_keeps_final_observation_and_truncates():
+    env = BatchEnv(simple_task("ball2d", "reaching", max_episode_steps=5, random_level=0.0), num_envs=3, seed=0)
+    env.reset()
+    for i in range(5):
+        obs, reward, terminated, truncated, info = env.step(np.zeros((3, 2)))
+    assert truncated.all() and not terminated.any()
+    assert info["_final_obs"].all()
+    np.testing.assert_array_equal(env.sim.steps, 0)
+    # the returned observation is the new episode's, the final one is the old episode's last
+    np.testing.assert_allclose(obs["reaching"][:, 4:6], np.tile(env.robot.home_ee()[:2], (3, 1)))
+    obs, _, _, truncated, _ = env.step(np.zeros((3, 2)))
+    assert not truncated.any()
+
+
+def test_success_terminates_and_is_flagged():
+    spec = TaskSpec(robot="ball2d", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching", params={"target": (-0.45, -0.6, 0.0)})])
+    env = BatchEnv(spec, num_envs=1, seed=0)
+    env.reset()
+    for _ in range(20):
+        obs, reward, terminated, truncated, info = env.step(np.array([[1.0, 0.0]]))
+        if terminated[0]:
+            break
+    assert terminated[0] and info["success"][0] and reward[0] == 10.0
+    assert info["_final_obs"][0]
+
+
+def test_same_seed_same_rollout():
+    def rollout(seed):
+        env = BatchEnv(simple_task("arm3d", "reaching", "obstacle", "force_disturbance"), num_envs=4, seed=seed)
+        obs, _ = env.reset()
+        out = [obs["obstacle"]]
+        for obs, *_ in random_actions(env, 30, seed=seed):
+            out.append(obs["obstacle"])
+        return np.stack(out)
+
+    np.testing.assert_array_equal(rollout(7), rollout(7))
+    assert not np.array_equal(rollout(7), rollout(8))
+
+
+def test_action_shape_is_checked():
+    env = BatchEnv(simple_task("ball2d", "reaching"), num_envs=2)
+    env.reset()
+    with pytest.raises(ValueError, match=r"expected \(2, 2\), found \(2, 3\)"):
+        env.step(np.zeros((2, 3)))
+
+
+def test_render_shows_the_task():
+    spec = simple_task("ball2d", "reaching", "obstacle", random_level=0.3)
+    env = BatchEnv(spec, num_envs=1, seed=0)
+    env.reset()
+    image = env.render(0, 96, 96)
+    assert image.shape == (96, 96, 3) and image.dtype == np.uint8
+    r, g, b = (image[..., i].astype(int) for i in range(3))
+    assert ((g - r > 60) & (g - b > 60)).sum() > 5   # the green target
+    assert ((r - g > 80) & (r - b > 80)).sum() > 5   # the red obstacle
+    env.close()
