@@ -92,3 +92,10 @@ def test_json_written_is_plain_data(tmp_path):
     simple_task("ball2d", "reaching", "speed_limit").save(path)
     data = json.loads(path.read_text())
     assert data["attributes"][1] == {"name": "speed_limit", "id": "speed_limit", "params": {}}
+
+
+def test_example_task_files_compose():
+    from pathlib import Path
+    for path in sorted((Path(__file__).parents[1] / "examples" / "tasks").glob("*.toml")):
+        task = compose(TaskSpec.load(path))
+        assert task.model.nbody > 1, path
