@@ -87,12 +87,14 @@ def main() -> None:
     for label, (robot, attributes) in TASKS.items():
         env = BatchEnv(simple_task(robot, *attributes), num_envs=args.envs, seed=0)
         actions = np.random.default_rng(0).uniform(-1, 1, (args.steps, args.envs, env.robot.nu))
-        t_calnet = best_of(args.repeats, lambda: time_calnet(env, actions))
+        t_calnet = best_of(args.repeats, lambda env=env, actions=actions: time_calnet(env, actions))
         initial, controls = record_controls(env, actions)
-        t_raw = best_of(args.repeats, lambda: time_raw(env, initial, controls))
+        t_raw = best_of(args.repeats, lambda env=env, i=initial, u=controls: time_raw(env, i, u))
+        # SyncVectorEnv is slow: time a fifth of the steps and scale
+        short = actions[: max(args.steps // 5, 10)]
         t_sync = best_of(max(1, args.repeats // 2),
-                         lambda: time_sync_vector(robot, attributes, args.envs, actions[: max(args.steps // 5, 10)]))
-        t_sync *= args.steps / max(args.steps // 5, 10)
+                         lambda r=robot, a=attributes, s=short: time_sync_vector(r, a, args.envs, s))
+        t_sync *= len(actions) / len(short)
         sps = lambda t: args.envs * args.steps / t  # noqa: E731
         print(f"\n{label} ({env.sim.substeps} substeps a step, {env.batch.nthread} threads)")
         print(f"  calnet BatchEnv      {sps(t_calnet):>10,.0f} steps/s")

@@ -204,9 +204,7 @@ class Robot(ABC):
         """
         radius = max(level, 0.0) * self.reach_radius()
         d = np.linalg.norm(self._config_ee[None, :, :] - centers[:, None, :], axis=2)
-        out = np.empty((len(centers), len(self.joints)))
-        for i, row in enumerate(d):
-            inside = np.flatnonzero(row <= radius)
-            pick = rng.choice(inside) if len(inside) else int(np.argmin(row))
-            out[i] = self._configs[pick]
-        return out
+        # a uniform pick among the rows inside the radius: the largest random key among them
+        keys = np.where(d <= radius, rng.random(d.shape), -1.0)
+        pick = np.where(keys.max(axis=1) >= 0, keys.argmax(axis=1), d.argmin(axis=1))
+        return self._configs[pick].copy()

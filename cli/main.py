@@ -11,7 +11,7 @@ import json
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, NoReturn, Optional, ParamSpec, TypeVar
+from typing import Annotated, NoReturn, ParamSpec, TypeVar
 
 import typer
 from rich.console import Console
@@ -52,8 +52,8 @@ def one_line_errors(command: Callable[P, R]) -> Callable[P, R]:
     return wrapper
 
 
-def _task(task_file: Optional[Path], robot: Optional[str], attributes: list[str], control: str,
-          random_level: Optional[float]):
+def _task(task_file: Path | None, robot: str | None, attributes: list[str], control: str,
+          random_level: float | None):
     from calnet_core.task import AttributeSpec, TaskSpec
     if task_file is not None:
         spec = TaskSpec.load(task_file)
@@ -96,15 +96,15 @@ def plugins(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] 
 @app.command()
 @one_line_errors
 def show(
-    attributes: Annotated[Optional[list[str]], typer.Argument(help="attributes in order, base first")] = None,
+    attributes: Annotated[list[str] | None, typer.Argument(help="attributes in order, base first")] = None,
     robot: Annotated[str, typer.Option(help="robot name")] = "ball2d",
     control: Annotated[str, typer.Option(help="position or force")] = "position",
-    task: Annotated[Optional[Path], typer.Option(help="a task file (TOML or JSON) instead")] = None,
-    image: Annotated[Optional[Path], typer.Option(help="write a rendered PNG here")] = None,
+    task: Annotated[Path | None, typer.Option(help="a task file (TOML or JSON) instead")] = None,
+    image: Annotated[Path | None, typer.Option(help="write a rendered PNG here")] = None,
     steps: Annotated[int, typer.Option(help="random-action steps to take")] = 50,
-    random_level: Annotated[Optional[float], typer.Option(help="random level of the initial state")] = None,
+    random_level: Annotated[float | None, typer.Option(help="random level of the initial state")] = None,
     seed: int = 0,
-    save_task: Annotated[Optional[Path], typer.Option(help="write the task spec (TOML or JSON) here")] = None,
+    save_task: Annotated[Path | None, typer.Option(help="write the task spec (TOML or JSON) here")] = None,
 ) -> None:
     """Compose a task, step it with random actions, and describe (and render) it."""
     import numpy as np

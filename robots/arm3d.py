@@ -34,7 +34,7 @@ class Arm3D(Robot):
     def sample_configs(self, rng: np.random.Generator, n: int) -> np.ndarray:
         # configurations whose end effector would go below the floor are not initial states
         configs = super().sample_configs(rng, 3 * n)
-        yaw, pitch, elbow = configs.T
+        _yaw, pitch, elbow = configs.T
         height = SHOULDER_HEIGHT - LINKS[0] * np.sin(pitch) - LINKS[1] * np.sin(pitch + elbow)
         elbow_height = SHOULDER_HEIGHT - LINKS[0] * np.sin(pitch)
         ok = (height > MIN_HEIGHT) & (elbow_height > MIN_HEIGHT)

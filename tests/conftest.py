@@ -2,10 +2,10 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
-from calnet_core.registry import load_registry  # noqa: E402
+from calnet_core.registry import load_registry
 
 ROBOTS = ("ball2d", "arm2d", "arm3d")
 TASKS = {

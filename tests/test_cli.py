@@ -5,9 +5,8 @@ import subprocess
 import sys
 
 import pytest
-from typer.testing import CliRunner
-
 from calnet_cli.main import app
+from typer.testing import CliRunner
 
 runner = CliRunner()
 

@@ -1,11 +1,11 @@
 """The plugin guide's code runs: its attribute registers, composes and steps."""
 
 import re
-import tomllib
 import types
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from calnet_core import BatchEnv, TaskSpec
 from calnet_core.registry import load_registry

@@ -6,12 +6,11 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import ROBOTS, TASKS, random_actions
 from gymnasium.utils.env_checker import check_env
 
 from calnet_core import BatchEnv, CalnetEnv, simple_task
 from calnet_core.task import AttributeSpec, TaskSpec
-
-from conftest import ROBOTS, TASKS, random_actions
 
 
 @pytest.mark.parametrize("control", ["position", "force"])

@@ -4,8 +4,17 @@ import json
 
 import pytest
 
-from calnet_core import (Attribute, AttributeParams, IncompatibleError, InvalidParamsError,
-                         TaskFileError, UnknownNameError, compose, hookimpl, simple_task)
+from calnet_core import (
+    Attribute,
+    AttributeParams,
+    IncompatibleError,
+    InvalidParamsError,
+    TaskFileError,
+    UnknownNameError,
+    compose,
+    hookimpl,
+    simple_task,
+)
 from calnet_core.registry import load_registry
 from calnet_core.task import AttributeSpec, TaskSpec
 

@@ -11,8 +11,7 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
-from calnet_core import (Attribute, AttributeParams, AttributeStep, IncompatibleError, StateField,
-                         hookimpl)
+from calnet_core import Attribute, AttributeParams, AttributeStep, IncompatibleError, StateField, hookimpl
 
 
 class KeepOutParams(AttributeParams):
