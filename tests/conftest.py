@@ -5,17 +5,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import pytest
 
+from calnet_core.gym_env import ROBOT_IDS, TASK_IDS
 from calnet_core.registry import load_registry
 
-ROBOTS = ("ball2d", "arm2d", "arm3d")
-TASKS = {
-    "reaching": ("reaching",),
-    "obstacle": ("reaching", "obstacle"),
-    "two_obstacles": ("reaching", "obstacle", "obstacle"),
-    "door": ("reaching", "door"),
-    "speed_limit": ("reaching", "speed_limit"),
-    "force_disturbance": ("reaching", "force_disturbance"),
-}
+ROBOTS = tuple(ROBOT_IDS.values())
+TASKS = TASK_IDS  # every attribute alone on the base, and two obstacles
 
 
 @pytest.fixture
