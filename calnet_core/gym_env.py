@@ -80,10 +80,7 @@ class CalnetEnv(gym.Env):
         super().reset(seed=seed)
         if options and "random_level" in options:
             self.core.set_random_level(float(options["random_level"]), options.get("init_mode"))
-        if seed is not None or not hasattr(self, "_seeded"):
-            self._seeded = True
-            self.core.sim.rng = np.random.default_rng(seed if seed is not None else self.np_random.integers(2**63))
-        obs, _ = self.core.reset()
+        obs, _ = self.core.reset(seed=seed)  # unseeded, the core's own RNG goes on
         return {k: v[0] for k, v in obs.items()}, {}
 
     def step(self, action):

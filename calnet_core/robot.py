@@ -20,7 +20,6 @@ if TYPE_CHECKING:
     from calnet_core.sim import Sim
 
 ControlMode = Literal["position", "force"]
-CONTROL_MODES: tuple[str, ...] = ("position", "force")
 InitMode = Literal["curriculum", "reverse"]
 
 

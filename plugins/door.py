@@ -69,9 +69,11 @@ class Door(Attribute):
         self.home[ids] = sim.goal[ids]
         self.phase[ids] = random_phase(sim.rng, len(ids), self.params.randomize_phase)
 
+    def seconds_into_period(self, sim: Sim) -> np.ndarray:
+        return cycle_position(sim.time, self.params.period, self.phase) * self.params.period
+
     def is_open(self, sim: Sim) -> np.ndarray:
-        cycle = cycle_position(sim.time, self.params.period, self.phase)
-        return cycle < self.params.open_duration / self.params.period
+        return self.seconds_into_period(sim) < self.params.open_duration
 
     def before_step(self, sim: Sim) -> None:
         self.mocap[:] = self.home + self.is_open(sim)[:, None] * self.lift
@@ -82,7 +84,7 @@ class Door(Attribute):
 
     def observe(self, sim: Sim) -> np.ndarray:
         d, p = self.robot.dim, self.params
-        cycle = cycle_position(sim.time, p.period, self.phase) * p.period
+        cycle = self.seconds_into_period(sim)
         is_open = cycle < p.open_duration
         to_toggle = np.where(is_open, p.open_duration - cycle, p.period - cycle)
         home = self.home[:, :d]
