@@ -60,6 +60,8 @@ class Attribute:
     reward_terms: ClassVar[tuple[str, ...]] = ()
     """Names of the reward terms ``after_step`` returns (declared, so they can be listed)."""
     has_violation: ClassVar[bool] = False
+    violation_label: ClassVar[str] = "violation"
+    """What a violation is called in evaluation reports ('collision', 'door hit')."""
     description: ClassVar[str] = ""
 
     def __init__(self, params: AttributeParams, instance: str, robot: Robot):

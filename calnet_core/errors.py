@@ -54,3 +54,11 @@ def one_line_validation(where: str, exc: Exception) -> str:
         found = err.get("input")
         parts.append(f"{loc}: {err.get('msg')} (found {found!r})")
     return f"{where}: " + "; ".join(parts)
+
+
+class ModuleFileError(CalnetError):
+    """A module or cascade file that is missing, not safetensors, truncated or not calnet's."""
+
+
+class ConfigError(CalnetError):
+    """A training configuration that does not validate, or an override that names no field."""

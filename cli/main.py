@@ -1,4 +1,4 @@
-"""`calnet`: list plugins, show and check composed tasks.
+"""`calnet`: list plugins, show tasks, train, assemble, evaluate and plot modules, and run the demo.
 
 Each command builds its input and calls one library function. Errors that calnet raises on
 purpose are printed as one line with a non-zero exit, never as a traceback.
@@ -140,7 +140,253 @@ def show(
     env.close()
 
 
+# --- learning -----------------------------------------------------------------------------------
+train_app = typer.Typer(no_args_is_help=True, help="Train a base module, an attribute module, or plain PPO.")
+app.add_typer(train_app, name="train")
+
+ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="a TOML training config (calnet_core.train.TrainConfig)")]
+SetOpt = Annotated[list[str] | None, typer.Option("--set", "-s", help="override a config field: KEY=VALUE, e.g. ppo.learning_rate=1e-3")]
+OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="run folder (default: runs/<kind>-<time>)")]
+StepsOpt = Annotated[int | None, typer.Option("--steps", help="environment-step budget (total_steps)")]
+SeedOpt = Annotated[int | None, typer.Option("--seed", help="random seed")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")]
+
+
+def _config(kind: str, config: Path | None, overrides: list[str] | None, steps: int | None, seed: int | None,
+            extra: dict | None = None):
+    from calnet_core.train import TrainConfig, defaults_for
+    sets = list(overrides or [])
+    if steps is not None:
+        sets.append(f"total_steps={steps}")
+    if seed is not None:
+        sets.append(f"seed={seed}")
+    defaults = defaults_for(kind)  # type: ignore[arg-type]
+    for key, value in (extra or {}).items():
+        defaults[key] = value
+    return TrainConfig.load(config, sets, defaults)
+
+
+def _run_dir(out: Path | None, kind: str) -> Path:
+    import datetime as dt
+    if out is not None:
+        return out
+    return Path("runs") / f"{kind}-{dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+
+
+def _refuse_existing(path: Path, force: bool) -> None:
+    if path.exists() and any(path.iterdir() if path.is_dir() else [path]) and not force:
+        _fail(f"{path} exists; expected a new run folder (pass --force to write into it)")
+
+
+def _summary(result, run_dir: Path) -> None:
+    meta = result.module.meta
+    last = result.metrics[-1] if result.metrics else {}
+    console.print(f"trained {meta.describe()}: {meta.steps:,} steps, {meta.iterations} iterations, "
+                  f"random level {meta.random_level}, last success rate {last.get('success_rate', float('nan')):.1%}")
+    console.print(f"module written to {run_dir / 'module.safetensors'}")
+    if result.cascade is not None:
+        console.print(f"cascade written to {run_dir / 'cascade.safetensors'}")
+
+
+@train_app.command("base")
+@one_line_errors
+def train_base_cmd(
+    config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    robot: Annotated[str | None, typer.Option(help="robot (default ball2d) when the config has no task")] = None,
+    control: Annotated[str, typer.Option(help="position or force")] = "position",
+    task: Annotated[Path | None, typer.Option(help="a task file whose first attribute is the base")] = None,
+    force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Train a base module (target reaching) under Algorithm 1's curriculum."""
+    from calnet_core.task import TaskSpec
+    from calnet_core.train import default_base_task, train_base
+    cfg = _config("base", config, set_, steps, seed)
+    if task is not None:
+        spec = TaskSpec.load(task)
+        cfg = cfg.model_copy(update={"task": TaskSpec.from_dict({**spec.to_dict(), "attributes": spec.to_dict()["attributes"][:1]})})
+    elif cfg.task is None or robot is not None:
+        cfg = cfg.model_copy(update={"task": default_base_task(robot or "ball2d", control)})
+    run_dir = _run_dir(out, "base")
+    _refuse_existing(run_dir, force)
+    _summary(train_base(cfg, run_dir, progress=not quiet), run_dir)
+
+
+@train_app.command("attribute")
+@one_line_errors
+def train_attribute_cmd(
+    name: Annotated[str, typer.Argument(help="the attribute to learn, e.g. obstacle")],
+    on: Annotated[Path, typer.Option("--on", help="the base module or cascade to build on (frozen)")],
+    config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    param: Annotated[list[str] | None, typer.Option("--param", "-p", help="an attribute parameter, KEY=VALUE")] = None,
+    state_only: Annotated[bool, typer.Option("--state-only", help="the compensate network sees s_i only, not a_{i-1}")] = False,
+    force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Train a compensate module for attribute NAME on top of a frozen base or cascade."""
+    from calnet_core.train import parse_value, train_attribute
+    sets = list(set_ or [])
+    if state_only:
+        sets.append("compensate.sees_prev_action=false")
+    cfg = _config("attribute", config, sets, steps, seed)
+    params = dict(cfg.attribute.params) if cfg.attribute is not None and cfg.attribute.name == name else {}
+    for item in param or []:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            _fail(f"--param is KEY=VALUE, found {item!r}")
+        params[key.strip()] = parse_value(raw.strip())
+    from calnet_core.registry import get_registry
+    get_registry().attribute(name)  # an unknown name fails here, with a suggestion
+    from calnet_core.task import AttributeSpec
+    cfg = cfg.model_copy(update={"attribute": AttributeSpec(name=name, params=params)})
+    run_dir = _run_dir(out, name)
+    _refuse_existing(run_dir, force)
+    _summary(train_attribute(cfg, on, run_dir, progress=not quiet), run_dir)
+
+
+@train_app.command("ppo")
+@one_line_errors
+def train_ppo_cmd(
+    env: Annotated[str, typer.Option("--env", help="a Gymnasium id, e.g. InvertedPendulum-v5")],
+    config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Plain PPO on any Gymnasium environment (the paper's baseline)."""
+    from calnet_core.train import train_gym
+    cfg = _config("ppo", config, set_, steps, seed, {"env_id": env})
+    run_dir = _run_dir(out, "ppo")
+    _refuse_existing(run_dir, force)
+    result = train_gym(cfg, run_dir, progress=not quiet)
+    last = [r["episode_return"] for r in result.metrics[-5:] if "episode_return" in r]
+    console.print(f"trained PPO on {env}: {result.module.meta.steps:,} steps; mean return of the last "
+                  f"iterations {sum(last) / max(len(last), 1):.1f}; module written to {run_dir / 'module.safetensors'}")
+
+
+@train_app.command("finetune")
+@one_line_errors
+def train_finetune_cmd(
+    cascade: Annotated[Path, typer.Argument(help="a cascade (or base module) file")],
+    task: Annotated[Path | None, typer.Option(help="fine-tune on this task instead of the cascade's")] = None,
+    config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Fine-tune the last module of a cascade on its task, the earlier modules frozen."""
+    from calnet_core.task import TaskSpec
+    from calnet_core.train import finetune
+    cfg = _config("finetune", config, set_, steps, seed)
+    if task is not None:
+        cfg = cfg.model_copy(update={"task": TaskSpec.load(task)})
+    run_dir = _run_dir(out, "finetune")
+    _refuse_existing(run_dir, force)
+    result = finetune(cfg, cascade, run_dir, progress=not quiet)
+    _summary(result, run_dir)
+
+
+@app.command()
+@one_line_errors
+def assemble(
+    base: Annotated[Path, typer.Argument(help="the base module file")],
+    modules: Annotated[list[Path] | None, typer.Argument(help="compensate module files, in cascade order")] = None,
+    out: Annotated[Path, typer.Option("--out", "-o", help="the cascade file to write")] = Path("cascade.safetensors"),
+    task: Annotated[Path | None, typer.Option(help="a task file to bind the modules to (default: the base's task plus one instance per module)")] = None,
+    force: Annotated[bool, typer.Option(help="overwrite --out")] = False,
+) -> None:
+    """Chain a base and compensate modules into a cascade file; one module may serve several instances."""
+    from calnet_core.cascade import assemble as build
+    from calnet_core.module import PolicyModule
+    from calnet_core.task import TaskSpec
+    if out.exists() and not force:
+        _fail(f"{out} exists; expected a new file (pass --force to overwrite)")
+    loaded: dict[Path, PolicyModule] = {}
+    for path in [base, *(modules or [])]:
+        key = path.resolve()
+        if key not in loaded:
+            loaded[key] = PolicyModule.load(path)
+    spec = TaskSpec.load(task) if task is not None else None
+    cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec)
+    cascade.save(out)
+    for line in cascade.describe():
+        console.print(f"  {line}", highlight=False)
+    console.print(f"cascade of {len(cascade.bindings)} stages ({len(cascade.modules)} modules) written to {out}")
+
+
+@app.command("eval")
+@one_line_errors
+def eval_cmd(
+    file: Annotated[Path, typer.Argument(help="a cascade or base module file")],
+    task: Annotated[Path | None, typer.Option(help="evaluate on this task (default: the file's own)")] = None,
+    episodes: Annotated[int, typer.Option(help="number of episodes")] = 200,
+    num_envs: Annotated[int, typer.Option(help="environments run together")] = 50,
+    seed: Annotated[int, typer.Option(help="seed of the initial states")] = 1000,
+    random_level: Annotated[float | None, typer.Option(help="random level of the initial state (default: the task's)")] = None,
+    stochastic: Annotated[bool, typer.Option(help="sample actions instead of taking the mean")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
+    video: Annotated[Path | None, typer.Option(help="also record a few episodes to this .mp4 or .gif")] = None,
+) -> None:
+    """Evaluate a cascade: success rate, return, and each attribute's violation rate, with 95% intervals."""
+    from calnet_core.cascade import load_cascade
+    from calnet_core.evaluate import evaluate, record_video
+    from calnet_core.task import TaskSpec
+    cascade = load_cascade(file)
+    spec = TaskSpec.load(task) if task is not None else None
+    report = evaluate(cascade, spec, episodes=episodes, num_envs=num_envs, seed=seed,
+                      deterministic=not stochastic, random_level=random_level)
+    if as_json:
+        print(report.model_dump_json(indent=2))
+    else:
+        for line in cascade.describe():
+            console.print(f"  {line}", highlight=False)
+        for line in report.lines():
+            console.print(line, highlight=False)
+    if video is not None:
+        record_video(cascade, video, spec, seed=seed, deterministic=not stochastic)
+        if not as_json:
+            console.print(f"video written to {video}")
+
+
+@app.command()
+@one_line_errors
+def plot(
+    runs: Annotated[list[Path], typer.Argument(help="run folders (with metrics.jsonl)")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="the PNG to write")] = Path("training.png"),
+    label: Annotated[list[str] | None, typer.Option(help="a legend label per run")] = None,
+    steps: Annotated[bool, typer.Option(help="environment steps on the x axis instead of iterations")] = False,
+) -> None:
+    """Plot episode return, success and random level against iterations (the paper's Fig. 7 axes)."""
+    from calnet_core.plot import plot_runs
+    if label and len(label) != len(runs):
+        _fail(f"expected one --label per run ({len(runs)}), found {len(label)}")
+    plot_runs(list(runs), out, labels=label, x_axis="steps" if steps else "iteration")
+    console.print(f"plot written to {out}")
+
+
+@app.command()
+@one_line_errors
+def demo(
+    out: Annotated[Path, typer.Option("--out", "-o", help="folder for the runs and the report")] = Path("calnet-demo"),
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    quick: Annotated[bool, typer.Option(help="tiny budgets: a smoke run of the pipeline")] = False,
+    video: Annotated[bool, typer.Option(help="record a video of the zero-shot cascade")] = True,
+    force: Annotated[bool, typer.Option(help="write into an existing folder")] = False,
+    quiet: QuietOpt = False,
+) -> None:
+    """Train a base and an obstacle module on ball2d, assemble two obstacles zero-shot, evaluate, report."""
+    from calnet_core.demo import run_demo
+    _refuse_existing(out, force)
+    result = run_demo(out, quick=quick, seed=seed, progress=not quiet, video=video,
+                      log=lambda m: console.print(f"[bold]{m}[/]"))
+    for name, report in result.reports.items():
+        coll = report.violations_by_attribute.get("obstacle")
+        console.print(f"  {name:<48} success {report.success.rate:6.1%}"
+                      + (f"   collisions {coll.rate:6.1%}" if coll else ""), highlight=False)
+    console.print(f"report written to {result.report_path} ({result.seconds:.0f} s)")
+
+
 def main() -> None:
+    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+        os.environ["MUJOCO_GL"] = "egl"  # offscreen rendering on a machine without a display
     app()
 
 

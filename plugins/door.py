@@ -39,6 +39,7 @@ class Door(Attribute):
     Params = DoorParams
     reward_terms = ("hit",)
     has_violation = True
+    violation_label = "door hit"
     description = "a time-controlled door closing off the target (time phase)"
     params: DoorParams
 

@@ -35,6 +35,7 @@ class Obstacle(Attribute):
     Params = ObstacleParams
     reward_terms = ("collision",)
     has_violation = True
+    violation_label = "collision"
     description = "a rigid ball to avoid (position phase)"
     params: ObstacleParams
 

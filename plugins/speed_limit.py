@@ -36,6 +36,7 @@ class SpeedLimit(Attribute):
     Params = SpeedLimitParams
     reward_terms = ("over_limit",)
     has_violation = True
+    violation_label = "over the speed limit"
     description = "a time-variant limit on the end effector's speed (velocity phase)"
     params: SpeedLimitParams
 

@@ -1,0 +1,206 @@
+"""The cascade and its assembler: modules chained in series on the attribute instances of a task.
+
+a_0 = pi_0(s_0);  a_i = clip(a_{i-1} + w_i * pi_i(s_i, a_{i-1}), -1, 1)
+
+Each stage's output is a valid action, the one the robot would get if the later modules were
+absent. One module may be bound to several instances: an obstacle module bound to ``obstacle_0``
+and ``obstacle_1`` avoids two obstacles, a task it never saw in training.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from calnet_core.compose import ComposedTask, compose
+from calnet_core.errors import IncompatibleError, ModuleFileError
+from calnet_core.module import FORMAT_VERSION, PolicyModule, now, parse_meta, read_file, versions, write_file
+from calnet_core.registry import Registry
+from calnet_core.task import AttributeSpec, TaskSpec
+
+
+@dataclass(frozen=True)
+class Binding:
+    module: int    # index into Cascade.modules
+    instance: str  # attribute instance id of the task
+
+
+class Cascade:
+    """Modules bound to the instances of a task; ``cascade(obs)`` gives the action."""
+
+    def __init__(self, task: TaskSpec, modules: list[PolicyModule], bindings: list[Binding]):
+        self.task = task
+        self.modules = modules
+        self.bindings = bindings
+        for m in modules:
+            m.eval()
+            m.requires_grad_(False)
+
+    @classmethod
+    def of_base(cls, module: PolicyModule) -> Cascade:
+        """A base module alone, on the task it was trained on."""
+        if module.meta.task is None:
+            raise ModuleFileError(f"{module.meta.describe()} is a plain Gymnasium policy, not a calnet cascade")
+        task = TaskSpec.from_dict(module.meta.task, where="the module's task")
+        return cls(task, [module], [Binding(0, module.meta.instance)])
+
+    @property
+    def action_size(self) -> int:
+        return self.modules[0].meta.action_size
+
+    def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
+                 generator: torch.Generator | None = None) -> np.ndarray:
+        return self.act(obs, deterministic, generator).numpy()
+
+    def act(self, obs: dict[str, np.ndarray], deterministic: bool = True,
+            generator: torch.Generator | None = None, upto: int | None = None) -> torch.Tensor:
+        """Action of the first ``upto`` bindings (all by default), clipped to [-1, 1]."""
+        action: torch.Tensor | None = None
+        for b in self.bindings[:upto]:
+            module = self.modules[b.module]
+            out = module.act(torch.as_tensor(obs[b.instance]), action, deterministic, generator)
+            action = out if action is None else action + module.meta.weight * out
+            action = action.clamp(-1.0, 1.0)
+        assert action is not None
+        return action
+
+    def describe(self) -> list[str]:
+        return [f"{b.instance}: {self.modules[b.module].meta.describe()}" for b in self.bindings]
+
+    # --- files -----------------------------------------------------------------------------
+    def save(self, path: str | Path) -> Path:
+        tensors: dict[str, torch.Tensor] = {}
+        for k, module in enumerate(self.modules):
+            module.sync_meta()
+            tensors.update({f"modules.{k}.{name}": t for name, t in module.tensors().items()})
+        meta = {"format": "calnet.cascade", "format_version": FORMAT_VERSION, "task": self.task.to_dict(),
+                "modules": [m.meta.model_dump(mode="json") for m in self.modules],
+                "bindings": [{"module": b.module, "instance": b.instance} for b in self.bindings],
+                "versions": versions(), "created": now()}
+        return write_file(path, tensors, meta)
+
+
+def load_cascade(path: str | Path, registry: Registry | None = None) -> Cascade:
+    """A cascade file, or a base module file (a cascade of one on its training task)."""
+    tensors, meta = read_file(path)
+    where = str(path)
+    if meta.get("format") == "calnet.module":
+        module = PolicyModule.from_tensors(parse_meta(meta, where), tensors, where)
+        if module.meta.kind != "base":
+            raise ModuleFileError(f"{where} is a compensate module ({module.meta.attribute}); it acts only on "
+                                  "top of a base: assemble it first (calnet assemble BASE MODULE --out FILE), "
+                                  "or use the cascade.safetensors its training run wrote")
+        return Cascade.of_base(module)
+    if meta.get("format") != "calnet.cascade":
+        raise ModuleFileError(f"{where}: expected a calnet module or cascade file, found format {meta.get('format')!r}")
+    if meta.get("format_version") != FORMAT_VERSION:
+        raise ModuleFileError(f"{where}: expected cascade format version {FORMAT_VERSION}, found {meta.get('format_version')!r}")
+    try:
+        task = TaskSpec.from_dict(meta["task"], where=f"{where}: task")
+        modules = []
+        for k, m in enumerate(meta["modules"]):
+            prefix = f"modules.{k}."
+            own = {name[len(prefix):]: t for name, t in tensors.items() if name.startswith(prefix)}
+            modules.append(PolicyModule.from_tensors(parse_meta(m, f"{where} module {k}"), own, f"{where} module {k}"))
+        bindings = [Binding(int(b["module"]), str(b["instance"])) for b in meta["bindings"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModuleFileError(f"{where}: cascade metadata is incomplete ({type(exc).__name__}: {exc})") from exc
+    cascade = Cascade(task, modules, bindings)
+    validate(cascade, compose(task, registry))
+    return cascade
+
+
+def _fields(fields: Any) -> list[tuple[str, int]]:
+    return [(f.name, f.size) if hasattr(f, "name") else (str(f[0]), int(f[1])) for f in fields]
+
+
+def validate(cascade: Cascade, composed: ComposedTask) -> None:
+    """Check every binding against the task: robot, control, action size and declared state spaces."""
+    spec, robot = composed.spec, composed.robot
+    instances = {a.instance: a for a in composed.attributes}
+    if not cascade.bindings or cascade.bindings[0].instance != composed.base.instance:
+        raise IncompatibleError(f"a cascade starts with the base module on {composed.base.instance!r}, "
+                                f"found {cascade.bindings[0].instance if cascade.bindings else 'no bindings'}")
+    for k, b in enumerate(cascade.bindings):
+        if not 0 <= b.module < len(cascade.modules):
+            raise IncompatibleError(f"binding {k} names module {b.module}; the cascade has {len(cascade.modules)}")
+        meta = cascade.modules[b.module].meta
+        what = meta.describe()
+        if b.instance not in instances:
+            raise IncompatibleError(f"{what} is bound to {b.instance!r}; the task's instances are {sorted(instances)}")
+        attribute = instances[b.instance]
+        want_kind = "base" if k == 0 else "compensate"
+        if meta.kind != want_kind:
+            raise IncompatibleError(f"position {k} of a cascade takes a {want_kind} module, found a {what}")
+        if meta.robot != spec.robot or meta.control != spec.control:
+            raise IncompatibleError(f"{what} does not fit the task: expected robot {spec.robot!r} with "
+                                    f"{spec.control} control, found {meta.robot!r} with {meta.control} control")
+        if meta.attribute != attribute.name:
+            raise IncompatibleError(f"{what} is bound to {b.instance!r}, an instance of {attribute.name!r}; "
+                                    f"expected a module for {attribute.name!r}")
+        if meta.action_size != robot.nu:
+            raise IncompatibleError(f"{what}: expected action size {robot.nu} for {robot.name}, found {meta.action_size}")
+        declared = _fields(robot.state_fields() + attribute.state_fields())
+        if _fields(meta.state_fields) != declared:
+            raise IncompatibleError(f"{what}: its state space does not match {b.instance!r}: expected "
+                                    f"{declared}, found {_fields(meta.state_fields)}")
+
+
+def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | None = None,
+             registry: Registry | None = None) -> Cascade:
+    """Chain ``base`` and ``modules`` into a cascade on ``task``.
+
+    Without a task, the task is the base's training task with one instance of each module's
+    attribute appended, in order (a module given twice makes two instances). With a task, each
+    non-base instance takes the next module of its attribute, and the last one of an attribute is
+    reused for further instances: one obstacle module serves every obstacle.
+    """
+    if base.meta.kind != "base":
+        raise IncompatibleError(f"the first module of a cascade must be a base module, found a {base.meta.describe()}")
+    for m in modules:
+        if m.meta.kind != "compensate":
+            raise IncompatibleError(f"after the base, expected compensate modules, found a {m.meta.describe()}")
+    if base.meta.task is None:
+        raise IncompatibleError(f"{base.meta.describe()} is not a calnet task policy and cannot be assembled")
+    unique: list[PolicyModule] = []
+    for m in [base, *modules]:
+        if not any(m is u for u in unique):
+            unique.append(m)
+    index = {id(m): k for k, m in enumerate(unique)}
+    if task is None:
+        base_task = TaskSpec.from_dict(base.meta.task, where="the base module's task")
+        data = base_task.to_dict()
+        data["attributes"] = [data["attributes"][0]] + [
+            AttributeSpec(name=m.meta.attribute or "", params=m.meta.attribute_params).model_dump(exclude_none=True)
+            for m in modules]
+        for a in data["attributes"]:
+            a.pop("id", None)
+        task = TaskSpec.from_dict(data, where="assembled task")
+        bindings = [Binding(0, task.attributes[0].id or "")]
+        bindings += [Binding(index[id(m)], a.id or "") for m, a in zip(modules, task.attributes[1:], strict=True)]
+    else:
+        by_attribute: dict[str, list[PolicyModule]] = {}
+        for m in modules:
+            by_attribute.setdefault(m.meta.attribute or "", []).append(m)
+        used: dict[str, int] = {}
+        bindings = [Binding(0, task.attributes[0].id or "")]
+        for a in task.attributes[1:]:
+            candidates = by_attribute.get(a.name)
+            if not candidates:
+                have = sorted(by_attribute) or ["none"]
+                raise IncompatibleError(f"task instance {a.id!r} is a {a.name!r}, and no module was given for it; "
+                                        f"modules given are for: {', '.join(have)}")
+            k = used.get(a.name, 0)
+            used[a.name] = k + 1
+            bindings.append(Binding(index[id(candidates[min(k, len(candidates) - 1)])], a.id or ""))
+        unused = [m.meta.attribute for m in modules if not any(unique[b.module] is m for b in bindings)]
+        if unused:
+            raise IncompatibleError(f"modules for {unused} have no instance in the task "
+                                    f"(its attributes are {[a.name for a in task.attributes]})")
+    cascade = Cascade(task, unique, bindings)
+    validate(cascade, compose(task, registry))
+    return cascade

@@ -1,0 +1,129 @@
+"""``calnet demo``: the whole of CALNet on ball2d in a few minutes.
+
+1. train the base module (reaching) under the curriculum;
+2. train an obstacle compensate module on top of it, the base frozen;
+3. assemble base + the obstacle module twice for a task with two obstacles, never trained;
+4. evaluate all three, plot the training curves, record a video, and write report.md.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from calnet_core.cascade import Cascade, assemble
+from calnet_core.evaluate import EvalReport, evaluate, record_video
+from calnet_core.module import versions
+from calnet_core.plot import plot_runs
+from calnet_core.task import TaskSpec
+from calnet_core.train import TrainConfig, defaults_for, train_attribute, train_base
+
+TWO_OBSTACLES = {
+    "robot": "ball2d", "control": "position", "max_episode_steps": 200, "random_level": 1.0,
+    "attributes": [
+        {"name": "reaching", "params": {"shaping": 2.0}},
+        {"name": "obstacle", "params": {"between_range": [0.25, 0.45]}},
+        {"name": "obstacle", "params": {"between_range": [0.55, 0.75]}},
+    ]}
+
+# Budgets of the default demo and of --quick (a smoke run: it finishes, its numbers mean little).
+BUDGETS = {"full": {"base": 1_000_000, "obstacle": 1_500_000, "episodes": 200},
+           "quick": {"base": 16_384, "obstacle": 16_384, "episodes": 20}}
+
+
+@dataclass
+class DemoResult:
+    out_dir: Path
+    reports: dict[str, EvalReport]
+    seconds: float
+    report_path: Path
+
+
+def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
+    overrides = [f"total_steps={budget}", f"seed={seed}"]
+    if quick:
+        overrides += ["ppo.num_envs=16", "ppo.rollout_steps=64", "ppo.minibatch_size=256",
+                      "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=8192"]
+    if kind == "attribute":
+        overrides.append('attribute={name="obstacle"}')
+    return TrainConfig.load(None, overrides, defaults_for(kind))  # type: ignore[arg-type]
+
+
+def _row(name: str, r: EvalReport) -> str:
+    coll = r.violations_by_attribute.get("obstacle")
+    coll_text = f"{coll.rate:.1%} [{coll.low:.1%}, {coll.high:.1%}]" if coll else "-"
+    return (f"| {name} | {r.episodes} | {r.success.rate:.1%} [{r.success.low:.1%}, {r.success.high:.1%}] "
+            f"| {coll_text} | {r.episode_return.mean:.2f} | {r.episode_length.mean:.1f} |")
+
+
+def run_demo(out_dir: str | Path = "calnet-demo", quick: bool = False, seed: int = 0, progress: bool = True,
+             video: bool = True, log: Any = print) -> DemoResult:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    budget = BUDGETS["quick" if quick else "full"]
+    start = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    log("1/4 training the base module (reaching) on ball2d")
+    t = time.perf_counter()
+    base = train_base(_config("base", budget["base"], seed, quick), out / "base", progress=progress)
+    timings["train base"] = time.perf_counter() - t
+
+    log("2/4 training the obstacle module on the frozen base")
+    t = time.perf_counter()
+    obstacle = train_attribute(_config("attribute", budget["obstacle"], seed, quick), out / "base" / "module.safetensors",
+                               out / "obstacle", progress=progress)
+    timings["train obstacle"] = time.perf_counter() - t
+
+    log("3/4 assembling base + obstacle + obstacle for two obstacles (zero-shot)")
+    two_task = TaskSpec.from_dict(TWO_OBSTACLES, where="demo task")
+    two = assemble(base.module, [obstacle.module], two_task)
+    two.save(out / "two_obstacles.safetensors")
+    two_task.save(out / "two_obstacles.toml")
+
+    log("4/4 evaluating, plotting and recording")
+    t = time.perf_counter()
+    n = budget["episodes"]
+    assert obstacle.cascade is not None
+    reports = {"base (reaching)": evaluate(Cascade.of_base(base.module), episodes=n, seed=seed + 1000),
+               "base + obstacle": evaluate(obstacle.cascade, episodes=n, seed=seed + 1000),
+               "base alone, one obstacle": evaluate(Cascade.of_base(base.module), obstacle.cascade.task, episodes=n, seed=seed + 1000),
+               "base + obstacle x2, two obstacles (zero-shot)": evaluate(two, episodes=n, seed=seed + 1000),
+               "base alone, two obstacles": evaluate(Cascade.of_base(base.module), two_task, episodes=n, seed=seed + 1000)}
+    timings["evaluate"] = time.perf_counter() - t
+    plot = plot_runs([out / "base", out / "obstacle"], out / "training.png", labels=["base (reaching)", "obstacle module"])
+    video_path: Path | None = None
+    video_note = ""
+    if video:
+        try:
+            video_path = record_video(two, out / "two_obstacles.mp4", episodes=4, seed=seed)
+        except Exception as exc:  # rendering needs an OpenGL backend (MUJOCO_GL=egl); the rest stands
+            video_note = f"video skipped: {type(exc).__name__}: {exc}"
+            log(video_note)
+    seconds = time.perf_counter() - start
+
+    lines = ["# calnet demo report", "",
+             f"ball2d, position control, seed {seed}{' (quick smoke run: tiny budgets)' if quick else ''}. "
+             f"Wall clock {seconds:.0f} s ({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}).", "",
+             f"Versions: {json.dumps(versions())}", "",
+             "| policy, task | episodes | success [95% CI] | collision rate [95% CI] | return | length |",
+             "|---|---|---|---|---|---|"]
+    lines += [_row(name, r) for name, r in reports.items()]
+    lines += ["", "Evaluated from the whole workspace (random level 1), deterministic actions. A collision is "
+              "an episode with any step touching an obstacle.", "",
+              f"- base module: `base/module.safetensors`, {base.module.meta.steps:,} steps, "
+              f"random level reached {base.module.meta.random_level:g}",
+              f"- obstacle module: `obstacle/module.safetensors`, {obstacle.module.meta.steps:,} steps, "
+              f"weight reached {obstacle.module.meta.weight:g}",
+              "- zero-shot cascade: `two_obstacles.safetensors` (task `two_obstacles.toml`)", "",
+              f"![training curves]({plot.name})", ""]
+    lines.append(f"Video of the zero-shot cascade: [{video_path.name}]({video_path.name})" if video_path else video_note)
+    report_path = out / "report.md"
+    report_path.write_text("\n".join(lines) + "\n")
+    (out / "report.json").write_text(json.dumps({"seconds": seconds, "timings": timings, "quick": quick, "seed": seed,
+                                                 "reports": {k: v.model_dump() for k, v in reports.items()}}, indent=2))
+    return DemoResult(out, reports, seconds, report_path)
+

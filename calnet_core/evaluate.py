@@ -1,0 +1,175 @@
+"""Evaluation of a cascade on a task: success, return and violations, each with a 95% interval."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from pydantic import BaseModel
+
+from calnet_core.cascade import Cascade, validate
+from calnet_core.compose import compose
+from calnet_core.env import BatchEnv
+from calnet_core.errors import CalnetError
+from calnet_core.registry import Registry
+from calnet_core.task import TaskSpec
+from calnet_core.train import Episodes
+
+Z95 = 1.959964
+
+
+def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial rate; sensible at 0% and 100% too."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+class Rate(BaseModel):
+    rate: float
+    low: float
+    high: float
+    count: int
+
+    @classmethod
+    def of(cls, flags: list[bool]) -> Rate:
+        k, n = int(sum(flags)), len(flags)
+        low, high = wilson(k, n)
+        return cls(rate=k / n if n else 0.0, low=low, high=high, count=k)
+
+    def text(self) -> str:
+        return f"{self.rate:6.1%}  [{self.low:.1%}, {self.high:.1%}]"
+
+
+class Mean(BaseModel):
+    mean: float
+    low: float
+    high: float
+
+    @classmethod
+    def of(cls, values: list[float]) -> Mean:
+        x = np.asarray(values, dtype=float)
+        half = Z95 * x.std(ddof=1) / math.sqrt(len(x)) if len(x) > 1 else float("inf")
+        return cls(mean=float(x.mean()), low=float(x.mean() - half), high=float(x.mean() + half))
+
+    def text(self) -> str:
+        return f"{self.mean:7.2f}  [{self.low:.2f}, {self.high:.2f}]"
+
+
+class EvalReport(BaseModel):
+    """What ``calnet eval`` prints. Violation rates are per episode (any violating step counts)."""
+
+    task: dict[str, Any]
+    episodes: int
+    deterministic: bool
+    random_level: float
+    seed: int
+    success: Rate
+    clean_success: Rate
+    episode_return: Mean
+    episode_length: Mean
+    violations: dict[str, Rate]
+    violations_by_attribute: dict[str, Rate]
+    labels: dict[str, str]
+
+    def lines(self) -> list[str]:
+        out = [f"{self.episodes} episodes, random level {self.random_level:g}, "
+               f"{'deterministic' if self.deterministic else 'sampled'} actions, seed {self.seed}",
+               f"  success                {self.success.text()}",
+               f"  success, no violation  {self.clean_success.text()}",
+               f"  return                 {self.episode_return.text()}",
+               f"  episode length         {self.episode_length.text()}"]
+        for name, rate in self.violations_by_attribute.items():
+            out.append(f"  {self.labels[name] + ' (' + name + ')':<22} {rate.text()}")
+        if len(self.violations) > len(self.violations_by_attribute):
+            for inst, rate in self.violations.items():
+                out.append(f"    {inst:<20} {rate.text()}")
+        return out
+
+
+def evaluate(cascade: Cascade, task: TaskSpec | None = None, episodes: int = 200, num_envs: int = 50,
+             seed: int = 0, deterministic: bool = True, random_level: float | None = None,
+             registry: Registry | None = None, nthread: int = 1) -> EvalReport:
+    """Run ``episodes`` episodes (at least; a whole number per environment) and summarize them."""
+    if episodes <= 0:
+        raise CalnetError(f"episodes must be positive, found {episodes}")
+    task = task or cascade.task
+    if random_level is not None:
+        task = task.model_copy(update={"random_level": random_level})
+    composed = compose(task, registry)
+    validate(cascade, composed)
+    num_envs = max(1, min(num_envs, episodes))
+    quota = math.ceil(episodes / num_envs)
+    env = BatchEnv(composed, num_envs, seed=seed, nthread=nthread)
+    generator = torch.Generator().manual_seed(seed)
+    tracker = Episodes(num_envs, env.ids)
+    per_env: list[list[dict[str, Any]]] = [[] for _ in range(num_envs)]
+    obs, _ = env.reset(seed=seed)
+    counted = np.zeros(num_envs, dtype=np.int64)
+    while (counted < quota).any():
+        action = cascade(obs, deterministic=deterministic, generator=generator)
+        obs, reward, terminated, truncated, info = env.step(action)
+        ended = terminated | truncated
+        before = len(tracker.done)
+        tracker.add(reward, ended, info)
+        for i, record in zip(np.flatnonzero(ended), tracker.done[before:], strict=True):
+            if counted[i] < quota:
+                per_env[i].append(record)
+            counted[i] += 1
+    env.close()
+    records = [r for rs in per_env for r in rs]
+    by_instance = {a.instance: a for a in composed.attributes if a.has_violation}
+    violations = {inst: Rate.of([r["violation"].get(inst, False) for r in records]) for inst in by_instance}
+    by_attribute: dict[str, Rate] = {}
+    labels: dict[str, str] = {}
+    for name in dict.fromkeys(a.name for a in by_instance.values()):
+        insts = [i for i, a in by_instance.items() if a.name == name]
+        by_attribute[name] = Rate.of([any(r["violation"].get(i, False) for i in insts) for r in records])
+        labels[name] = next(a.violation_label for a in by_instance.values() if a.name == name)
+    return EvalReport(
+        task=task.to_dict(), episodes=len(records), deterministic=deterministic, random_level=task.random_level,
+        seed=seed, success=Rate.of([r["success"] for r in records]),
+        clean_success=Rate.of([r["success"] and not any(r["violation"].values()) for r in records]),
+        episode_return=Mean.of([r["return"] for r in records]),
+        episode_length=Mean.of([float(r["length"]) for r in records]),
+        violations=violations, violations_by_attribute=by_attribute, labels=labels)
+
+
+def record_video(cascade: Cascade, path: str | Path, task: TaskSpec | None = None, episodes: int = 3,
+                 seed: int = 0, deterministic: bool = True, size: int = 360, fps: int | None = None,
+                 shadows: bool = False, registry: Registry | None = None) -> Path:
+    """Render ``episodes`` episodes of one environment to an mp4 (or gif) file."""
+    import imageio.v2 as imageio
+
+    task = task or cascade.task
+    composed = compose(task, registry)
+    validate(cascade, composed)
+    env = BatchEnv(composed, 1, seed=seed, autoreset=False)
+    generator = torch.Generator().manual_seed(seed)
+    fps = fps or round(1.0 / task.control_dt)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frames = []
+    try:
+        for k in range(episodes):
+            obs, _ = env.reset(seed=seed + k)
+            frames.append(env.render(0, size, size, shadows))
+            for _ in range(task.max_episode_steps):
+                obs, _, terminated, truncated, _ = env.step(cascade(obs, deterministic, generator))
+                frames.append(env.render(0, size, size, shadows))
+                if terminated[0] or truncated[0]:
+                    break
+            frames.extend([frames[-1]] * (fps // 2))  # a pause between episodes
+    finally:
+        env.close()
+    if path.suffix == ".gif":
+        imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+    else:
+        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
+    return path

@@ -1,0 +1,98 @@
+"""The networks of a module: a Gaussian MLP policy, a value MLP and an observation normalizer.
+
+Everything here is a plain ``torch.nn.Module`` whose ``state_dict`` is a flat dict of tensors, so
+a module file is just those tensors (safetensors) plus JSON metadata describing the shapes.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+Activation = Literal["tanh", "relu", "elu"]
+_ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
+
+
+class NetConfig(BaseModel):
+    """Shape of a module's networks."""
+
+    model_config = ConfigDict(extra="forbid")
+    hidden: tuple[int, ...] = Field((64, 64), description="hidden layer widths of the policy and value MLPs")
+    activation: Activation = "tanh"
+    init_log_std: float = Field(-0.5, description="initial log standard deviation of the Gaussian policy")
+    out_init_scale: float = Field(0.01, ge=0, description="scale of the policy's last layer at init (0: start at a zero action)")
+
+
+def mlp(sizes: list[int], activation: Activation, out_scale: float) -> nn.Sequential:
+    """Orthogonally initialized MLP (CleanRL, SB3): hidden gain sqrt(2), last layer ``out_scale``."""
+    layers: list[nn.Module] = []
+    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        linear = nn.Linear(fan_in, fan_out)
+        last = i == len(sizes) - 2
+        nn.init.orthogonal_(linear.weight, out_scale if last else math.sqrt(2))
+        nn.init.zeros_(linear.bias)
+        layers.append(linear)
+        if not last:
+            layers.append(_ACTIVATIONS[activation]())
+    return nn.Sequential(*layers)
+
+
+class RunningNorm(nn.Module):
+    """Running mean and variance of inputs (parallel Welford), saved as buffers with the module."""
+
+    def __init__(self, size: int, clip: float = 10.0, eps: float = 1e-8):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(size, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(size, dtype=torch.float64))
+        self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
+        self.clip = clip
+        self.eps = eps
+
+    @torch.no_grad()
+    def update(self, x: np.ndarray) -> None:
+        batch = torch.as_tensor(x, dtype=torch.float64).reshape(-1, self.mean.shape[0])
+        b_mean, b_var, b_count = batch.mean(0), batch.var(0, unbiased=False), batch.shape[0]
+        delta = b_mean - self.mean
+        total = self.count + b_count
+        self.mean += delta * b_count / total
+        m2 = self.var * self.count + b_var * b_count + delta.square() * self.count * b_count / total
+        self.var.copy_(m2 / total)
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        z = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.eps)
+        return z.clamp(-self.clip, self.clip)
+
+
+class GaussianPolicy(nn.Module):
+    """a ~ N(mu(x), diag(exp(log_std))): an MLP mean and a state-independent log std."""
+
+    def __init__(self, in_size: int, action_size: int, config: NetConfig):
+        super().__init__()
+        self.mean = mlp([in_size, *config.hidden, action_size], config.activation, config.out_init_scale)
+        self.log_std = nn.Parameter(torch.full((action_size,), float(config.init_log_std)))
+
+    def distribution(self, x: torch.Tensor) -> torch.distributions.Normal:
+        return torch.distributions.Normal(self.mean(x), self.log_std.exp().expand(x.shape[0], -1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.mean(x)
+
+
+class ValueNet(nn.Module):
+    def __init__(self, in_size: int, config: NetConfig):
+        super().__init__()
+        self.net = mlp([in_size, *config.hidden, 1], config.activation, 1.0)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).squeeze(-1)
+
+
+def log_prob(dist: torch.distributions.Normal, action: torch.Tensor) -> torch.Tensor:
+    """Log density of a diagonal Gaussian, summed over action dimensions."""
+    return dist.log_prob(action).sum(-1)

@@ -1,0 +1,164 @@
+"""PPO with GAE, as small typed functions: the rollout buffer, GAE, one update, the schedules.
+
+The loop that calls them (collect a rollout, update, adjust the curriculum) is in
+``calnet_core.train``; these functions know nothing of calnet's tasks and are unit-tested alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from calnet_core.nets import GaussianPolicy, ValueNet, log_prob
+
+
+class PPOConfig(BaseModel):
+    """PPO hyperparameters (names as in CleanRL and Stable-Baselines3)."""
+
+    model_config = ConfigDict(extra="forbid")
+    num_envs: int = Field(64, gt=0, description="environments stepped together")
+    rollout_steps: int = Field(64, gt=0, description="steps per environment per rollout")
+    epochs: int = Field(10, gt=0, description="passes over each rollout")
+    minibatch_size: int = Field(1024, gt=0)
+    gamma: float = Field(0.99, gt=0, le=1)
+    gae_lambda: float = Field(0.95, ge=0, le=1)
+    clip_range: float = Field(0.2, gt=0)
+    clip_value: float | None = Field(None, gt=0, description="clip the value update like the policy's; None: no clipping")
+    vf_coef: float = Field(0.5, ge=0)
+    ent_coef: float = Field(0.0, ge=0)
+    max_grad_norm: float = Field(0.5, gt=0)
+    learning_rate: float = Field(3e-4, gt=0)
+    lr_schedule: Literal["constant", "linear"] = Field("linear", description="'linear': anneal to 0 over the step budget")
+    normalize_obs: bool = True
+    normalize_advantages: bool = True
+    target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early past this KL")
+
+    @model_validator(mode="after")
+    def _minibatch(self) -> PPOConfig:
+        batch = self.num_envs * self.rollout_steps
+        if self.minibatch_size > batch:
+            raise ValueError(f"minibatch_size must be at most num_envs * rollout_steps = {batch}, "
+                             f"found {self.minibatch_size}")
+        return self
+
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.rollout_steps
+
+
+@dataclass
+class Rollout:
+    """One rollout of T steps of N environments, as (T, N, ...) tensors.
+
+    ``rewards`` already include the bootstrap ``gamma * V(final_obs)`` of time-limit truncations,
+    so ``dones`` marks every episode end, terminated or truncated.
+    """
+
+    policy_in: torch.Tensor   # (T, N, P) normalized policy inputs
+    value_in: torch.Tensor    # (T, N, V) normalized value inputs
+    actions: torch.Tensor     # (T, N, A) sampled (unclipped) policy outputs
+    log_probs: torch.Tensor   # (T, N)
+    values: torch.Tensor      # (T, N)
+    rewards: torch.Tensor     # (T, N)
+    dones: torch.Tensor       # (T, N) 1.0 where the episode ended at this step
+
+    @classmethod
+    def empty(cls, steps: int, envs: int, policy_size: int, value_size: int, action_size: int) -> Rollout:
+        z = torch.zeros
+        return cls(z(steps, envs, policy_size), z(steps, envs, value_size), z(steps, envs, action_size),
+                   z(steps, envs), z(steps, envs), z(steps, envs), z(steps, envs))
+
+
+def compute_gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor,
+                last_values: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalized advantage estimates and value targets (returns) over a (T, N) rollout.
+
+    ``dones[t]`` is 1 where the episode ended after step t, so nothing of step t+1 flows back;
+    ``last_values`` is V of the observation after the last step.
+    """
+    steps = rewards.shape[0]
+    advantages = torch.zeros_like(rewards)
+    running = torch.zeros_like(last_values)
+    for t in reversed(range(steps)):
+        next_value = last_values if t == steps - 1 else values[t + 1]
+        keep = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_value * keep - values[t]
+        running = delta + gamma * lam * keep * running
+        advantages[t] = running
+    return advantages, advantages + values
+
+
+def learning_rate_at(config: PPOConfig, steps_done: int, total_steps: int) -> float:
+    if config.lr_schedule == "constant":
+        return config.learning_rate
+    return config.learning_rate * max(0.0, 1.0 - steps_done / max(total_steps, 1))
+
+
+def ramp(initial: float, steps_done: int, ramp_steps: int) -> float:
+    """The compensate weight w_i: linear from ``initial`` to 1 over ``ramp_steps`` environment steps."""
+    if ramp_steps <= 0:
+        return 1.0
+    return initial + (1.0 - initial) * min(1.0, steps_done / ramp_steps)
+
+
+def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:
+    var = target.var()
+    return float("nan") if var == 0 else float(1.0 - (target - predicted).var() / var)
+
+
+def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.Optimizer, rollout: Rollout,
+               advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
+               generator: torch.Generator) -> dict[str, float]:
+    """``config.epochs`` passes of clipped-surrogate minibatch updates over one rollout."""
+    flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731 - (T, N, ...) -> (T*N, ...)
+    p_in, v_in, acts = flat(rollout.policy_in), flat(rollout.value_in), flat(rollout.actions)
+    old_logp, old_v, adv, ret = flat(rollout.log_probs), flat(rollout.values), flat(advantages), flat(returns)
+    n = p_in.shape[0]
+    params = [*policy.parameters(), *value.parameters()]
+    stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "approx_kl": [], "clip_fraction": []}
+    stop = False
+    for _ in range(config.epochs):
+        order = torch.randperm(n, generator=generator)
+        for start in range(0, n - config.minibatch_size + 1, config.minibatch_size):
+            idx = order[start:start + config.minibatch_size]
+            dist = policy.distribution(p_in[idx])
+            logp = log_prob(dist, acts[idx])
+            log_ratio = logp - old_logp[idx]
+            ratio = log_ratio.exp()
+            mb_adv = adv[idx]
+            if config.normalize_advantages:
+                mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+            surrogate = torch.max(-mb_adv * ratio,
+                                  -mb_adv * ratio.clamp(1 - config.clip_range, 1 + config.clip_range))
+            policy_loss = surrogate.mean()
+            v = value(v_in[idx])
+            if config.clip_value is not None:
+                v_clipped = old_v[idx] + (v - old_v[idx]).clamp(-config.clip_value, config.clip_value)
+                value_loss = 0.5 * torch.max((v - ret[idx]).square(), (v_clipped - ret[idx]).square()).mean()
+            else:
+                value_loss = 0.5 * (v - ret[idx]).square().mean()
+            entropy = dist.entropy().sum(-1).mean()
+            loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
+            optimizer.step()
+            with torch.no_grad():
+                approx_kl = float(((ratio - 1) - log_ratio).mean())  # the low-variance k3 estimator
+                stats["approx_kl"].append(approx_kl)
+                stats["clip_fraction"].append(float(((ratio - 1).abs() > config.clip_range).float().mean()))
+            stats["policy_loss"].append(policy_loss.item())
+            stats["value_loss"].append(value_loss.item())
+            stats["entropy"].append(entropy.item())
+            if config.target_kl is not None and approx_kl > 1.5 * config.target_kl:
+                stop = True
+                break
+        if stop:
+            break
+    out = {k: float(np.mean(v)) for k, v in stats.items()}
+    out["explained_variance"] = explained_variance(old_v, ret)
+    return out

@@ -1,0 +1,298 @@
+"""Training, module files, the assembler, evaluation and the learning CLI, at tiny budgets."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import safetensors.torch
+import torch
+from typer.testing import CliRunner
+
+from calnet_cli.main import app
+from calnet_core.cascade import Binding, Cascade, assemble, load_cascade
+from calnet_core.errors import ConfigError, IncompatibleError, ModuleFileError
+from calnet_core.evaluate import evaluate, wilson
+from calnet_core.module import PolicyModule
+from calnet_core.task import TaskSpec
+from calnet_core.train import TrainConfig, defaults_for, finetune, train_attribute, train_base, train_gym
+
+TINY = ["total_steps=256", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=2",
+        "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=128", "checkpoint_every=1"]
+TWO_OBSTACLES = {"robot": "ball2d", "attributes": [
+    {"name": "reaching"}, {"name": "obstacle", "params": {"between_range": [0.25, 0.45]}},
+    {"name": "obstacle", "params": {"between_range": [0.55, 0.75]}}]}
+runner = CliRunner()
+
+
+def tiny(kind="base", *extra):
+    return TrainConfig.load(None, [*TINY, *extra], defaults_for(kind))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny base, then a tiny obstacle module on it: run folders and results."""
+    root = tmp_path_factory.mktemp("runs")
+    base = train_base(tiny("base"), root / "base", progress=False)
+    base_file = root / "base" / "module.safetensors"
+    before = safetensors.torch.load_file(base_file)
+    obstacle = train_attribute(tiny("attribute", 'attribute={name="obstacle"}'), base_file, root / "obstacle",
+                               progress=False)
+    return {"root": root, "base": base, "obstacle": obstacle, "base_file": base_file, "base_before": before}
+
+
+def test_run_folder_has_config_metrics_checkpoints_and_module(trained):
+    run = trained["root"] / "obstacle"
+    for name in ("config.toml", "metrics.jsonl", "metrics.csv", "module.safetensors", "cascade.safetensors"):
+        assert (run / name).is_file(), name
+    assert len(list((run / "checkpoints").glob("*.safetensors"))) == 2
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2]
+    for key in ("random_level", "weight", "episode_return" if rows[-1]["episodes"] else "episodes", "approx_kl"):
+        assert key in rows[-1]
+    assert rows[0]["weight"] == pytest.approx(0.1) and rows[1]["weight"] == pytest.approx(1.0)
+    assert TrainConfig.load(run / "config.toml").attribute.name == "obstacle"
+
+
+def test_module_metadata_records_what_made_it(trained):
+    meta = PolicyModule.load(trained["root"] / "obstacle" / "module.safetensors").meta
+    assert meta.kind == "compensate" and meta.robot == "ball2d" and meta.control == "position"
+    assert meta.attribute == "obstacle" and meta.attribute_params["radius"] == 0.15
+    assert meta.state_fields[-3:] == [("obstacle_pos", 2), ("obstacle_rel", 2), ("obstacle_radius", 1)]
+    assert meta.sees_prev_action and meta.action_size == 2 and meta.steps == 256 and meta.seed == 0
+    assert set(meta.versions) >= {"calnet", "mujoco", "torch"}
+    assert meta.provider.distribution == "calnet" and meta.provider.plugin
+    assert meta.train_config["ppo"]["num_envs"] == 8 and meta.task["attributes"][1]["name"] == "obstacle"
+    assert len(meta.normalization["mean"]) == meta.obs_size
+    assert meta.random_level is not None
+
+
+def test_earlier_modules_stay_bit_identical(trained):
+    after = trained["obstacle"].cascade.modules[0].tensors()
+    before = trained["base_before"]
+    assert before.keys() == after.keys()
+    for k in before:
+        assert torch.equal(before[k], after[k]), k
+    reloaded = load_cascade(trained["root"] / "obstacle" / "cascade.safetensors").modules[0].tensors()
+    for k in before:
+        assert torch.equal(before[k], reloaded[k]), k
+
+
+def test_cascade_action_is_the_clipped_weighted_sum(trained):
+    cascade = trained["obstacle"].cascade
+    base, comp = cascade.modules
+    rng = np.random.default_rng(0)
+    obs = {k: rng.normal(size=(5, n)).astype(np.float32) * 3
+           for k, n in (("reaching", base.meta.obs_size), ("obstacle", comp.meta.obs_size))}
+    a0 = base.act(torch.as_tensor(obs["reaching"])).clamp(-1, 1)
+    ac = comp.act(torch.as_tensor(obs["obstacle"]), a0)
+    expected = (a0 + comp.meta.weight * ac).clamp(-1, 1)
+    torch.testing.assert_close(cascade.act(obs), expected)
+
+
+def test_zero_shot_assembly_binds_one_module_twice_and_evaluates(trained, tmp_path):
+    task = TaskSpec.from_dict(TWO_OBSTACLES)
+    cascade = assemble(trained["base"].module, [trained["obstacle"].module], task)
+    assert [b.instance for b in cascade.bindings] == ["reaching", "obstacle_0", "obstacle_1"]
+    assert [b.module for b in cascade.bindings] == [0, 1, 1] and len(cascade.modules) == 2
+    cascade.save(tmp_path / "two.safetensors")
+    loaded = load_cascade(tmp_path / "two.safetensors")
+    obs = {"reaching": np.zeros((1, 12), np.float32), "obstacle_0": np.zeros((1, 13), np.float32),
+           "obstacle_1": np.ones((1, 13), np.float32)}
+    np.testing.assert_array_equal(loaded(obs), cascade(obs))
+    report = evaluate(loaded, episodes=12, num_envs=4)
+    assert report.episodes == 12
+    assert set(report.violations) == {"obstacle_0", "obstacle_1"} and set(report.violations_by_attribute) == {"obstacle"}
+    assert 0.0 <= report.success.low <= report.success.rate <= report.success.high <= 1.0
+
+
+def test_assembly_without_a_task_appends_one_instance_per_module(trained):
+    cascade = assemble(trained["base"].module, [trained["obstacle"].module] * 2)
+    assert [a.name for a in cascade.task.attributes] == ["reaching", "obstacle", "obstacle"]
+    assert [b.instance for b in cascade.bindings] == ["reaching", "obstacle_0", "obstacle_1"]
+
+
+def _with_meta(module, **changes):
+    copy = PolicyModule(module.meta.model_copy(update=changes, deep=True))
+    copy.load_state_dict(module.state_dict())
+    return copy
+
+
+@pytest.mark.parametrize(("changes", "message"), [
+    ({"robot": "arm2d"}, "expected robot 'ball2d' with position control, found 'arm2d'"),
+    ({"control": "force"}, "found 'ball2d' with force control"),
+    ({"attribute": "door"}, "no module was given for it"),
+])
+def test_assembler_refuses_modules_that_do_not_fit(trained, changes, message):
+    bad = _with_meta(trained["obstacle"].module, **changes)
+    with pytest.raises(IncompatibleError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        assemble(trained["base"].module, [bad], TaskSpec.from_dict(TWO_OBSTACLES))
+
+
+def test_assembler_refuses_a_wrong_state_space(trained):
+    meta = trained["obstacle"].module.meta
+    bad = PolicyModule(meta.model_copy(update={"state_fields": [*meta.state_fields[:-1], ("obstacle_size", 1)]}))
+    with pytest.raises(IncompatibleError, match="state space does not match 'obstacle_0'"):
+        assemble(trained["base"].module, [bad], TaskSpec.from_dict(TWO_OBSTACLES))
+
+
+def test_assembler_refuses_unused_modules_and_wrong_order(trained):
+    reaching_only = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}]})
+    with pytest.raises(IncompatibleError, match="have no instance in the task"):
+        assemble(trained["base"].module, [trained["obstacle"].module], reaching_only)
+    with pytest.raises(IncompatibleError, match="must be a base module"):
+        assemble(trained["obstacle"].module, [])
+
+
+def test_bad_module_files_give_one_line_errors(trained, tmp_path):
+    good = (trained["root"] / "base" / "module.safetensors").read_bytes()
+    cut = tmp_path / "cut.safetensors"
+    cut.write_bytes(good[: len(good) // 2])
+    text = tmp_path / "notes.safetensors"
+    text.write_text("not a module\n")
+    bare = tmp_path / "bare.safetensors"
+    safetensors.torch.save_file({"x": torch.zeros(2)}, str(bare))
+    edited = tmp_path / "edited.safetensors"
+    tensors = safetensors.torch.load_file(trained["base_file"])
+    tensors["policy.log_std"] = torch.zeros(5)
+    with safetensors.safe_open(str(trained["base_file"]), "pt") as f:
+        safetensors.torch.save_file(tensors, str(edited), metadata=f.metadata())
+    for path, message in [(cut, "truncated"), (text, "expected a safetensors file"),
+                          (bare, "without calnet metadata"), (edited, "do not match its metadata"),
+                          (tmp_path / "missing.safetensors", "no such module file")]:
+        with pytest.raises(ModuleFileError, match=message):
+            load_cascade(path)
+    with pytest.raises(ModuleFileError, match="compensate module"):
+        load_cascade(trained["root"] / "obstacle" / "module.safetensors")
+
+
+def test_same_seed_same_weights_other_seed_other_weights():
+    runs = [train_base(tiny("base", f"seed={s}"), progress=False).module.tensors() for s in (3, 3, 4)]
+    for k in runs[0]:
+        assert torch.equal(runs[0][k], runs[1][k]), k
+    assert any(not torch.equal(runs[0][k], runs[2][k]) for k in runs[0] if "count" not in k)
+
+
+def test_state_only_compensate_network_has_no_action_input(trained):
+    result = train_attribute(tiny("attribute", 'attribute={name="obstacle"}', "compensate.sees_prev_action=false"),
+                             trained["base_file"], progress=False)
+    meta = result.module.meta
+    assert not meta.sees_prev_action and meta.policy_input_size == meta.obs_size
+    assert result.module.policy.mean[0].in_features == meta.obs_size
+
+
+def test_reverse_curriculum_is_recorded(tmp_path):
+    result = train_base(tiny("base", 'curriculum.init_mode="reverse"'), tmp_path, progress=False)
+    assert result.module.meta.init_mode == "reverse"
+
+
+def test_finetune_changes_only_the_last_module(trained, tmp_path):
+    path = trained["root"] / "obstacle" / "cascade.safetensors"
+    before = load_cascade(path)
+    result = finetune(tiny("finetune"), path, tmp_path, progress=False)
+    after = result.cascade
+    for k, t in before.modules[0].tensors().items():
+        assert torch.equal(t, after.modules[0].tensors()[k])
+    changed = [k for k, t in before.modules[1].tensors().items() if not torch.equal(t, after.modules[1].tensors()[k])]
+    assert any(k.startswith("policy.") for k in changed)
+    assert after.modules[1].meta.weight == before.modules[1].meta.weight
+
+
+def test_plain_ppo_on_a_gymnasium_id(tmp_path):
+    cfg = TrainConfig.load(None, [*TINY, 'env_id="Pendulum-v1"'], defaults_for("ppo"))
+    result = train_gym(cfg, tmp_path, progress=False)
+    meta = PolicyModule.load(tmp_path / "module.safetensors").meta
+    assert meta.env_id == "Pendulum-v1" and meta.action_low == [-2.0] and meta.task is None
+    assert result.metrics[-1]["steps"] == 256
+
+
+def test_config_errors_are_one_line(tmp_path):
+    with pytest.raises(ConfigError, match="ppo.learning_rat"):
+        TrainConfig.load(None, ["ppo.learning_rat=1"])
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        TrainConfig.load(None, ["total_steps"])
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ppo\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        TrainConfig.load(bad)
+
+
+def test_wilson_interval():
+    low, high = wilson(95, 100)
+    assert 0.88 < low < 0.90 and 0.97 < high < 0.99
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == pytest.approx(1.0)
+
+
+# --- the CLI ---------------------------------------------------------------------------------
+def test_cli_train_assemble_eval_end_to_end(tmp_path):
+    sets = [x for s in TINY for x in ("--set", s)]
+    r = runner.invoke(app, ["train", "base", "--out", str(tmp_path / "base"), "--quiet", *sets])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, ["train", "attribute", "obstacle", "--on", str(tmp_path / "base" / "module.safetensors"),
+                            "--out", str(tmp_path / "obs"), "--quiet", "--param", "radius=0.12", *sets])
+    assert r.exit_code == 0, r.output
+    assert PolicyModule.load(tmp_path / "obs" / "module.safetensors").meta.attribute_params["radius"] == 0.12
+    task = tmp_path / "two.toml"
+    TaskSpec.from_dict(TWO_OBSTACLES).save(task)
+    r = runner.invoke(app, ["assemble", str(tmp_path / "base" / "module.safetensors"),
+                            str(tmp_path / "obs" / "module.safetensors"), "--task", str(task),
+                            "--out", str(tmp_path / "two.safetensors")])
+    assert r.exit_code == 0, r.output
+    assert "obstacle_1" in r.output
+    r = runner.invoke(app, ["eval", str(tmp_path / "two.safetensors"), "--episodes", "8", "--num-envs", "4", "--json"])
+    assert r.exit_code == 0, r.output
+    report = json.loads(r.output)
+    assert report["episodes"] == 8 and set(report["violations"]) == {"obstacle_0", "obstacle_1"}
+    r = runner.invoke(app, ["plot", str(tmp_path / "base"), str(tmp_path / "obs"), "--out", str(tmp_path / "p.png")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+def _calnet(*args):
+    return subprocess.run([sys.executable, "-m", "calnet_cli.main", *args], capture_output=True, text=True)
+
+
+def test_cli_bad_input_is_one_line_and_overwrites_nothing(trained, tmp_path):
+    base = str(trained["base_file"])
+    out = tmp_path / "keep.safetensors"
+    out.write_bytes(b"precious")
+    arm = tmp_path / "arm.toml"
+    TaskSpec.from_dict({"robot": "arm2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]}).save(arm)
+    cut = tmp_path / "cut.safetensors"
+    cut.write_bytes(trained["base_file"].read_bytes()[:100])
+    cases = [
+        (["assemble", base, str(trained["root"] / "obstacle" / "module.safetensors"), "--task", str(arm),
+          "--out", str(tmp_path / "new.safetensors")], "expected robot 'arm2d'"),
+        (["assemble", base, "--out", str(out)], "exists"),
+        (["eval", str(cut)], "truncated"),
+        (["eval", base, "--task", str(arm)], "expected robot 'arm2d'"),
+        (["train", "attribute", "obstacel", "--on", base, "--out", str(tmp_path / "r")], "Did you mean 'obstacle'"),
+        (["train", "base", "--set", "ppo.epochs=0", "--out", str(tmp_path / "r2")], "ppo.epochs"),
+    ]
+    for args, message in cases:
+        proc = _calnet(*args)
+        assert proc.returncode == 2, (args, proc.stderr)
+        assert message in proc.stderr, (args, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert out.read_bytes() == b"precious"
+    assert not (tmp_path / "new.safetensors").exists() and not (tmp_path / "r").exists()
+
+
+def test_demo_quick_writes_the_report(tmp_path):
+    r = runner.invoke(app, ["demo", "--quick", "--quiet", "--out", str(tmp_path / "demo")])
+    assert r.exit_code == 0, r.output
+    report = (tmp_path / "demo" / "report.md").read_text()
+    assert "zero-shot" in report and "training.png" in report
+    assert (tmp_path / "demo" / "training.png").is_file()
+    assert (tmp_path / "demo" / "two_obstacles.mp4").stat().st_size > 1000
+    data = json.loads((tmp_path / "demo" / "report.json").read_text())
+    assert data["reports"]["base + obstacle x2, two obstacles (zero-shot)"]["episodes"] == 20
+
+
+def test_a_cascade_of_modules_with_mismatched_bindings_is_refused(trained):
+    c = trained["obstacle"].cascade
+    with pytest.raises(IncompatibleError, match="position 1 of a cascade takes a compensate module"):
+        from calnet_core.cascade import validate
+        from calnet_core.compose import compose
+        validate(Cascade(c.task, c.modules, [Binding(0, "reaching"), Binding(0, "obstacle")]), compose(c.task))

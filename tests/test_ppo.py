@@ -1,0 +1,152 @@
+"""Unit tests of the learning pieces: GAE, the weight ramp, the curriculum rule, the normalizer, one update."""
+
+import numpy as np
+import pytest
+import torch
+
+from calnet_core.curriculum import Curriculum, CurriculumConfig
+from calnet_core.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet
+from calnet_core.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ppo_update, ramp
+
+
+def reference_gae(rewards, values, dones, last, gamma, lam):
+    """GAE written out step by step, one environment at a time."""
+    steps, envs = rewards.shape
+    adv = np.zeros((steps, envs))
+    for e in range(envs):
+        gae = 0.0
+        for t in reversed(range(steps)):
+            next_v = last[e] if t == steps - 1 else values[t + 1, e]
+            nonterminal = 1.0 - dones[t, e]
+            delta = rewards[t, e] + gamma * next_v * nonterminal - values[t, e]
+            gae = delta + gamma * lam * nonterminal * gae
+            adv[t, e] = gae
+    return adv
+
+
+def test_gae_by_hand_one_step():
+    adv, ret = compute_gae(torch.tensor([[1.0]]), torch.tensor([[0.5]]), torch.tensor([[0.0]]),
+                           torch.tensor([2.0]), gamma=0.9, lam=0.8)
+    assert adv.item() == pytest.approx(1.0 + 0.9 * 2.0 - 0.5)
+    assert ret.item() == pytest.approx(1.0 + 0.9 * 2.0)
+
+
+def test_gae_stops_at_episode_ends_and_matches_the_reference():
+    rng = np.random.default_rng(0)
+    rewards, values = rng.normal(size=(7, 3)), rng.normal(size=(7, 3))
+    dones = (rng.uniform(size=(7, 3)) < 0.3).astype(float)
+    last = rng.normal(size=3)
+    adv, ret = compute_gae(*(torch.tensor(x, dtype=torch.float64) for x in (rewards, values, dones, last)),
+                           gamma=0.99, lam=0.95)
+    np.testing.assert_allclose(adv.numpy(), reference_gae(rewards, values, dones, last, 0.99, 0.95), rtol=1e-10)
+    np.testing.assert_allclose(ret.numpy(), adv.numpy() + values)
+    # an episode end at the last step ignores the bootstrap value
+    dones[-1] = 1.0
+    a1, _ = compute_gae(*(torch.tensor(x) for x in (rewards, values, dones, last)), gamma=0.99, lam=0.95)
+    a2, _ = compute_gae(*(torch.tensor(x) for x in (rewards, values, dones, last + 100)), gamma=0.99, lam=0.95)
+    torch.testing.assert_close(a1, a2)
+
+
+def test_lambda_one_gives_discounted_returns_minus_values():
+    rewards = torch.tensor([[1.0], [2.0], [3.0]])
+    values = torch.tensor([[0.1], [0.2], [0.3]])
+    adv, ret = compute_gae(rewards, values, torch.zeros(3, 1), torch.tensor([4.0]), gamma=0.5, lam=1.0)
+    expected_return0 = 1 + 0.5 * 2 + 0.25 * 3 + 0.125 * 4
+    assert ret[0, 0].item() == pytest.approx(expected_return0)
+
+
+def test_weight_ramp():
+    assert ramp(0.1, 0, 1000) == pytest.approx(0.1)
+    assert ramp(0.1, 500, 1000) == pytest.approx(0.55)
+    assert ramp(0.1, 1000, 1000) == 1.0
+    assert ramp(0.1, 5000, 1000) == 1.0
+    assert ramp(0.3, 10, 0) == 1.0
+    values = [ramp(0.2, s, 100) for s in range(0, 150, 10)]
+    assert values == sorted(values)
+
+
+def test_learning_rate_schedule():
+    cfg = PPOConfig(learning_rate=1e-3, lr_schedule="linear")
+    assert learning_rate_at(cfg, 0, 100) == pytest.approx(1e-3)
+    assert learning_rate_at(cfg, 50, 100) == pytest.approx(5e-4)
+    assert learning_rate_at(cfg.model_copy(update={"lr_schedule": "constant"}), 50, 100) == pytest.approx(1e-3)
+
+
+def test_curriculum_raises_by_lambda_and_clears_the_queue():
+    cur = Curriculum(CurriculumConfig(initial_level=0.1, rate=0.5, threshold=5.0, min_episodes=4, hold_iterations=2))
+    assert not cur.update([9.0, 9.0])           # too few episodes to judge
+    assert cur.level == pytest.approx(0.1)
+    assert cur.update([9.0, 9.0])               # 4 episodes averaging 9 > 5
+    assert cur.level == pytest.approx(0.15)     # times lambda = 1.5
+    assert len(cur.queue) == 0
+    assert not cur.update([1.0, 1.0, 1.0, 1.0])  # average 1 < 5: the level stays
+    assert cur.level == pytest.approx(0.15)
+    assert not cur.update([9.0] * 4)             # queue: four 1s and four 9s average exactly 5, not above
+    assert cur.update([9.0])
+    assert cur.level == pytest.approx(0.225)
+
+
+def test_curriculum_caps_at_terminal_and_holds():
+    cur = Curriculum(CurriculumConfig(initial_level=0.8, rate=0.5, terminal_level=1.0, threshold=0.0,
+                                      min_episodes=1, hold_iterations=2))
+    assert cur.update([1.0])
+    assert cur.level == 1.0 and cur.at_terminal and not cur.finished
+    cur.update([1.0])
+    assert not cur.finished
+    cur.update([1.0])
+    assert cur.finished
+
+
+def test_curriculum_queue_keeps_only_the_latest_episodes():
+    cur = Curriculum(CurriculumConfig(initial_level=0.1, threshold=5.0, min_episodes=4, queue_size=4))
+    cur.update([-100.0] * 10)                    # a bad start ...
+    assert cur.update([9.0] * 4)                 # ... is forgotten once 4 newer episodes are in
+
+
+def test_curriculum_disabled_starts_at_terminal():
+    cur = Curriculum(CurriculumConfig(enabled=False, hold_iterations=0))
+    assert cur.level == 1.0 and cur.finished
+
+
+def test_curriculum_config_rejects_a_start_above_the_end():
+    with pytest.raises(ValueError, match="initial_level"):
+        CurriculumConfig(initial_level=0.9, terminal_level=0.5)
+
+
+def test_running_norm_matches_numpy():
+    rng = np.random.default_rng(1)
+    batches = [rng.normal(3.0, 2.0, size=(50, 4)) for _ in range(5)]
+    norm = RunningNorm(4)
+    for b in batches:
+        norm.update(b)
+    data = np.concatenate(batches)
+    np.testing.assert_allclose(norm.mean.numpy(), data.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(norm.var.numpy(), data.var(0), rtol=1e-4)
+    z = norm(torch.tensor(data, dtype=torch.float32)).numpy()
+    np.testing.assert_allclose(z.mean(0), 0.0, atol=1e-4)
+    np.testing.assert_allclose(z.std(0), 1.0, atol=1e-3)
+
+
+def test_ppo_update_moves_the_mean_toward_advantaged_actions():
+    torch.manual_seed(0)
+    cfg = PPOConfig(num_envs=4, rollout_steps=64, minibatch_size=64, epochs=4, learning_rate=1e-2)
+    policy, value = GaussianPolicy(3, 1, NetConfig()), ValueNet(3, NetConfig())
+    obs = torch.randn(64, 4, 3)
+    with torch.no_grad():
+        dist = policy.distribution(obs.reshape(-1, 3))
+        actions = dist.sample().reshape(64, 4, 1)
+        logp = dist.log_prob(actions.reshape(-1, 1)).sum(-1).reshape(64, 4)
+        before = policy(obs.reshape(-1, 3)).mean().item()
+    rollout = Rollout(obs, obs, actions, logp, torch.zeros(64, 4), torch.zeros(64, 4), torch.zeros(64, 4))
+    advantages = actions[..., 0].clone()  # larger actions were better
+    stats = ppo_update(policy, value, torch.optim.Adam([*policy.parameters(), *value.parameters()], lr=1e-2),
+                       rollout, advantages, advantages, cfg, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        after = policy(obs.reshape(-1, 3)).mean().item()
+    assert after > before + 0.05
+    assert 0.0 <= stats["clip_fraction"] <= 1.0 and stats["approx_kl"] >= 0.0
+
+
+def test_minibatch_larger_than_the_batch_is_refused():
+    with pytest.raises(ValueError, match="minibatch_size"):
+        PPOConfig(num_envs=2, rollout_steps=4, minibatch_size=64)
