@@ -8,9 +8,8 @@ initial states sampled around the target instead of the home position.
 
 from __future__ import annotations
 
-from typing import Literal
-
 from collections import deque
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
@@ -28,7 +27,8 @@ class CurriculumConfig(BaseModel):
     metric: Literal["return", "success"] = Field("return", description="what the queue averages: episode return (the paper) or success")
     threshold: float = Field(8.0, description="the queue's average must exceed this to raise the level")
     min_episodes: int = Field(64, gt=0, description="episodes the queue must hold before it is judged")
-    queue_size: int = Field(256, gt=0, description="the long-term queue keeps this many latest episodes, so early failures do not count forever")
+    queue_size: int = Field(256, gt=0, description="the long-term queue keeps this many latest episodes, "
+                            "so that early failures do not count forever")
     hold_iterations: int = Field(100, ge=0, description="iterations to keep training once the terminal level is reached")
 
     @model_validator(mode="after")

@@ -14,6 +14,7 @@ from calnet_core.cascade import Cascade, validate
 from calnet_core.compose import compose
 from calnet_core.env import BatchEnv
 from calnet_core.errors import CalnetError
+from calnet_core.module import PolicyModule
 from calnet_core.registry import Registry
 from calnet_core.task import TaskSpec
 from calnet_core.train import Episodes
@@ -173,3 +174,27 @@ def record_video(cascade: Cascade, path: str | Path, task: TaskSpec | None = Non
     else:
         imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
     return path
+
+
+def evaluate_gym(module: PolicyModule, episodes: int = 20, seed: int = 0, deterministic: bool = True) -> Mean:
+    """Mean episode return of a plain PPO module on its Gymnasium env (one env, sequential)."""
+    import gymnasium as gym
+
+    if module.meta.env_id is None:
+        raise CalnetError(f"{module.meta.describe()} has no Gymnasium id; evaluate it with evaluate()")
+    env = gym.make(module.meta.env_id)
+    low, high = np.asarray(module.meta.action_low), np.asarray(module.meta.action_high)
+    generator = torch.Generator().manual_seed(seed)
+    returns = []
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed + k)
+        total, done = 0.0, False
+        while not done:
+            out = module.act(torch.as_tensor(obs, dtype=torch.float32)[None], deterministic=deterministic,
+                             generator=generator)[0].clamp(-1, 1).numpy()
+            obs, reward, terminated, truncated, _ = env.step(low + (out + 1.0) * 0.5 * (high - low))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    env.close()
+    return Mean.of(returns)

@@ -73,7 +73,8 @@ class ModuleMeta(BaseModel):
     value_input_size: int
     action_low: list[float] | None = Field(None, description="Gymnasium action bounds a [-1, 1] output maps to")
     action_high: list[float] | None = None
-    normalization: dict[str, list[float]] = Field(default_factory=dict, description="observation mean and variance (a copy of the tensors, for reading)")
+    normalization: dict[str, list[float]] = Field(default_factory=dict,
+                                                  description="observation mean and variance (a copy of the tensors, for reading)")
     task: dict[str, Any] | None = Field(None, description="the task it was trained on (TaskSpec)")
     train_config: dict[str, Any] = Field(default_factory=dict)
     random_level: float | None = None
@@ -163,8 +164,8 @@ class PolicyModule(nn.Module):
     def load(cls, path: str | Path) -> PolicyModule:
         tensors, meta = read_file(path)
         if meta.get("format") != "calnet.module":
-            raise ModuleFileError(f"{path}: expected a calnet module file, found format {meta.get('format')!r}"
-                                  + ("; a cascade is loaded with calnet_core.load_cascade" if meta.get("format") == "calnet.cascade" else ""))
+            hint = "; a cascade is loaded with load_cascade" if meta.get("format") == "calnet.cascade" else ""
+            raise ModuleFileError(f"{path}: expected a calnet module file, found format {meta.get('format')!r}{hint}")
         return cls.from_tensors(parse_meta(meta, str(path)), tensors, str(path))
 
 
@@ -197,7 +198,7 @@ def read_file(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]
     try:
         with safetensors.safe_open(str(path), framework="pt") as f:
             header = f.metadata() or {}
-            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 - safe_open has no iterator
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
     except Exception as exc:  # safetensors raises its own error types, and OSError
         raise ModuleFileError(f"{path}: expected a safetensors file, found unreadable data "
                               f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "

@@ -6,6 +6,7 @@ a module file is just those tensors (safetensors) plus JSON metadata describing 
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Literal
 
@@ -31,7 +32,7 @@ class NetConfig(BaseModel):
 def mlp(sizes: list[int], activation: Activation, out_scale: float) -> nn.Sequential:
     """Orthogonally initialized MLP (CleanRL, SB3): hidden gain sqrt(2), last layer ``out_scale``."""
     layers: list[nn.Module] = []
-    for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+    for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
         linear = nn.Linear(fan_in, fan_out)
         last = i == len(sizes) - 2
         nn.init.orthogonal_(linear.weight, out_scale if last else math.sqrt(2))

@@ -69,7 +69,8 @@ class TrainConfig(BaseModel):
     ppo: PPOConfig = Field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = Field(default_factory=CurriculumConfig)
     compensate: CompensateConfig = Field(default_factory=CompensateConfig)
-    value_sees: Literal["task", "module"] = Field("task", description="'task': the value network sees every instance's state (it is not part of the cascade); 'module': s_i only")
+    value_sees: Literal["task", "module"] = Field(
+        "task", description="'task': the value network sees every instance's state (it is not part of the cascade); 'module': s_i only")
     checkpoint_every: int = Field(50, ge=0, description="save a checkpoint every this many iterations (0: never)")
 
     # --- files ---------------------------------------------------------------------------

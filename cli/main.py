@@ -290,7 +290,8 @@ def assemble(
     base: Annotated[Path, typer.Argument(help="the base module file")],
     modules: Annotated[list[Path] | None, typer.Argument(help="compensate module files, in cascade order")] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="the cascade file to write")] = Path("cascade.safetensors"),
-    task: Annotated[Path | None, typer.Option(help="a task file to bind the modules to (default: the base's task plus one instance per module)")] = None,
+    task: Annotated[Path | None, typer.Option(
+        help="a task file to bind the modules to (default: the base's task plus one instance per module)")] = None,
     force: Annotated[bool, typer.Option(help="overwrite --out")] = False,
 ) -> None:
     """Chain a base and compensate modules into a cascade file; one module may serve several instances."""

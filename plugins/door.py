@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import mujoco
 import numpy as np
-from calnet_plugins.schedule import cycle_position, random_phase
 from pydantic import Field, model_validator
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
 from calnet_core.sim import Sim
+from calnet_plugins.schedule import cycle_position, random_phase
 
 OPEN_LIFT = 5.0  # an open door is moved this far up, out of every robot's reach
 

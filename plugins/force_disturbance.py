@@ -10,11 +10,11 @@ s_i is the agent state plus the current disturbance, per joint, relative to each
 from __future__ import annotations
 
 import numpy as np
-from calnet_plugins.schedule import random_phase
 from pydantic import Field
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
 from calnet_core.sim import Sim
+from calnet_plugins.schedule import random_phase
 
 
 class ForceDisturbanceParams(AttributeParams):

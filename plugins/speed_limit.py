@@ -8,11 +8,11 @@ rate of change and the margin between the limit and the current speed.
 from __future__ import annotations
 
 import numpy as np
-from calnet_plugins.schedule import random_phase
 from pydantic import Field, model_validator
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
 from calnet_core.sim import Sim
+from calnet_plugins.schedule import random_phase
 
 
 class SpeedLimitParams(AttributeParams):

@@ -5,8 +5,9 @@ import subprocess
 import sys
 
 import pytest
-from calnet_cli.main import app
 from typer.testing import CliRunner
+
+from calnet_cli.main import app
 
 runner = CliRunner()
 
