@@ -29,6 +29,9 @@ TWO_OBSTACLES = {
         {"name": "obstacle", "params": {"between_range": [0.55, 0.75]}},
     ]}
 
+ONE_OBSTACLE = {"robot": "ball2d", "control": "position", "max_episode_steps": 200, "random_level": 1.0,
+                "attributes": [{"name": "reaching", "params": {"shaping": 2.0}}, {"name": "obstacle"}]}
+
 # Budgets of the default demo and of --quick (a smoke run: it finishes, its numbers mean little).
 BUDGETS = {"full": {"base": 1_000_000, "obstacle": 1_500_000, "episodes": 200},
            "quick": {"base": 16_384, "obstacle": 16_384, "episodes": 20}}
@@ -48,7 +51,9 @@ def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
         overrides += ["ppo.num_envs=16", "ppo.rollout_steps=64", "ppo.minibatch_size=256",
                       "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=8192"]
     if kind == "attribute":
-        overrides.append('attribute={name="obstacle"}')
+        # a collision ends a training episode: a sharper signal than its per-step penalty alone;
+        # the whole budget is used so that the learning rate anneals (examples/configs/obstacle.toml)
+        overrides += ['attribute={name="obstacle", params={terminate_on_collision=true}}', f"min_steps={budget}"]
     return TrainConfig.load(None, overrides, defaults_for(kind))  # type: ignore[arg-type]
 
 
@@ -88,9 +93,10 @@ def run_demo(out_dir: str | Path = "calnet-demo", quick: bool = False, seed: int
     t = time.perf_counter()
     n = budget["episodes"]
     assert obstacle.cascade is not None
+    one_task = TaskSpec.from_dict(ONE_OBSTACLE, where="demo task")
     reports = {"base (reaching)": evaluate(Cascade.of_base(base.module), episodes=n, seed=seed + 1000),
-               "base + obstacle": evaluate(obstacle.cascade, episodes=n, seed=seed + 1000),
-               "base alone, one obstacle": evaluate(Cascade.of_base(base.module), obstacle.cascade.task, episodes=n, seed=seed + 1000),
+               "base + obstacle": evaluate(obstacle.cascade, one_task, episodes=n, seed=seed + 1000),
+               "base alone, one obstacle": evaluate(Cascade.of_base(base.module), one_task, episodes=n, seed=seed + 1000),
                "base + obstacle x2, two obstacles (zero-shot)": evaluate(two, episodes=n, seed=seed + 1000),
                "base alone, two obstacles": evaluate(Cascade.of_base(base.module), two_task, episodes=n, seed=seed + 1000)}
     timings["evaluate"] = time.perf_counter() - t

@@ -78,19 +78,20 @@ class EvalReport(BaseModel):
     violations: dict[str, Rate]
     violations_by_attribute: dict[str, Rate]
     labels: dict[str, str]
+    instances: dict[str, list[str]]
 
     def lines(self) -> list[str]:
-        out = [f"{self.episodes} episodes, random level {self.random_level:g}, "
-               f"{'deterministic' if self.deterministic else 'sampled'} actions, seed {self.seed}",
-               f"  success                {self.success.text()}",
-               f"  success, no violation  {self.clean_success.text()}",
-               f"  return                 {self.episode_return.text()}",
-               f"  episode length         {self.episode_length.text()}"]
+        rows = [("success", self.success.text()), ("success, no violation", self.clean_success.text()),
+                ("return", self.episode_return.text()), ("episode length", self.episode_length.text())]
         for name, rate in self.violations_by_attribute.items():
-            out.append(f"  {self.labels[name] + ' (' + name + ')':<22} {rate.text()}")
-        if len(self.violations) > len(self.violations_by_attribute):
-            for inst, rate in self.violations.items():
-                out.append(f"    {inst:<20} {rate.text()}")
+            rows.append((f"{self.labels[name]} ({name})", rate.text()))
+            insts = self.instances.get(name, [])
+            if len(insts) > 1:
+                rows += [(f"  {i}", self.violations[i].text()) for i in insts]
+        width = max(len(k) for k, _ in rows) + 2
+        out = [f"{self.episodes} episodes, random level {self.random_level:g}, "
+               f"{'deterministic' if self.deterministic else 'sampled'} actions, seed {self.seed}"]
+        out += [f"  {k:<{width}}{v}" for k, v in rows]
         return out
 
 
@@ -129,8 +130,10 @@ def evaluate(cascade: Cascade, task: TaskSpec | None = None, episodes: int = 200
     violations = {inst: Rate.of([r["violation"].get(inst, False) for r in records]) for inst in by_instance}
     by_attribute: dict[str, Rate] = {}
     labels: dict[str, str] = {}
+    instances: dict[str, list[str]] = {}
     for name in dict.fromkeys(a.name for a in by_instance.values()):
         insts = [i for i, a in by_instance.items() if a.name == name]
+        instances[name] = insts
         by_attribute[name] = Rate.of([any(r["violation"].get(i, False) for i in insts) for r in records])
         labels[name] = next(a.violation_label for a in by_instance.values() if a.name == name)
     return EvalReport(
@@ -139,7 +142,7 @@ def evaluate(cascade: Cascade, task: TaskSpec | None = None, episodes: int = 200
         clean_success=Rate.of([r["success"] and not any(r["violation"].values()) for r in records]),
         episode_return=Mean.of([r["return"] for r in records]),
         episode_length=Mean.of([float(r["length"]) for r in records]),
-        violations=violations, violations_by_attribute=by_attribute, labels=labels)
+        violations=violations, violations_by_attribute=by_attribute, labels=labels, instances=instances)
 
 
 def record_video(cascade: Cascade, path: str | Path, task: TaskSpec | None = None, episodes: int = 3,
