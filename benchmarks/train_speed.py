@@ -2,7 +2,7 @@
 
 All in one process, so that the ratios are what to read on a shared, noisy machine:
 
-1. identical settings: calnet's trainer and SB3 PPO on the same calnet task (ball2d reaching),
+1. identical settings (two of them): calnet's trainer and SB3 PPO on the same calnet task (ball2d reaching),
    SB3 through the Gymnasium adapter (``CalnetEnv`` in a ``DummyVecEnv``), with the same number
    of environments, rollout length, epochs, minibatch size and network (64-64 tanh, separate
    policy and value MLPs). Environment steps per second, updates included.
@@ -53,14 +53,20 @@ def sb3_rate(steps: int, **ppo_kwargs) -> float:
     return model.num_timesteps / (time.perf_counter() - start)
 
 
-def same_settings(steps: int) -> None:
-    envs, rollout, minibatch, epochs = 16, 128, 256, 10
+SETTINGS = [  # (environments, rollout length, minibatch size, epochs)
+    (64, 64, 1024, 10),   # calnet's default batch
+    (16, 128, 256, 10),   # a small batch, many small updates
+]
+
+
+def same_settings(steps: int, settings: tuple[int, int, int, int]) -> None:
+    envs, rollout, minibatch, epochs = settings
     net = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": torch.nn.Tanh, "log_std_init": -0.5}
     ours = calnet_rate(steps, [f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}",
                                f"ppo.minibatch_size={minibatch}", f"ppo.epochs={epochs}"])
     theirs = sb3_rate(steps, num_envs=envs, n_steps=rollout, batch_size=minibatch, n_epochs=epochs, policy_kwargs=net)
-    print(f"\n1. identical settings ({envs} envs x {rollout} steps, minibatch {minibatch}, {epochs} epochs, 64-64 tanh), "
-          f"{steps} steps, ball2d reaching")
+    print(f"\n1. identical settings: {envs} envs x {rollout} steps, minibatch {minibatch}, {epochs} epochs, 64-64 tanh; "
+          f"{steps} steps of ball2d reaching")
     print(f"   calnet train        {ours:9,.0f} steps/s")
     print(f"   SB3 PPO             {theirs:9,.0f} steps/s")
     print(f"   ratio calnet / SB3  {ours / theirs:9.1f}x   (target >= 5x)")
@@ -122,7 +128,8 @@ def main() -> None:
     parser.add_argument("--skip-pendulum", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    same_settings(args.steps)
+    for settings in SETTINGS:
+        same_settings(args.steps, settings)
     defaults(args.steps)
     if not args.skip_pendulum:
         pendulum(args.pendulum_cap)

@@ -55,15 +55,16 @@ class RunningNorm(nn.Module):
         self.eps = eps
 
     @torch.no_grad()
-    def update(self, x: np.ndarray) -> None:
-        batch = torch.as_tensor(x, dtype=torch.float64).reshape(-1, self.mean.shape[0])
-        b_mean, b_var, b_count = batch.mean(0), batch.var(0, unbiased=False), batch.shape[0]
-        delta = b_mean - self.mean
-        total = self.count + b_count
-        self.mean += delta * b_count / total
-        m2 = self.var * self.count + b_var * b_count + delta.square() * self.count * b_count / total
-        self.var.copy_(m2 / total)
-        self.count.copy_(total)
+    def update(self, x: np.ndarray | torch.Tensor) -> None:
+        batch = np.asarray(x, dtype=np.float64).reshape(-1, self.mean.shape[0])
+        b_mean, b_var, b_count = batch.mean(0), batch.var(0), batch.shape[0]
+        mean, var, count = self.mean.numpy(), self.var.numpy(), float(self.count)
+        delta = b_mean - mean
+        total = count + b_count
+        m2 = var * count + b_var * b_count + delta**2 * count * b_count / total
+        mean += delta * b_count / total  # in place: numpy views of the buffers
+        var[:] = m2 / total
+        self.count.fill_(total)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         z = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.eps)
@@ -78,8 +79,14 @@ class GaussianPolicy(nn.Module):
         self.mean = mlp([in_size, *config.hidden, action_size], config.activation, config.out_init_scale)
         self.log_std = nn.Parameter(torch.full((action_size,), float(config.init_log_std)))
 
-    def distribution(self, x: torch.Tensor) -> torch.distributions.Normal:
-        return torch.distributions.Normal(self.mean(x), self.log_std.exp().expand(x.shape[0], -1))
+    def log_prob(self, x: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """log pi(action | x), summed over action dimensions, and the mean it came from."""
+        mean = self.mean(x)
+        return gaussian_log_prob(mean, self.log_std, action), mean
+
+    def entropy(self) -> torch.Tensor:
+        """Entropy of the diagonal Gaussian; state-independent, like the log std."""
+        return (self.log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.mean(x)
@@ -94,6 +101,8 @@ class ValueNet(nn.Module):
         return self.net(x).squeeze(-1)
 
 
-def log_prob(dist: torch.distributions.Normal, action: torch.Tensor) -> torch.Tensor:
-    """Log density of a diagonal Gaussian, summed over action dimensions."""
-    return dist.log_prob(action).sum(-1)
+def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    """Log density of a diagonal Gaussian, summed over action dimensions (written out: it is
+    several times cheaper than torch.distributions for small batches)."""
+    z = (action - mean) * torch.exp(-log_std)
+    return (-0.5 * z.square() - log_std).sum(-1) - 0.5 * action.shape[-1] * math.log(2 * math.pi)

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from calnet_core.nets import GaussianPolicy, ValueNet, log_prob
+from calnet_core.nets import GaussianPolicy, ValueNet
 
 
 class PPOConfig(BaseModel):
@@ -125,8 +125,7 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.O
         order = torch.randperm(n, generator=generator)
         for start in range(0, n - config.minibatch_size + 1, config.minibatch_size):
             idx = order[start:start + config.minibatch_size]
-            dist = policy.distribution(p_in[idx])
-            logp = log_prob(dist, acts[idx])
+            logp, _ = policy.log_prob(p_in[idx], acts[idx])
             log_ratio = logp - old_logp[idx]
             ratio = log_ratio.exp()
             mb_adv = adv[idx]
@@ -141,7 +140,7 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.O
                 value_loss = 0.5 * torch.max((v - ret[idx]).square(), (v_clipped - ret[idx]).square()).mean()
             else:
                 value_loss = 0.5 * (v - ret[idx]).square().mean()
-            entropy = dist.entropy().sum(-1).mean()
+            entropy = policy.entropy()
             loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

@@ -35,7 +35,7 @@ from calnet_core.curriculum import Curriculum, CurriculumConfig
 from calnet_core.env import BatchEnv
 from calnet_core.errors import ConfigError, IncompatibleError, one_line_validation
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
-from calnet_core.nets import NetConfig
+from calnet_core.nets import NetConfig, gaussian_log_prob
 from calnet_core.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ppo_update, ramp
 from calnet_core.registry import Registry, get_registry
 from calnet_core.task import AttributeSpec, TaskSpec
@@ -344,7 +344,7 @@ def run_ppo(env: BatchEnv | GymSource, module: PolicyModule, config: TrainConfig
     module.train()
     module.requires_grad_(True)
     params = [*module.policy.parameters(), *module.value.parameters()]
-    optimizer = torch.optim.Adam(params, lr=ppo.learning_rate, eps=1e-5)
+    optimizer = torch.optim.Adam(params, lr=ppo.learning_rate, eps=1e-5, fused=True)  # fused: fewer small CPU ops
     n, steps_per_iter = ppo.num_envs, ppo.batch_size
     value_size = meta.value_input_size + (meta.action_size if meta.sees_prev_action else 0)
     episodes = Episodes(n, env.ids)
@@ -371,8 +371,8 @@ def run_ppo(env: BatchEnv | GymSource, module: PolicyModule, config: TrainConfig
         with torch.no_grad():
             for t in range(ppo.rollout_steps):
                 p_in, v_in, prev = inputs(obs, update=True)
-                dist = module.policy.distribution(p_in)
-                out = dist.mean + dist.stddev * torch.randn(dist.mean.shape, generator=generator)
+                mean = module.policy(p_in)
+                out = mean + module.policy.log_std.exp() * torch.randn(mean.shape, generator=generator)
                 action = out if prev is None else prev + weight * out
                 obs, reward, terminated, truncated, info = env.step(action.clamp(-1.0, 1.0).numpy().astype(np.float64))
                 ended = terminated | truncated
@@ -387,7 +387,7 @@ def run_ppo(env: BatchEnv | GymSource, module: PolicyModule, config: TrainConfig
                     f_v = module.value(module.value_input(value_obs(final, value_instances), f_prev))
                     train_reward[cut] += ppo.gamma * f_v
                 rollout.policy_in[t], rollout.value_in[t], rollout.actions[t] = p_in, v_in, out
-                rollout.log_probs[t] = dist.log_prob(out).sum(-1)
+                rollout.log_probs[t] = gaussian_log_prob(mean, module.policy.log_std, out)
                 rollout.values[t] = module.value(v_in)
                 rollout.rewards[t] = train_reward
                 rollout.dones[t] = torch.as_tensor(ended, dtype=torch.float32)

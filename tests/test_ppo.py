@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from calnet_core.curriculum import Curriculum, CurriculumConfig
-from calnet_core.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet
+from calnet_core.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet, gaussian_log_prob
 from calnet_core.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ppo_update, ramp
 
 
@@ -133,9 +133,9 @@ def test_ppo_update_moves_the_mean_toward_advantaged_actions():
     policy, value = GaussianPolicy(3, 1, NetConfig()), ValueNet(3, NetConfig())
     obs = torch.randn(64, 4, 3)
     with torch.no_grad():
-        dist = policy.distribution(obs.reshape(-1, 3))
-        actions = dist.sample().reshape(64, 4, 1)
-        logp = dist.log_prob(actions.reshape(-1, 1)).sum(-1).reshape(64, 4)
+        mean = policy(obs.reshape(-1, 3))
+        actions = (mean + policy.log_std.exp() * torch.randn_like(mean)).reshape(64, 4, 1)
+        logp = policy.log_prob(obs.reshape(-1, 3), actions.reshape(-1, 1))[0].reshape(64, 4)
         before = policy(obs.reshape(-1, 3)).mean().item()
     rollout = Rollout(obs, obs, actions, logp, torch.zeros(64, 4), torch.zeros(64, 4), torch.zeros(64, 4))
     advantages = actions[..., 0].clone()  # larger actions were better
@@ -145,6 +145,14 @@ def test_ppo_update_moves_the_mean_toward_advantaged_actions():
         after = policy(obs.reshape(-1, 3)).mean().item()
     assert after > before + 0.05
     assert 0.0 <= stats["clip_fraction"] <= 1.0 and stats["approx_kl"] >= 0.0
+
+
+def test_gaussian_log_prob_matches_torch_distributions():
+    mean, log_std, action = torch.randn(5, 3), torch.randn(3), torch.randn(5, 3)
+    expected = torch.distributions.Normal(mean, log_std.exp()).log_prob(action).sum(-1)
+    torch.testing.assert_close(gaussian_log_prob(mean, log_std, action), expected)
+    policy = GaussianPolicy(2, 3, NetConfig())
+    assert policy.entropy().item() == pytest.approx(torch.distributions.Normal(0, policy.log_std.exp()).entropy().sum().item())
 
 
 def test_minibatch_larger_than_the_batch_is_refused():
