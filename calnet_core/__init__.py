@@ -21,6 +21,23 @@ from calnet_core.task import AttributeSpec, TaskSpec, simple_task
 
 __version__ = "0.1.0"
 
+# The learning side imports torch; it loads on first use so that the environments alone stay light.
+_LAZY = {
+    "TrainConfig": "calnet_core.train", "train_base": "calnet_core.train", "train_attribute": "calnet_core.train",
+    "train_gym": "calnet_core.train", "train_flat": "calnet_core.train", "finetune": "calnet_core.train",
+    "PolicyModule": "calnet_core.module", "Cascade": "calnet_core.cascade", "assemble": "calnet_core.cascade",
+    "load_cascade": "calnet_core.cascade", "evaluate": "calnet_core.evaluate", "record_video": "calnet_core.evaluate",
+    "plot_runs": "calnet_core.plot", "run_demo": "calnet_core.demo",
+}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'calnet_core' has no attribute {name!r}")
+
+
 register_envs()
 
 __all__ = [
@@ -51,4 +68,5 @@ __all__ = [
                                 "load_registry",
                                 "make_env",
                                 "simple_task",
+    *_LAZY,
 ]

@@ -90,6 +90,9 @@ def load_cascade(path: str | Path, registry: Registry | None = None) -> Cascade:
     where = str(path)
     if meta.get("format") == "calnet.module":
         module = PolicyModule.from_tensors(parse_meta(meta, where), tensors, where)
+        if module.meta.instance == "all":
+            raise ModuleFileError(f"{where} is a monolithic PPO policy (the paper's baseline, one network on every "
+                                  "instance's state); it is not a cascade and cannot be assembled or evaluated as one")
         if module.meta.kind != "base":
             raise ModuleFileError(f"{where} is a compensate module ({module.meta.attribute}); it acts only on "
                                   "top of a base: assemble it first (calnet assemble BASE MODULE --out FILE), "

@@ -110,7 +110,7 @@ def evaluate(cascade: Cascade, task: TaskSpec | None = None, episodes: int = 200
     quota = math.ceil(episodes / num_envs)
     env = BatchEnv(composed, num_envs, seed=seed, nthread=nthread)
     generator = torch.Generator().manual_seed(seed)
-    tracker = Episodes(num_envs, env.ids)
+    tracker = Episodes(num_envs)
     per_env: list[list[dict[str, Any]]] = [[] for _ in range(num_envs)]
     obs, _ = env.reset(seed=seed)
     counted = np.zeros(num_envs, dtype=np.int64)

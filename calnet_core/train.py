@@ -173,8 +173,8 @@ class GymSource:
         self.obs_size = int(obs_space.shape[0])
         self.action_size = int(space.shape[0])
 
-    def reset(self) -> dict[str, np.ndarray]:
-        obs, _ = self.env.reset(seed=self.seed)
+    def reset(self, seed: int) -> dict[str, np.ndarray]:
+        obs, _ = self.env.reset(seed=seed)
         return {"obs": obs.astype(np.float32)}
 
     def step(self, action: np.ndarray):
@@ -197,13 +197,41 @@ class GymSource:
         self.env.close()
 
 
+class FlatSource:
+    """A calnet task seen whole, for the paper's baseline: one policy on one observation, every
+    instance's state concatenated (``all``), trained from scratch with or without curriculum."""
+
+    def __init__(self, env: BatchEnv):
+        self.env = env
+        self.num_envs = env.num_envs
+        self.ids = ["all"]
+        self.state_fields = [(f"{i}.{f.name}", f.size) for i in env.ids for f in env.state_fields[i]]
+
+    def _flat(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        return {"all": np.concatenate([obs[i] for i in self.env.ids], axis=1)}
+
+    def reset(self, seed: int) -> dict[str, np.ndarray]:
+        return self._flat(self.env.reset(seed=seed)[0])
+
+    def step(self, action: np.ndarray):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if "final_obs" in info:
+            info = {**info, "final_obs": self._flat(info["final_obs"])}
+        return self._flat(obs), reward, terminated, truncated, info
+
+    def set_random_level(self, level: float, init_mode: str | None = None) -> None:
+        self.env.set_random_level(level, init_mode)  # type: ignore[arg-type]
+
+    def close(self) -> None:
+        self.env.close()
+
+
 # --- the loop ------------------------------------------------------------------------------
 @dataclass
 class Episodes:
     """Per-environment running sums, and the episodes that finished this iteration."""
 
     num_envs: int
-    instances: list[str]
     returns: np.ndarray = field(init=False)
     lengths: np.ndarray = field(init=False)
     success: np.ndarray = field(init=False)
@@ -327,7 +355,7 @@ def value_obs(obs: dict[str, np.ndarray], instances: list[str]) -> torch.Tensor:
     return torch.as_tensor(np.concatenate([obs[i] for i in instances], axis=1))
 
 
-def run_ppo(env: BatchEnv | GymSource, module: PolicyModule, config: TrainConfig, *,
+def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config: TrainConfig, *,
             prefix: Cascade | None = None, weight_fixed: float | None = None,
             log: RunLog | None = None, progress: ProgressHook | None = None,
             checkpoint: Callable[[int], None] | None = None) -> Curriculum:
@@ -347,8 +375,8 @@ def run_ppo(env: BatchEnv | GymSource, module: PolicyModule, config: TrainConfig
     optimizer = torch.optim.Adam(params, lr=ppo.learning_rate, eps=1e-5, fused=True)  # fused: fewer small CPU ops
     n, steps_per_iter = ppo.num_envs, ppo.batch_size
     value_size = meta.value_input_size + (meta.action_size if meta.sees_prev_action else 0)
-    episodes = Episodes(n, env.ids)
-    obs = env.reset() if isinstance(env, GymSource) else env.reset(seed=config.seed)[0]
+    episodes = Episodes(n)
+    obs = env.reset(seed=config.seed)[0] if isinstance(env, BatchEnv) else env.reset(seed=config.seed)
     steps, iteration, start = 0, 0, time.perf_counter()
     weight = weight_fixed if weight_fixed is not None else 1.0
 
@@ -443,7 +471,6 @@ def _provider(registry: Registry, kind: str, name: str) -> ProviderInfo | None:
 def new_module(env: BatchEnv, instance: str, kind: str, config: TrainConfig, registry: Registry) -> PolicyModule:
     """A fresh module for ``instance`` of ``env``'s task, its metadata filled in from the task."""
     attribute = next(a for a in env.attributes if a.instance == instance)
-    spec = next(a for a in env.spec.attributes if a.id == instance)
     value_inputs = env.ids if config.value_sees == "task" else [instance]
     meta = ModuleMeta(
         kind=kind, robot=env.spec.robot, control=env.spec.control, attribute=attribute.name,
@@ -455,7 +482,6 @@ def new_module(env: BatchEnv, instance: str, kind: str, config: TrainConfig, reg
         task=env.spec.to_dict(), train_config=config.model_dump(mode="json", exclude_none=True),
         provider=_provider(registry, "attribute", attribute.name),
         robot_provider=_provider(registry, "robot", env.spec.robot))
-    del spec
     return PolicyModule(meta)
 
 
@@ -547,6 +573,36 @@ def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path 
                      [Binding(b.module - (b.module > last.module), b.instance) for b in full.bindings[:-1]])
     return _train_on_task(task, last.instance, "compensate", config, run_dir, progress, prefix, registry,
                           module, weight_fixed=module.meta.weight)
+
+
+def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress: bool = True,
+               registry: Registry | None = None) -> TrainResult:
+    """The paper's baseline: plain PPO on a whole calnet task (``config.task``), one network seeing
+    every instance's state, with the curriculum (or reverse curriculum) of ``config.curriculum``."""
+    if config.task is None:
+        raise ConfigError("the baseline needs a task: calnet train ppo --task FILE")
+    task = config.task
+    registry = registry or get_registry()
+    seed_everything(config.seed, config.torch_threads)
+    source = FlatSource(BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry))
+    size = sum(n for _, n in source.state_fields)
+    meta = ModuleMeta(kind="base", robot=task.robot, control=task.control, instance="all", state_fields=source.state_fields,
+                      action_size=source.env.robot.nu, net=config.net, value_inputs=["all"], value_input_size=size,
+                      task=task.to_dict(), train_config=config.model_dump(mode="json", exclude_none=True),
+                      robot_provider=_provider(registry, "robot", task.robot))
+    module = PolicyModule(meta)
+    run_dir = Path(run_dir) if run_dir is not None else None
+    _write_config(run_dir, config, "ppo")
+    log = RunLog(run_dir)
+    try:
+        with rich_progress(config.total_steps, f"train ppo on {task.robot} + {' + '.join(source.env.ids)}", progress) as hook:
+            run_ppo(source, module, config, log=log, progress=hook, checkpoint=_checkpointer(run_dir, module))
+    finally:
+        log.close()
+        source.close()
+    if run_dir is not None:
+        module.save(run_dir / "module.safetensors")
+    return TrainResult(module, None, log.rows, run_dir)
 
 
 def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: bool = True) -> TrainResult:

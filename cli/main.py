@@ -247,20 +247,39 @@ def train_attribute_cmd(
 @train_app.command("ppo")
 @one_line_errors
 def train_ppo_cmd(
-    env: Annotated[str, typer.Option("--env", help="a Gymnasium id, e.g. InvertedPendulum-v5")],
+    env: Annotated[str | None, typer.Option("--env", help="a Gymnasium id, e.g. InvertedPendulum-v5")] = None,
+    task: Annotated[Path | None, typer.Option(
+        help="a calnet task file: one PPO network on every instance's state (the paper's baseline)")] = None,
+    reverse: Annotated[bool, typer.Option(help="with --task: reverse curriculum (RCL), initial states around the target")] = False,
+    no_curriculum: Annotated[bool, typer.Option("--no-curriculum", help="with --task: train at the terminal level throughout")] = False,
     config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
     force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
     quiet: QuietOpt = False,
 ) -> None:
-    """Plain PPO on any Gymnasium environment (the paper's baseline)."""
-    from calnet_core.train import train_gym
-    cfg = _config("ppo", config, set_, steps, seed, {"env_id": env})
+    """Plain PPO: on a Gymnasium id, or on a whole calnet task under the curriculum (the paper's baselines)."""
+    from calnet_core.task import TaskSpec
+    from calnet_core.train import train_flat, train_gym
+    if (env is None) == (task is None):
+        _fail("expected exactly one of --env GYM_ID or --task FILE")
     run_dir = _run_dir(out, "ppo")
     _refuse_existing(run_dir, force)
-    result = train_gym(cfg, run_dir, progress=not quiet)
+    if env is not None:
+        cfg = _config("ppo", config, set_, steps, seed, {"env_id": env})
+        result = train_gym(cfg, run_dir, progress=not quiet)
+        name = env
+    else:
+        sets = list(set_ or [])
+        if reverse:
+            sets.append('curriculum.init_mode="reverse"')
+        if no_curriculum:
+            sets.append("curriculum.enabled=false")
+        cfg = _config("base", config, sets, steps, seed)
+        cfg = cfg.model_copy(update={"task": TaskSpec.load(task)})  # type: ignore[arg-type]
+        result = train_flat(cfg, run_dir, progress=not quiet)
+        name = str(task)
     last = [r["episode_return"] for r in result.metrics[-5:] if "episode_return" in r]
-    console.print(f"trained PPO on {env}: {result.module.meta.steps:,} steps; mean return of the last "
-                  f"iterations {sum(last) / max(len(last), 1):.1f}; module written to {run_dir / 'module.safetensors'}")
+    console.print(f"trained PPO on {name}: {result.module.meta.steps:,} steps; mean return of the last "
+                  f"iterations {sum(last) / max(len(last), 1):.2f}; module written to {run_dir / 'module.safetensors'}")
 
 
 @train_app.command("finetune")

@@ -296,3 +296,21 @@ def test_a_cascade_of_modules_with_mismatched_bindings_is_refused(trained):
         from calnet_core.cascade import validate
         from calnet_core.compose import compose
         validate(Cascade(c.task, c.modules, [Binding(0, "reaching"), Binding(0, "obstacle")]), compose(c.task))
+
+
+def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
+    from calnet_core.train import train_flat
+    task = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]})
+    cfg = tiny("base", 'curriculum.init_mode="reverse"').model_copy(update={"task": task})
+    result = train_flat(cfg, tmp_path, progress=False)
+    meta = result.module.meta
+    assert meta.instance == "all" and meta.obs_size == 12 + 13 and meta.init_mode == "reverse"
+    assert meta.state_fields[0] == ("reaching.qpos", 2) and meta.state_fields[-1] == ("obstacle.obstacle_radius", 1)
+    assert "random_level" in result.metrics[-1]
+    with pytest.raises(ModuleFileError, match="monolithic PPO policy"):
+        load_cascade(tmp_path / "module.safetensors")
+
+
+def test_cli_train_ppo_needs_exactly_one_of_env_and_task():
+    r = runner.invoke(app, ["train", "ppo"])
+    assert r.exit_code == 2 and "exactly one of --env" in r.output
