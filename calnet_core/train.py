@@ -539,13 +539,29 @@ def train_base(config: TrainConfig, run_dir: str | Path | None = None, progress:
 
 def train_attribute(config: TrainConfig, on: str | Path | Cascade, run_dir: str | Path | None = None,
                     progress: bool = True, registry: Registry | None = None) -> TrainResult:
-    """Train a compensate module for ``config.attribute`` on top of a base or cascade file."""
-    if config.attribute is None:
-        raise ConfigError("attribute training needs an attribute, e.g. attribute = {name = 'obstacle'}")
+    """Train a compensate module for ``config.attribute`` on top of a base or cascade file.
+
+    The training task is the cascade's task with the attribute appended, or ``config.task`` when
+    given: its last instance is the new attribute and the others are the cascade's, in order
+    (a way to change, say, the base's reward while keeping its module)."""
     prefix = on if isinstance(on, Cascade) else load_cascade(on, registry)
-    data = prefix.task.to_dict()
-    data["attributes"].append(config.attribute.model_dump(mode="json", exclude_none=True))
-    task = TaskSpec.from_dict(data, where="training task")
+    if config.task is not None:
+        task = config.task
+        attribute = AttributeSpec.model_validate(task.to_dict()["attributes"][-1])
+        if config.attribute is not None and config.attribute.name != attribute.name:
+            raise ConfigError(f"the task's last attribute is the one to train: expected {config.attribute.name!r}, "
+                              f"found {attribute.name!r}")
+        want = [(b.instance, prefix.modules[b.module].meta.attribute) for b in prefix.bindings]
+        found = [(a.id, a.name) for a in task.attributes[:-1]]
+        if want != found:
+            raise IncompatibleError(f"the training task must start with the cascade's instances {want}, found {found}")
+        config = config.model_copy(update={"attribute": attribute})
+    else:
+        if config.attribute is None:
+            raise ConfigError("attribute training needs an attribute, e.g. attribute = {name = 'obstacle'}")
+        data = prefix.task.to_dict()
+        data["attributes"].append(config.attribute.model_dump(mode="json", exclude_none=True))
+        task = TaskSpec.from_dict(data, where="training task")
     instance = task.attributes[-1].id or ""
     config = config.model_copy(update={"task": task})
     run_dir = Path(run_dir) if run_dir is not None else None

@@ -220,6 +220,8 @@ def train_attribute_cmd(
     config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
     param: Annotated[list[str] | None, typer.Option("--param", "-p", help="an attribute parameter, KEY=VALUE")] = None,
     state_only: Annotated[bool, typer.Option("--state-only", help="the compensate network sees s_i only, not a_{i-1}")] = False,
+    task: Annotated[Path | None, typer.Option(
+        help="train on this task: the cascade's instances, then NAME's (default: the cascade's task plus NAME)")] = None,
     force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
     quiet: QuietOpt = False,
 ) -> None:
@@ -239,6 +241,9 @@ def train_attribute_cmd(
     get_registry().attribute(name)  # an unknown name fails here, with a suggestion
     from calnet_core.task import AttributeSpec
     cfg = cfg.model_copy(update={"attribute": AttributeSpec(name=name, params=params)})
+    if task is not None:
+        from calnet_core.task import TaskSpec
+        cfg = cfg.model_copy(update={"task": TaskSpec.load(task)})
     run_dir = _run_dir(out, name)
     _refuse_existing(run_dir, force)
     _summary(train_attribute(cfg, on, run_dir, progress=not quiet), run_dir)
@@ -347,8 +352,18 @@ def eval_cmd(
 ) -> None:
     """Evaluate a cascade: success rate, return, and each attribute's violation rate, with 95% intervals."""
     from calnet_core.cascade import load_cascade
-    from calnet_core.evaluate import evaluate, record_video
+    from calnet_core.evaluate import evaluate, evaluate_gym, record_video
+    from calnet_core.module import read_file
     from calnet_core.task import TaskSpec
+    _, meta = read_file(file)
+    if meta.get("format") == "calnet.module" and meta.get("env_id"):  # a plain PPO policy on a Gymnasium id
+        from calnet_core.module import PolicyModule
+        result = evaluate_gym(PolicyModule.load(file), episodes=episodes, seed=seed, deterministic=not stochastic)
+        if as_json:
+            print(result.model_dump_json(indent=2))
+        else:
+            console.print(f"{meta['env_id']}: {episodes} episodes, return {result.text()}", highlight=False)
+        return
     cascade = load_cascade(file)
     spec = TaskSpec.load(task) if task is not None else None
     report = evaluate(cascade, spec, episodes=episodes, num_envs=num_envs, seed=seed,

@@ -205,6 +205,9 @@ def test_plain_ppo_on_a_gymnasium_id(tmp_path):
     meta = PolicyModule.load(tmp_path / "module.safetensors").meta
     assert meta.env_id == "Pendulum-v1" and meta.action_low == [-2.0] and meta.task is None
     assert result.metrics[-1]["steps"] == 256
+    r = runner.invoke(app, ["eval", str(tmp_path / "module.safetensors"), "--episodes", "2", "--json"])
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["mean"] < 0  # Pendulum's rewards are costs
 
 
 def test_config_errors_are_one_line(tmp_path):
@@ -261,7 +264,10 @@ def test_cli_bad_input_is_one_line_and_overwrites_nothing(trained, tmp_path):
     TaskSpec.from_dict({"robot": "arm2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]}).save(arm)
     cut = tmp_path / "cut.safetensors"
     cut.write_bytes(trained["base_file"].read_bytes()[:100])
+    unknown = tmp_path / "unknown.toml"
+    unknown.write_text('robot = "ball2d"\n[[attributes]]\nname = "reaching"\n[[attributes]]\nname = "obstacles"\n')
     cases = [
+        (["eval", base, "--task", str(unknown)], "unknown attribute 'obstacles'"),
         (["assemble", base, str(trained["root"] / "obstacle" / "module.safetensors"), "--task", str(arm),
           "--out", str(tmp_path / "new.safetensors")], "expected robot 'arm2d'"),
         (["assemble", base, "--out", str(out)], "exists"),
@@ -314,3 +320,18 @@ def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
 def test_cli_train_ppo_needs_exactly_one_of_env_and_task():
     r = runner.invoke(app, ["train", "ppo"])
     assert r.exit_code == 2 and "exactly one of --env" in r.output
+
+
+def test_attribute_training_on_an_explicit_task(trained):
+    sparse = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
+        {"name": "reaching", "params": {"success_reward": 5.0}}, {"name": "obstacle", "params": {"radius": 0.1}}]})
+    cfg = tiny("attribute", 'attribute={name="obstacle"}').model_copy(update={"task": sparse})
+    result = train_attribute(cfg, trained["base_file"], progress=False)
+    meta = result.module.meta
+    assert meta.attribute_params["radius"] == 0.1 and meta.task["attributes"][0]["params"]["success_reward"] == 5.0
+    wrong = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching", "id": "goal"}, {"name": "obstacle"}]})
+    with pytest.raises(IncompatibleError, match="must start with the cascade's instances"):
+        train_attribute(cfg.model_copy(update={"task": wrong}), trained["base_file"], progress=False)
+    with pytest.raises(ConfigError, match="expected 'door'"):
+        train_attribute(tiny("attribute", 'attribute={name="door"}').model_copy(update={"task": sparse}),
+                        trained["base_file"], progress=False)
