@@ -84,6 +84,42 @@ class Cascade:
         return write_file(path, tensors, meta)
 
 
+class FlatPolicy:
+    """A monolithic PPO policy (the paper's baseline): one network on every instance's state,
+    concatenated in task order. It evaluates like a cascade but cannot be assembled."""
+
+    def __init__(self, module: PolicyModule):
+        self.module = module
+        self.task = TaskSpec.from_dict(module.meta.task or {}, where="the baseline's task")
+        self.ids = [a.id or "" for a in self.task.attributes]
+        module.eval()
+        module.requires_grad_(False)
+
+    def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
+                 generator: torch.Generator | None = None) -> np.ndarray:
+        flat = torch.as_tensor(np.concatenate([obs[i] for i in self.ids], axis=1))
+        return self.module.act(flat, None, deterministic, generator).clamp(-1.0, 1.0).numpy()
+
+    def describe(self) -> list[str]:
+        return [f"all instances ({', '.join(self.ids)}): monolithic PPO policy (baseline)"]
+
+
+def check_flat(policy: FlatPolicy, composed: ComposedTask) -> None:
+    want = [(f"{i}.{f.name}", f.size) for a in composed.attributes
+            for i, f in ((a.instance, f) for f in composed.robot.state_fields() + a.state_fields())]
+    if _fields(policy.module.meta.state_fields) != want:
+        raise IncompatibleError(f"the baseline policy's inputs do not match the task: expected {want}, "
+                                f"found {_fields(policy.module.meta.state_fields)}")
+
+
+def load_policy(path: str | Path, registry: Registry | None = None) -> Cascade | FlatPolicy:
+    """What ``calnet eval`` runs: a cascade, a base module, or a monolithic baseline policy."""
+    tensors, meta = read_file(path)
+    if meta.get("format") == "calnet.module" and meta.get("instance") == "all":
+        return FlatPolicy(PolicyModule.from_tensors(parse_meta(meta, str(path)), tensors, str(path)))
+    return load_cascade(path, registry)
+
+
 def load_cascade(path: str | Path, registry: Registry | None = None) -> Cascade:
     """A cascade file, or a base module file (a cascade of one on its training task)."""
     tensors, meta = read_file(path)
@@ -92,7 +128,7 @@ def load_cascade(path: str | Path, registry: Registry | None = None) -> Cascade:
         module = PolicyModule.from_tensors(parse_meta(meta, where), tensors, where)
         if module.meta.instance == "all":
             raise ModuleFileError(f"{where} is a monolithic PPO policy (the paper's baseline, one network on every "
-                                  "instance's state); it is not a cascade and cannot be assembled or evaluated as one")
+                                  "instance's state); it is not a cascade and cannot be assembled (load_policy evaluates it)")
         if module.meta.kind != "base":
             raise ModuleFileError(f"{where} is a compensate module ({module.meta.attribute}); it acts only on "
                                   "top of a base: assemble it first (calnet assemble BASE MODULE --out FILE), "

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel
 
-from calnet_core.cascade import Cascade, validate
+from calnet_core.cascade import Cascade, FlatPolicy, check_flat, validate
 from calnet_core.compose import compose
 from calnet_core.env import BatchEnv
 from calnet_core.errors import CalnetError
@@ -95,7 +95,14 @@ class EvalReport(BaseModel):
         return out
 
 
-def evaluate(cascade: Cascade, task: TaskSpec | None = None, episodes: int = 200, num_envs: int = 50,
+def _check(policy: Cascade | FlatPolicy, composed) -> None:
+    if isinstance(policy, FlatPolicy):
+        check_flat(policy, composed)
+    else:
+        validate(policy, composed)
+
+
+def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episodes: int = 200, num_envs: int = 50,
              seed: int = 0, deterministic: bool = True, random_level: float | None = None,
              registry: Registry | None = None, nthread: int = 1) -> EvalReport:
     """Run ``episodes`` episodes (at least; a whole number per environment) and summarize them."""
@@ -105,7 +112,7 @@ def evaluate(cascade: Cascade, task: TaskSpec | None = None, episodes: int = 200
     if random_level is not None:
         task = task.model_copy(update={"random_level": random_level})
     composed = compose(task, registry)
-    validate(cascade, composed)
+    _check(cascade, composed)
     num_envs = max(1, min(num_envs, episodes))
     quota = math.ceil(episodes / num_envs)
     env = BatchEnv(composed, num_envs, seed=seed, nthread=nthread)
@@ -145,7 +152,7 @@ def evaluate(cascade: Cascade, task: TaskSpec | None = None, episodes: int = 200
         violations=violations, violations_by_attribute=by_attribute, labels=labels, instances=instances)
 
 
-def record_video(cascade: Cascade, path: str | Path, task: TaskSpec | None = None, episodes: int = 3,
+def record_video(cascade: Cascade | FlatPolicy, path: str | Path, task: TaskSpec | None = None, episodes: int = 3,
                  seed: int = 0, deterministic: bool = True, size: int = 360, fps: int | None = None,
                  shadows: bool = False, registry: Registry | None = None) -> Path:
     """Render ``episodes`` episodes of one environment to an mp4 (or gif) file."""
@@ -153,7 +160,7 @@ def record_video(cascade: Cascade, path: str | Path, task: TaskSpec | None = Non
 
     task = task or cascade.task
     composed = compose(task, registry)
-    validate(cascade, composed)
+    _check(cascade, composed)
     env = BatchEnv(composed, 1, seed=seed, autoreset=False)
     generator = torch.Generator().manual_seed(seed)
     fps = fps or round(1.0 / task.control_dt)

@@ -351,7 +351,7 @@ def eval_cmd(
     video: Annotated[Path | None, typer.Option(help="also record a few episodes to this .mp4 or .gif")] = None,
 ) -> None:
     """Evaluate a cascade: success rate, return, and each attribute's violation rate, with 95% intervals."""
-    from calnet_core.cascade import load_cascade
+    from calnet_core.cascade import load_policy
     from calnet_core.evaluate import evaluate, evaluate_gym, record_video
     from calnet_core.module import read_file
     from calnet_core.task import TaskSpec
@@ -364,7 +364,7 @@ def eval_cmd(
         else:
             console.print(f"{meta['env_id']}: {episodes} episodes, return {result.text()}", highlight=False)
         return
-    cascade = load_cascade(file)
+    cascade = load_policy(file)
     spec = TaskSpec.load(task) if task is not None else None
     report = evaluate(cascade, spec, episodes=episodes, num_envs=num_envs, seed=seed,
                       deterministic=not stochastic, random_level=random_level)

@@ -315,6 +315,11 @@ def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
     assert "random_level" in result.metrics[-1]
     with pytest.raises(ModuleFileError, match="monolithic PPO policy"):
         load_cascade(tmp_path / "module.safetensors")
+    from calnet_core.cascade import load_policy
+    report = evaluate(load_policy(tmp_path / "module.safetensors"), episodes=4, num_envs=2)
+    assert report.episodes == 4 and "obstacle" in report.violations
+    with pytest.raises(IncompatibleError, match="inputs do not match the task"):
+        evaluate(load_policy(tmp_path / "module.safetensors"), TaskSpec.from_dict(TWO_OBSTACLES), episodes=2)
 
 
 def test_cli_train_ppo_needs_exactly_one_of_env_and_task():
