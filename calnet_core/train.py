@@ -499,6 +499,22 @@ def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Callable[[int],
     return lambda iteration: module.save(run_dir / "checkpoints" / f"iter_{iteration:05d}.safetensors")
 
 
+def _run(source: BatchEnv | GymSource | FlatSource, module: PolicyModule, config: TrainConfig, run_dir: Path | None,
+         label: str, progress: bool, prefix: Cascade | None = None, weight_fixed: float | None = None) -> list[dict[str, Any]]:
+    """Train with a progress bar and a run log, close the source, save the final module."""
+    log = RunLog(run_dir)
+    try:
+        with rich_progress(config.total_steps, label, progress) as hook:
+            run_ppo(source, module, config, prefix=prefix, weight_fixed=weight_fixed, log=log, progress=hook,
+                    checkpoint=_checkpointer(run_dir, module))
+    finally:
+        log.close()
+        source.close()
+    if run_dir is not None:
+        module.save(run_dir / "module.safetensors")
+    return log.rows
+
+
 def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig, run_dir: Path | None,
                    progress: bool, prefix: Cascade | None, registry: Registry | None,
                    module: PolicyModule | None = None, weight_fixed: float | None = None) -> TrainResult:
@@ -506,25 +522,16 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
     seed_everything(config.seed, config.torch_threads)
     env = BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry)
     module = module or new_module(env, instance, kind, config, registry)
-    log = RunLog(run_dir)
-    try:
-        label = f"train {kind} {module.meta.attribute} on {task.robot}"
-        with rich_progress(config.total_steps, label, progress) as hook:
-            run_ppo(env, module, config, prefix=prefix, weight_fixed=weight_fixed, log=log, progress=hook,
-                    checkpoint=_checkpointer(run_dir, module))
-    finally:
-        log.close()
-        env.close()
     module.meta.train_config = config.model_dump(mode="json", exclude_none=True)
+    rows = _run(env, module, config, run_dir, f"train {kind} {module.meta.attribute} on {task.robot}", progress,
+                prefix, weight_fixed)
     cascade = None
     if prefix is not None:
         cascade = Cascade(task, [*prefix.modules, module],
                           [*prefix.bindings, Binding(len(prefix.modules), instance)])
-    if run_dir is not None:
-        module.save(run_dir / "module.safetensors")
-        if cascade is not None:
+        if run_dir is not None:
             cascade.save(run_dir / "cascade.safetensors")
-    return TrainResult(module, cascade, log.rows, run_dir)
+    return TrainResult(module, cascade, rows, run_dir)
 
 
 def train_base(config: TrainConfig, run_dir: str | Path | None = None, progress: bool = True,
@@ -609,16 +616,8 @@ def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress:
     module = PolicyModule(meta)
     run_dir = Path(run_dir) if run_dir is not None else None
     _write_config(run_dir, config, "ppo")
-    log = RunLog(run_dir)
-    try:
-        with rich_progress(config.total_steps, f"train ppo on {task.robot} + {' + '.join(source.env.ids)}", progress) as hook:
-            run_ppo(source, module, config, log=log, progress=hook, checkpoint=_checkpointer(run_dir, module))
-    finally:
-        log.close()
-        source.close()
-    if run_dir is not None:
-        module.save(run_dir / "module.safetensors")
-    return TrainResult(module, None, log.rows, run_dir)
+    rows = _run(source, module, config, run_dir, f"train ppo on {task.robot} + {' + '.join(source.env.ids)}", progress)
+    return TrainResult(module, None, rows, run_dir)
 
 
 def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: bool = True) -> TrainResult:
@@ -634,13 +633,5 @@ def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: 
     module = PolicyModule(meta)
     run_dir = Path(run_dir) if run_dir is not None else None
     _write_config(run_dir, config, "ppo")
-    log = RunLog(run_dir)
-    try:
-        with rich_progress(config.total_steps, f"train ppo {config.env_id}", progress) as hook:
-            run_ppo(source, module, config, log=log, progress=hook, checkpoint=_checkpointer(run_dir, module))
-    finally:
-        log.close()
-        source.close()
-    if run_dir is not None:
-        module.save(run_dir / "module.safetensors")
-    return TrainResult(module, None, log.rows, run_dir)
+    rows = _run(source, module, config, run_dir, f"train ppo {config.env_id}", progress)
+    return TrainResult(module, None, rows, run_dir)
