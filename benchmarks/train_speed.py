@@ -30,13 +30,21 @@ from calnet_core.train import TrainConfig, default_base_task, defaults_for, trai
 TASK = default_base_task("ball2d")
 
 
+REPEATS = 2
+
+
+def best_of(run) -> float:
+    """The fastest of a few runs: on a shared machine, the one least disturbed by others."""
+    return max(run() for _ in range(REPEATS))
+
+
 def calnet_rate(steps: int, overrides: list[str]) -> float:
     cfg = TrainConfig.load(None, [f"total_steps={steps}", "curriculum.enabled=false", "checkpoint_every=0",
                                   *overrides], defaults_for("base"))
     cfg = cfg.model_copy(update={"task": TASK})
-    start = time.perf_counter()
     result = train_base(cfg, progress=False)
-    return result.module.meta.steps / (time.perf_counter() - start)
+    # the training loop's own clock, like SB3's learn(): building the environments is not counted
+    return result.module.meta.steps / result.metrics[-1]["time"]
 
 
 def sb3_env(num_envs: int):
@@ -45,6 +53,7 @@ def sb3_env(num_envs: int):
 
 
 def sb3_rate(steps: int, **ppo_kwargs) -> float:
+    """Steps per second of SB3's learn(); the model and its environments are built beforehand."""
     from stable_baselines3 import PPO
     num_envs = ppo_kwargs.pop("num_envs", 1)
     model = PPO("MlpPolicy", sb3_env(num_envs), device="cpu", seed=0, verbose=0, **ppo_kwargs)
@@ -62,9 +71,10 @@ SETTINGS = [  # (environments, rollout length, minibatch size, epochs)
 def same_settings(steps: int, settings: tuple[int, int, int, int]) -> None:
     envs, rollout, minibatch, epochs = settings
     net = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": torch.nn.Tanh, "log_std_init": -0.5}
-    ours = calnet_rate(steps, [f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}",
-                               f"ppo.minibatch_size={minibatch}", f"ppo.epochs={epochs}"])
-    theirs = sb3_rate(steps, num_envs=envs, n_steps=rollout, batch_size=minibatch, n_epochs=epochs, policy_kwargs=net)
+    ours = best_of(lambda: calnet_rate(steps, [f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}",
+                                               f"ppo.minibatch_size={minibatch}", f"ppo.epochs={epochs}"]))
+    theirs = best_of(lambda: sb3_rate(steps, num_envs=envs, n_steps=rollout, batch_size=minibatch, n_epochs=epochs,
+                                      policy_kwargs=dict(net)))
     print(f"\n1. identical settings: {envs} envs x {rollout} steps, minibatch {minibatch}, {epochs} epochs, 64-64 tanh; "
           f"{steps} steps of ball2d reaching")
     print(f"   calnet train        {ours:9,.0f} steps/s")
@@ -73,8 +83,8 @@ def same_settings(steps: int, settings: tuple[int, int, int, int]) -> None:
 
 
 def defaults(steps: int) -> None:
-    ours = calnet_rate(steps * 4, [])
-    theirs = sb3_rate(steps)
+    ours = best_of(lambda: calnet_rate(steps, []))
+    theirs = best_of(lambda: sb3_rate(steps // 2))
     cfg = TrainConfig()
     print(f"\n2. defaults: calnet ({cfg.ppo.num_envs} envs x {cfg.ppo.rollout_steps}, minibatch {cfg.ppo.minibatch_size}) "
           "against SB3 (1 env x 2048, minibatch 64)")
@@ -123,10 +133,13 @@ def pendulum(cap: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=32768, help="environment steps per speed run")
+    parser.add_argument("--steps", type=int, default=65536, help="environment steps per speed run")
     parser.add_argument("--pendulum-cap", type=int, default=300_000)
     parser.add_argument("--skip-pendulum", action="store_true")
+    parser.add_argument("--repeats", type=int, default=2, help="runs of each speed measurement; the fastest counts")
     args = parser.parse_args()
+    global REPEATS
+    REPEATS = args.repeats
     torch.set_num_threads(1)
     for settings in SETTINGS:
         same_settings(args.steps, settings)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import datetime as dt
 import importlib.metadata as md
 import json
+import os
 import platform
 from pathlib import Path
 from typing import Any, Literal
@@ -186,6 +187,9 @@ def write_file(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict[st
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".partial")
     safetensors.torch.save_file(tensors, str(tmp), metadata={METADATA_KEY: json.dumps(meta)})
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o666 & ~umask)  # the mode an ordinary file gets, not the temporary file's
     tmp.replace(path)
     return path
 

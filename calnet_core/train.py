@@ -30,12 +30,13 @@ import tomllib
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from calnet_core.cascade import Binding, Cascade, load_cascade
+from calnet_core.cascade import Binding, Cascade, load_cascade, validate
+from calnet_core.compose import compose
 from calnet_core.curriculum import Curriculum, CurriculumConfig
 from calnet_core.env import BatchEnv
 from calnet_core.errors import ConfigError, IncompatibleError, one_line_validation
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
-from calnet_core.nets import NetConfig, gaussian_log_prob
+from calnet_core.nets import NetConfig, RunningNorm, ValueNet, gaussian_log_prob
 from calnet_core.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ppo_update, ramp
 from calnet_core.registry import Registry, get_registry
 from calnet_core.task import AttributeSpec, TaskSpec
@@ -521,7 +522,20 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
     registry = registry or get_registry()
     seed_everything(config.seed, config.torch_threads)
     env = BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry)
-    module = module or new_module(env, instance, kind, config, registry)
+    if module is None:
+        module = new_module(env, instance, kind, config, registry)
+    else:  # fine-tuning: the module now belongs to this task and this instance
+        attribute = next(a for a in env.attributes if a.instance == instance)
+        meta = module.meta
+        meta.task, meta.instance = task.to_dict(), instance
+        meta.attribute_params = attribute.params.model_dump(mode="json")
+        value_inputs = env.ids if config.value_sees == "task" else [instance]
+        value_size = sum(env.observation_spaces[i].shape[0] for i in value_inputs)
+        if (meta.value_inputs, meta.value_input_size) != (value_inputs, value_size):
+            # another set of instances than in training: the value network starts afresh
+            meta.value_inputs, meta.value_input_size = value_inputs, value_size
+            module.value_norm = RunningNorm(value_size)
+            module.value = ValueNet(value_size + (meta.action_size if meta.sees_prev_action else 0), meta.net)
     module.meta.train_config = config.model_dump(mode="json", exclude_none=True)
     rows = _run(env, module, config, run_dir, f"train {kind} {module.meta.attribute} on {task.robot}", progress,
                 prefix, weight_fixed)
@@ -587,6 +601,7 @@ def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path 
                                 "trains a module bound once (train an attribute on the cascade instead)")
     module = full.modules[last.module]
     task = config.task or full.task
+    validate(full, compose(task, registry))  # the cascade must fit the task it is tuned on
     config = config.model_copy(update={"task": task})
     run_dir = Path(run_dir) if run_dir is not None else None
     _write_config(run_dir, config, "finetune", {"cascade": str(cascade_path)})

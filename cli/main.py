@@ -415,7 +415,7 @@ def demo(
     for name, report in result.reports.items():
         coll = report.violations_by_attribute.get("obstacle")
         console.print(f"  {name:<48} success {report.success.rate:6.1%}"
-                      + (f"   collisions {coll.rate:6.1%}" if coll else ""), highlight=False)
+                      + (f"   collisions {coll.rate:6.1%}" if coll else ""), highlight=False, soft_wrap=True)
     console.print(f"report written to {result.report_path} ({result.seconds:.0f} s)")
 
 

@@ -340,3 +340,31 @@ def test_attribute_training_on_an_explicit_task(trained):
     with pytest.raises(ConfigError, match="expected 'door'"):
         train_attribute(tiny("attribute", 'attribute={name="door"}').model_copy(update={"task": sparse}),
                         trained["base_file"], progress=False)
+
+
+def test_shipped_modules_still_solve_their_tasks():
+    """The modules in examples/modules (made by examples/reproduce_results.sh) against the
+    environments as they are now: a change to the robots or attributes that breaks them shows here."""
+    from pathlib import Path
+    root = Path(__file__).parent.parent / "examples"
+    base = PolicyModule.load(root / "modules" / "ball2d_base.safetensors")
+    obstacle = PolicyModule.load(root / "modules" / "ball2d_obstacle.safetensors")
+    reach = evaluate(Cascade.of_base(base), episodes=100)
+    assert reach.success.rate >= 0.95
+    one = evaluate(assemble(base, [obstacle], TaskSpec.load(root / "tasks" / "ball2d_obstacle.toml")), episodes=100)
+    assert one.success.rate >= 0.9 and one.violations_by_attribute["obstacle"].rate <= 0.1
+    two = evaluate(assemble(base, [obstacle], TaskSpec.load(root / "tasks" / "ball2d_two_obstacles.toml")), episodes=100)
+    assert two.success.rate >= 0.8
+
+
+def test_finetune_a_cascade_on_another_task_rebinds_and_refits(trained, tmp_path):
+    two = assemble(trained["base"].module, [trained["obstacle"].module, _with_meta(trained["obstacle"].module)],
+                   TaskSpec.from_dict(TWO_OBSTACLES))
+    two.save(tmp_path / "two.safetensors")
+    result = finetune(tiny("finetune"), tmp_path / "two.safetensors", tmp_path / "run", progress=False)
+    meta = result.module.meta
+    assert meta.instance == "obstacle_1" and meta.value_inputs == ["reaching", "obstacle_0", "obstacle_1"]
+    assert meta.task["attributes"][2]["id"] == "obstacle_1"
+    arm = TaskSpec.from_dict({"robot": "arm2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]})
+    with pytest.raises(IncompatibleError, match="expected robot 'arm2d'"):
+        finetune(tiny("finetune").model_copy(update={"task": arm}), tmp_path / "two.safetensors", progress=False)
