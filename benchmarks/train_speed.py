@@ -24,8 +24,9 @@ import numpy as np
 import torch
 
 from calnet_core import CalnetEnv
+from calnet_core.config import TrainConfig, default_base_task, defaults_for
 from calnet_core.evaluate import evaluate_gym
-from calnet_core.train import TrainConfig, default_base_task, defaults_for, train_base, train_gym
+from calnet_core.train import train_base, train_gym
 
 TASK = default_base_task("ball2d")
 

@@ -23,7 +23,7 @@ __version__ = "0.1.0"
 
 # The learning side imports torch; it loads on first use so that the environments alone stay light.
 _LAZY = {
-    "TrainConfig": "calnet_core.train", "train_base": "calnet_core.train", "train_attribute": "calnet_core.train",
+    "TrainConfig": "calnet_core.config", "train_base": "calnet_core.train", "train_attribute": "calnet_core.train",
     "train_gym": "calnet_core.train", "train_flat": "calnet_core.train", "finetune": "calnet_core.train",
     "PolicyModule": "calnet_core.module", "Cascade": "calnet_core.cascade", "assemble": "calnet_core.cascade",
     "load_cascade": "calnet_core.cascade", "evaluate": "calnet_core.evaluate", "record_video": "calnet_core.evaluate",

@@ -15,11 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from calnet_core.cascade import Cascade, assemble
+from calnet_core.config import TrainConfig, defaults_for
 from calnet_core.evaluate import EvalReport, evaluate, record_video
 from calnet_core.module import versions
 from calnet_core.plot import plot_runs
 from calnet_core.task import TaskSpec
-from calnet_core.train import TrainConfig, defaults_for, train_attribute, train_base
+from calnet_core.train import train_attribute, train_base
 
 TWO_OBSTACLES = {
     "robot": "ball2d", "control": "position", "max_episode_steps": 200, "random_level": 1.0,

@@ -14,10 +14,10 @@ from calnet_core.cascade import Cascade, FlatPolicy, check_flat, validate
 from calnet_core.compose import compose
 from calnet_core.env import BatchEnv
 from calnet_core.errors import CalnetError
+from calnet_core.loop import Episodes
 from calnet_core.module import PolicyModule
 from calnet_core.registry import Registry
 from calnet_core.task import TaskSpec
-from calnet_core.train import Episodes
 
 Z95 = 1.959964
 

@@ -144,7 +144,7 @@ def show(
 train_app = typer.Typer(no_args_is_help=True, help="Train a base module, an attribute module, or plain PPO.")
 app.add_typer(train_app, name="train")
 
-ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="a TOML training config (calnet_core.train.TrainConfig)")]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="a TOML training config (calnet_core.config.TrainConfig)")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", "-s", help="override a config field: KEY=VALUE, e.g. ppo.learning_rate=1e-3")]
 OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="run folder (default: runs/<kind>-<time>)")]
 StepsOpt = Annotated[int | None, typer.Option("--steps", help="environment-step budget (total_steps)")]
@@ -154,7 +154,7 @@ QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")
 
 def _config(kind: str, config: Path | None, overrides: list[str] | None, steps: int | None, seed: int | None,
             extra: dict | None = None):
-    from calnet_core.train import TrainConfig, defaults_for
+    from calnet_core.config import TrainConfig, defaults_for
     sets = list(overrides or [])
     if steps is not None:
         sets.append(f"total_steps={steps}")
@@ -199,8 +199,9 @@ def train_base_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Train a base module (target reaching) under Algorithm 1's curriculum."""
+    from calnet_core.config import default_base_task
     from calnet_core.task import TaskSpec
-    from calnet_core.train import default_base_task, train_base
+    from calnet_core.train import train_base
     cfg = _config("base", config, set_, steps, seed)
     if task is not None:
         spec = TaskSpec.load(task)
@@ -226,7 +227,8 @@ def train_attribute_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Train a compensate module for attribute NAME on top of a frozen base or cascade."""
-    from calnet_core.train import parse_value, train_attribute
+    from calnet_core.config import parse_value
+    from calnet_core.train import train_attribute
     sets = list(set_ or [])
     if state_only:
         sets.append("compensate.sees_prev_action=false")

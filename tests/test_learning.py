@@ -12,11 +12,12 @@ from typer.testing import CliRunner
 
 from calnet_cli.main import app
 from calnet_core.cascade import Binding, Cascade, assemble, load_cascade
+from calnet_core.config import TrainConfig, defaults_for
 from calnet_core.errors import ConfigError, IncompatibleError, ModuleFileError
 from calnet_core.evaluate import evaluate, wilson
 from calnet_core.module import PolicyModule
 from calnet_core.task import TaskSpec
-from calnet_core.train import TrainConfig, defaults_for, finetune, train_attribute, train_base, train_gym
+from calnet_core.train import finetune, train_attribute, train_base, train_gym
 
 TINY = ["total_steps=256", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=2",
         "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=128", "checkpoint_every=1"]

@@ -1,0 +1,128 @@
+"""Training configuration: one pydantic model, read from TOML, overridden from the command line."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+import tomllib
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from calnet_core.curriculum import CurriculumConfig
+from calnet_core.errors import ConfigError, one_line_validation
+from calnet_core.nets import NetConfig
+from calnet_core.ppo import PPOConfig
+from calnet_core.task import AttributeSpec, TaskSpec
+
+TrainKind = Literal["base", "attribute", "ppo", "finetune"]
+
+
+class CompensateConfig(BaseModel):
+    """How a compensate module joins the cascade."""
+
+    model_config = ConfigDict(extra="forbid")
+    sees_prev_action: bool = Field(True, description="feed a_{i-1} to the compensate network (the paper); False: s_i only")
+    weight_init: float = Field(0.1, ge=0, le=1, description="w_i at the start of training")
+    weight_ramp_steps: int = Field(300_000, ge=0, description="environment steps over which w_i rises linearly to 1")
+    action_penalty: float = Field(0.01, ge=0, description="c in the reward term -c ||a^c_i||^2")
+
+
+class TrainConfig(BaseModel):
+    """One training run. Read from TOML; any field can be overridden from the command line."""
+
+    model_config = ConfigDict(extra="forbid")
+    task: TaskSpec | None = Field(None, description="base: the task to train on; attribute: taken from --on plus `attribute`")
+    attribute: AttributeSpec | None = Field(None, description="attribute training: the attribute instance to add")
+    env_id: str | None = Field(None, description="plain PPO: a Gymnasium id")
+    total_steps: int = Field(3_000_000, gt=0, description="environment-step budget; training stops here at the latest")
+    min_steps: int = Field(0, ge=0, description="do not stop before this many steps even if the curriculum is done")
+    seed: int = 0
+    nthread: int = Field(1, ge=0, description="threads for mujoco.batch (0: all cores)")
+    torch_threads: int = Field(1, gt=0, description="torch threads; 1 is fastest for small MLPs on few cores")
+    net: NetConfig = Field(default_factory=NetConfig)
+    ppo: PPOConfig = Field(default_factory=PPOConfig)
+    curriculum: CurriculumConfig = Field(default_factory=CurriculumConfig)
+    compensate: CompensateConfig = Field(default_factory=CompensateConfig)
+    value_sees: Literal["task", "module"] = Field(
+        "task", description="'task': the value network sees every instance's state (it is not part of the cascade); 'module': s_i only")
+    checkpoint_every: int = Field(50, ge=0, description="save a checkpoint every this many iterations (0: never)")
+
+    # --- files ---------------------------------------------------------------------------
+    def to_toml(self) -> str:
+        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
+
+    @classmethod
+    def load(cls, path: str | Path | None, overrides: list[str] | None = None,
+             defaults: dict[str, Any] | None = None) -> TrainConfig:
+        """Defaults, then the TOML file, then ``key.sub=value`` overrides, validated together."""
+        data: dict[str, Any] = copy.deepcopy(defaults or {})
+        where = "training config"
+        if path is not None:
+            path = Path(path)
+            where = f"config {path}"
+            try:
+                loaded = tomllib.loads(path.read_text())
+            except OSError as exc:
+                raise ConfigError(f"cannot read config file {path}: {exc.strerror or exc}") from exc
+            except tomllib.TOMLDecodeError as exc:
+                raise ConfigError(f"config file {path} is not valid TOML: {exc}") from exc
+            deep_update(data, loaded)
+        for item in overrides or []:
+            key, sep, raw = item.partition("=")
+            if not sep or not key.strip():
+                raise ConfigError(f"an override is KEY=VALUE, e.g. ppo.learning_rate=1e-3; found {item!r}")
+            set_path(data, key.strip(), parse_value(raw.strip()))
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise ConfigError(one_line_validation(where, exc)) from exc
+
+
+def deep_update(target: dict[str, Any], source: dict[str, Any]) -> None:
+    for k, v in source.items():
+        if isinstance(v, dict) and isinstance(target.get(k), dict):
+            deep_update(target[k], v)
+        else:
+            target[k] = v
+
+
+def set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
+    *parents, last = dotted.split(".")
+    node = data
+    for p in parents:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"override {dotted!r}: {p!r} is a value, not a section")
+    node[last] = value
+
+
+def parse_value(raw: str) -> Any:
+    """A TOML value (1e-3, true, [64, 64], "text"), or the raw text when it is not one."""
+    try:
+        return tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        return raw
+
+
+def default_base_task(robot: str = "ball2d", control: str = "position") -> TaskSpec:
+    """Reaching with potential-based distance shaping, which keeps the sparse task's optimum."""
+    return TaskSpec.from_dict({"robot": robot, "control": control,
+                               "attributes": [{"name": "reaching", "params": {"shaping": 2.0}}]})
+
+
+def defaults_for(kind: TrainKind) -> dict[str, Any]:
+    """Defaults that differ by what is trained (TOML and overrides apply on top)."""
+    if kind == "attribute":
+        # The base already reaches from anywhere: start the curriculum wide, explore gently.
+        return {"net": {"init_log_std": -1.0}, "curriculum": {"initial_level": 0.3},
+                "total_steps": 3_000_000}
+    if kind == "finetune":
+        return {"net": {"init_log_std": -1.5}, "curriculum": {"enabled": False, "hold_iterations": 0},
+                "total_steps": 500_000, "ppo": {"learning_rate": 1e-4}}
+    if kind == "ppo":
+        return {"curriculum": {"enabled": False, "hold_iterations": 0}, "total_steps": 1_000_000,
+                "ppo": {"num_envs": 16, "rollout_steps": 128, "minibatch_size": 256}}
+    return {}
+
