@@ -26,7 +26,7 @@ class CompensateConfig(BaseModel):
     sees_prev_action: bool = Field(True, description="feed a_{i-1} to the compensate network (the paper); False: s_i only")
     weight_init: float = Field(0.1, ge=0, le=1, description="w_i at the start of training")
     weight_ramp_steps: int = Field(300_000, ge=0, description="environment steps over which w_i rises linearly to 1")
-    action_penalty: float = Field(0.01, ge=0, description="c in the reward term -c ||a^c_i||^2")
+    action_penalty: float = Field(0.05, ge=0, description="c in the reward term -c ||a^c_i||^2")
 
 
 class TrainConfig(BaseModel):

@@ -1,7 +1,7 @@
 """PPO with GAE, as small typed functions: the rollout buffer, GAE, one update, the schedules.
 
 The loop that calls them (collect a rollout, update, adjust the curriculum) is in
-``calnet_core.train``; these functions know nothing of calnet's tasks and are unit-tested alone.
+``calnet_core.loop``; these functions know nothing of calnet's tasks and are unit-tested alone.
 """
 
 from __future__ import annotations
