@@ -1,7 +1,7 @@
 """Zero-shot assemblies: the shipped ball2d modules combined on tasks none of them was trained on.
 
 Every task has each attribute at its default parameters; each module was trained alone on the
-base. For each task: the base alone, the cascade of the default modules (action penalty c = 0.01)
+base. For each task: the base alone, the cascade of the default modules (action penalty c = 0.05)
 and of the modules trained with c = 0.2 (obstacle and speed limit; the door module is the same).
 Prints a markdown table (400 episodes each, deterministic, from the whole workspace).
 
@@ -45,10 +45,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=400)
     args = parser.parse_args()
     base = load("base")
-    sets = {"c = 0.01": {n: load(n) for n in ("obstacle", "door", "speed_limit")},
+    sets = {"c = 0.05": {n: load(n) for n in ("obstacle", "door", "speed_limit")},
             "c = 0.2": {"obstacle": load("obstacle_penalty0.2"), "door": load("door"),
                         "speed_limit": load("speed_limit_penalty0.2")}}
-    print("| task: reaching + | base alone | cascade, c = 0.01 | cascade, c = 0.2 |")
+    print("| task: reaching + | base alone | cascade, c = 0.05 | cascade, c = 0.2 |")
     print("|---|---|---|---|")
     for combo in COMBINATIONS:
         task = task_for(combo)
