@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The results of docs/results.md: a base, obstacle / door / speed-limit modules, zero-shot assembly.
-# About 15 minutes on 2 cores. Usage: examples/reproduce_results.sh [OUT_DIR] [SEED]
+# About 25 minutes on 2 cores. Usage: examples/reproduce_results.sh [OUT_DIR] [SEED]
 set -euo pipefail
 out=${1:-runs/results}
 seed=${2:-0}
