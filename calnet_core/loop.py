@@ -170,7 +170,6 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
     params = [*module.policy.parameters(), *module.value.parameters()]
     optimizer = torch.optim.Adam(params, lr=ppo.learning_rate, eps=1e-5, fused=True)  # fused: fewer small CPU ops
     n, steps_per_iter = ppo.num_envs, ppo.batch_size
-    value_size = meta.value_input_size + (meta.action_size if meta.sees_prev_action else 0)
     episodes = Episodes(n)
     obs = env.reset(seed=config.seed)[0] if isinstance(env, BatchEnv) else env.reset(seed=config.seed)
     steps, iteration, start = 0, 0, time.perf_counter()
@@ -190,7 +189,7 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
             group["lr"] = lr
         if compensate and weight_fixed is None:
             weight = ramp(comp.weight_init, steps, comp.weight_ramp_steps)
-        rollout = Rollout.empty(ppo.rollout_steps, n, meta.policy_input_size, value_size, meta.action_size)
+        rollout = Rollout.empty(ppo.rollout_steps, n, meta.policy_input_size, module.value_input_width, meta.action_size)
         rollout_start = time.perf_counter()
         with torch.no_grad():
             for t in range(ppo.rollout_steps):
@@ -225,8 +224,7 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
         iteration += 1
         finished = episodes.take()
         level_before = curriculum.level
-        metric = "success" if config.curriculum.metric == "success" else "return"
-        raised = curriculum.update([float(e[metric]) for e in finished])
+        raised = curriculum.update([float(e[config.curriculum.metric]) for e in finished])  # "return" or "success"
         if raised:
             env.set_random_level(curriculum.level)
         now = time.perf_counter()

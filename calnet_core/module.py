@@ -110,8 +110,16 @@ class PolicyModule(nn.Module):
         self.meta = meta
         self.obs_norm = RunningNorm(meta.obs_size)
         self.policy = GaussianPolicy(meta.policy_input_size, meta.action_size, meta.net)
-        self.value_norm = RunningNorm(meta.value_input_size)
-        self.value = ValueNet(meta.value_input_size + (meta.action_size if meta.sees_prev_action else 0), meta.net)
+        self.reset_value()
+
+    @property
+    def value_input_width(self) -> int:
+        return self.meta.value_input_size + (self.meta.action_size if self.meta.sees_prev_action else 0)
+
+    def reset_value(self) -> None:
+        """A fresh value network and normalizer for ``meta.value_inputs`` (also when they change)."""
+        self.value_norm = RunningNorm(self.meta.value_input_size)
+        self.value = ValueNet(self.value_input_width, self.meta.net)
 
     def policy_input(self, obs: torch.Tensor, prev_action: torch.Tensor | None) -> torch.Tensor:
         x = self.obs_norm(obs)

@@ -15,13 +15,12 @@ from pathlib import Path
 from typing import Any
 
 from calnet_core.cascade import Binding, Cascade, load_cascade, validate
-from calnet_core.compose import compose
+from calnet_core.compose import ComposedTask, compose
 from calnet_core.config import TrainConfig, default_base_task
 from calnet_core.env import BatchEnv
 from calnet_core.errors import ConfigError, IncompatibleError
 from calnet_core.loop import RunLog, rich_progress, run_ppo, seed_everything
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
-from calnet_core.nets import RunningNorm, ValueNet
 from calnet_core.registry import Registry, get_registry
 from calnet_core.sources import FlatSource, GymSource
 from calnet_core.task import AttributeSpec, TaskSpec
@@ -43,17 +42,37 @@ def _provider(registry: Registry, kind: str, name: str) -> ProviderInfo | None:
     return None if entry is None else ProviderInfo(**entry.provider.__dict__)
 
 
+def value_inputs_for(task: ComposedTask, instance: str, config: TrainConfig) -> tuple[list[str], int]:
+    """The instances whose states feed the value network, and their total size."""
+    sizes = {a.instance: sum(f.size for f in task.robot.state_fields() + a.state_fields()) for a in task.attributes}
+    inputs = list(sizes) if config.value_sees == "task" else [instance]
+    return inputs, sum(sizes[i] for i in inputs)
+
+
+def rebind(module: PolicyModule, task: ComposedTask, instance: str, config: TrainConfig) -> None:
+    """Make a trained module belong to another task's ``instance`` for fine-tuning; its value
+    network starts afresh when that task has other instances than the one it was trained on."""
+    attribute = next(a for a in task.attributes if a.instance == instance)
+    meta = module.meta
+    meta.task, meta.instance = task.spec.to_dict(), instance
+    meta.attribute_params = attribute.params.model_dump(mode="json")
+    value_inputs, value_size = value_inputs_for(task, instance, config)
+    if (meta.value_inputs, meta.value_input_size) != (value_inputs, value_size):
+        meta.value_inputs, meta.value_input_size = value_inputs, value_size
+        module.reset_value()
+
+
 def new_module(env: BatchEnv, instance: str, kind: str, config: TrainConfig, registry: Registry) -> PolicyModule:
     """A fresh module for ``instance`` of ``env``'s task, its metadata filled in from the task."""
     attribute = next(a for a in env.attributes if a.instance == instance)
-    value_inputs = env.ids if config.value_sees == "task" else [instance]
+    value_inputs, value_size = value_inputs_for(env.task, instance, config)
     meta = ModuleMeta(
         kind=kind, robot=env.spec.robot, control=env.spec.control, attribute=attribute.name,
         attribute_params=attribute.params.model_dump(mode="json"), instance=instance,
         state_fields=[(f.name, f.size) for f in env.state_fields[instance]], action_size=env.robot.nu,
         sees_prev_action=kind == "compensate" and config.compensate.sees_prev_action, net=config.net,
         value_inputs=value_inputs,
-        value_input_size=sum(env.observation_spaces[i].shape[0] for i in value_inputs),
+        value_input_size=value_size,
         task=env.spec.to_dict(), train_config=config.model_dump(mode="json", exclude_none=True),
         provider=_provider(registry, "attribute", attribute.name),
         robot_provider=_provider(registry, "robot", env.spec.robot))
@@ -96,20 +115,7 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
     registry = registry or get_registry()
     seed_everything(config.seed, config.torch_threads)
     env = BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry)
-    if module is None:
-        module = new_module(env, instance, kind, config, registry)
-    else:  # fine-tuning: the module now belongs to this task and this instance
-        attribute = next(a for a in env.attributes if a.instance == instance)
-        meta = module.meta
-        meta.task, meta.instance = task.to_dict(), instance
-        meta.attribute_params = attribute.params.model_dump(mode="json")
-        value_inputs = env.ids if config.value_sees == "task" else [instance]
-        value_size = sum(env.observation_spaces[i].shape[0] for i in value_inputs)
-        if (meta.value_inputs, meta.value_input_size) != (value_inputs, value_size):
-            # another set of instances than in training: the value network starts afresh
-            meta.value_inputs, meta.value_input_size = value_inputs, value_size
-            module.value_norm = RunningNorm(value_size)
-            module.value = ValueNet(value_size + (meta.action_size if meta.sees_prev_action else 0), meta.net)
+    module = module or new_module(env, instance, kind, config, registry)
     module.meta.train_config = config.model_dump(mode="json", exclude_none=True)
     rows = _run(env, module, config, run_dir, f"train {kind} {module.meta.attribute} on {task.robot}", progress,
                 prefix, weight_fixed)
@@ -175,7 +181,9 @@ def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path 
                                 "trains a module bound once (train an attribute on the cascade instead)")
     module = full.modules[last.module]
     task = config.task or full.task
-    validate(full, compose(task, registry))  # the cascade must fit the task it is tuned on
+    composed = compose(task, registry)
+    validate(full, composed)  # the cascade must fit the task it is tuned on
+    rebind(module, composed, last.instance, config)
     config = config.model_copy(update={"task": task})
     run_dir = Path(run_dir) if run_dir is not None else None
     _write_config(run_dir, config, "finetune", {"cascade": str(cascade_path)})
