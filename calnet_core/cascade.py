@@ -105,25 +105,31 @@ class FlatPolicy:
 
 
 def check_flat(policy: FlatPolicy, composed: ComposedTask) -> None:
-    want = [(f"{i}.{f.name}", f.size) for a in composed.attributes
-            for i, f in ((a.instance, f) for f in composed.robot.state_fields() + a.state_fields())]
+    want = [(f"{a.instance}.{f.name}", f.size) for a in composed.attributes
+            for f in composed.robot.state_fields() + a.state_fields()]
     if _fields(policy.module.meta.state_fields) != want:
         raise IncompatibleError(f"the baseline policy's inputs do not match the task: expected {want}, "
                                 f"found {_fields(policy.module.meta.state_fields)}")
 
 
-def load_policy(path: str | Path, registry: Registry | None = None) -> Cascade | FlatPolicy:
-    """What ``calnet eval`` runs: a cascade, a base module, or a monolithic baseline policy."""
+def load_policy(path: str | Path, registry: Registry | None = None) -> Cascade | FlatPolicy | PolicyModule:
+    """What ``calnet eval`` runs, from one read of the file: a cascade (or a base module as one), a
+    monolithic baseline policy, or a plain Gymnasium policy (a PolicyModule with ``env_id``)."""
     tensors, meta = read_file(path)
-    if meta.get("format") == "calnet.module" and meta.get("instance") == "all":
-        return FlatPolicy(PolicyModule.from_tensors(parse_meta(meta, str(path)), tensors, str(path)))
-    return load_cascade(path, registry)
+    if meta.get("format") == "calnet.module" and (meta.get("instance") == "all" or meta.get("env_id")):
+        module = PolicyModule.from_tensors(parse_meta(meta, str(path)), tensors, str(path))
+        return module if module.meta.env_id else FlatPolicy(module)
+    return _cascade_from(tensors, meta, str(path), registry)
 
 
 def load_cascade(path: str | Path, registry: Registry | None = None) -> Cascade:
     """A cascade file, or a base module file (a cascade of one on its training task)."""
     tensors, meta = read_file(path)
-    where = str(path)
+    return _cascade_from(tensors, meta, str(path), registry)
+
+
+def _cascade_from(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where: str,
+                  registry: Registry | None) -> Cascade:
     if meta.get("format") == "calnet.module":
         module = PolicyModule.from_tensors(parse_meta(meta, where), tensors, where)
         if module.meta.instance == "all":

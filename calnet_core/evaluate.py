@@ -142,7 +142,7 @@ def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episod
         insts = [i for i, a in by_instance.items() if a.name == name]
         instances[name] = insts
         by_attribute[name] = Rate.of([any(r["violation"].get(i, False) for i in insts) for r in records])
-        labels[name] = next(a.violation_label for a in by_instance.values() if a.name == name)
+        labels[name] = by_instance[insts[0]].violation_label
     return EvalReport(
         task=task.to_dict(), episodes=len(records), deterministic=deterministic, random_level=task.random_level,
         seed=seed, success=Rate.of([r["success"] for r in records]),

@@ -355,18 +355,16 @@ def eval_cmd(
     """Evaluate a cascade: success rate, return, and each attribute's violation rate, with 95% intervals."""
     from calnet_core.cascade import load_policy
     from calnet_core.evaluate import evaluate, evaluate_gym, record_video
-    from calnet_core.module import read_file
+    from calnet_core.module import PolicyModule
     from calnet_core.task import TaskSpec
-    _, meta = read_file(file)
-    if meta.get("format") == "calnet.module" and meta.get("env_id"):  # a plain PPO policy on a Gymnasium id
-        from calnet_core.module import PolicyModule
-        result = evaluate_gym(PolicyModule.load(file), episodes=episodes, seed=seed, deterministic=not stochastic)
+    cascade = load_policy(file)
+    if isinstance(cascade, PolicyModule):  # a plain PPO policy on a Gymnasium id
+        result = evaluate_gym(cascade, episodes=episodes, seed=seed, deterministic=not stochastic)
         if as_json:
             print(result.model_dump_json(indent=2))
         else:
-            console.print(f"{meta['env_id']}: {episodes} episodes, return {result.text()}", highlight=False)
+            console.print(f"{cascade.meta.env_id}: {episodes} episodes, return {result.text()}", highlight=False)
         return
-    cascade = load_policy(file)
     spec = TaskSpec.load(task) if task is not None else None
     report = evaluate(cascade, spec, episodes=episodes, num_envs=num_envs, seed=seed,
                       deterministic=not stochastic, random_level=random_level)
