@@ -95,11 +95,12 @@ def run_demo(out_dir: str | Path = "calnet-demo", quick: bool = False, seed: int
     n = budget["episodes"]
     assert obstacle.cascade is not None
     one_task = TaskSpec.from_dict(ONE_OBSTACLE, where="demo task")
-    reports = {"base (reaching)": evaluate(Cascade.of_base(base.module), episodes=n, seed=seed + 1000),
+    base_only = Cascade.of_base(base.module)
+    reports = {"base (reaching)": evaluate(base_only, episodes=n, seed=seed + 1000),
                "base + obstacle": evaluate(obstacle.cascade, one_task, episodes=n, seed=seed + 1000),
-               "base alone, one obstacle": evaluate(Cascade.of_base(base.module), one_task, episodes=n, seed=seed + 1000),
+               "base alone, one obstacle": evaluate(base_only, one_task, episodes=n, seed=seed + 1000),
                "base + obstacle x2, two obstacles (zero-shot)": evaluate(two, episodes=n, seed=seed + 1000),
-               "base alone, two obstacles": evaluate(Cascade.of_base(base.module), two_task, episodes=n, seed=seed + 1000)}
+               "base alone, two obstacles": evaluate(base_only, two_task, episodes=n, seed=seed + 1000)}
     timings["evaluate"] = time.perf_counter() - t
     plot = plot_runs([out / "base", out / "obstacle"], out / "training.png", labels=["base (reaching)", "obstacle module"])
     video_path: Path | None = None

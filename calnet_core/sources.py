@@ -13,7 +13,7 @@ class GymSource:
     """A Gymnasium vector env (same-step autoreset) seen the way the loop sees a BatchEnv:
     observations are a dict with one key, ``obs``, and actions in [-1, 1] are mapped to the bounds."""
 
-    def __init__(self, env_id: str, num_envs: int, seed: int):
+    def __init__(self, env_id: str, num_envs: int):
         try:
             self.env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
                                     vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP})
@@ -25,7 +25,7 @@ class GymSource:
             raise IncompatibleError(f"calnet's PPO expects a Box observation (flat) and a Box action space; "
                                     f"{env_id} has {obs_space} and {space}")
         self.low, self.high = space.low.astype(np.float64), space.high.astype(np.float64)
-        self.num_envs, self.seed = num_envs, seed
+        self.num_envs = num_envs
         self.ids = ["obs"]
         self.obs_size = int(obs_space.shape[0])
         self.action_size = int(space.shape[0])

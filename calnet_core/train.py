@@ -222,7 +222,7 @@ def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: 
     if not config.env_id:
         raise ConfigError("plain PPO needs a Gymnasium id: env_id = 'InvertedPendulum-v5'")
     seed_everything(config.seed, config.torch_threads)
-    source = GymSource(config.env_id, config.ppo.num_envs, config.seed)
+    source = GymSource(config.env_id, config.ppo.num_envs)
     meta = ModuleMeta(kind="base", env_id=config.env_id, instance="obs", state_fields=[("obs", source.obs_size)],
                       action_size=source.action_size, net=config.net, value_inputs=["obs"],
                       value_input_size=source.obs_size, action_low=source.low.tolist(),
