@@ -32,10 +32,12 @@ class Binding:
 class Cascade:
     """Modules bound to the instances of a task; ``cascade(obs)`` gives the action."""
 
-    def __init__(self, task: TaskSpec, modules: list[PolicyModule], bindings: list[Binding]):
+    def __init__(self, task: TaskSpec, modules: list[PolicyModule], bindings: list[Binding],
+                 order: dict[str, Any] | None = None):
         self.task = task
         self.modules = modules
         self.bindings = bindings
+        self.order = order or {"rule": "given"}  # how the bindings were ordered (calnet_core.ordering)
         for m in modules:
             m.eval()
             m.requires_grad_(False)
@@ -80,7 +82,7 @@ class Cascade:
         meta = {"format": "calnet.cascade", "format_version": FORMAT_VERSION, "task": self.task.to_dict(),
                 "modules": [m.meta.model_dump(mode="json") for m in self.modules],
                 "bindings": [{"module": b.module, "instance": b.instance} for b in self.bindings],
-                "versions": versions(), "created": now()}
+                "order": self.order, "versions": versions(), "created": now()}
         return write_file(path, tensors, meta)
 
 
@@ -152,9 +154,12 @@ def _cascade_from(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where:
             own = {name[len(prefix):]: t for name, t in tensors.items() if name.startswith(prefix)}
             modules.append(PolicyModule.from_tensors(parse_meta(m, f"{where} module {k}"), own, f"{where} module {k}"))
         bindings = [Binding(int(b["module"]), str(b["instance"])) for b in meta["bindings"]]
+        order = meta.get("order")
+        if order is not None and not isinstance(order, dict):
+            raise TypeError(f"order must be an object, found {type(order).__name__}")
     except (KeyError, TypeError, ValueError) as exc:
         raise ModuleFileError(f"{where}: cascade metadata is incomplete ({type(exc).__name__}: {exc})") from exc
-    cascade = Cascade(task, modules, bindings)
+    cascade = Cascade(task, modules, bindings, order)
     validate(cascade, compose(task, registry))
     return cascade
 
@@ -196,14 +201,20 @@ def validate(cascade: Cascade, composed: ComposedTask) -> None:
 
 
 def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | None = None,
-             registry: Registry | None = None) -> Cascade:
+             registry: Registry | None = None, order: str = "given") -> Cascade:
     """Chain ``base`` and ``modules`` into a cascade on ``task``.
 
     Without a task, the task is the base's training task with one instance of each module's
     attribute appended, in order (a module given twice makes two instances). With a task, each
     non-base instance takes the next module of its attribute, and the last one of an attribute is
     reused for further instances: one obstacle module serves every obstacle.
+
+    ``order="given"`` keeps that order; ``"auto"`` reorders the stages after the base by the rule
+    of ``calnet_core.ordering`` and ``"search"`` by trying every order on the task (instances of
+    one module keep their task order either way); the cascade file records how.
     """
+    if order not in ("given", "auto", "search"):
+        raise IncompatibleError(f"order must be 'given', 'auto' or 'search', found {order!r}")
     if base.meta.kind != "base":
         raise IncompatibleError(f"the first module of a cascade must be a base module, found a {base.meta.describe()}")
     for m in modules:
@@ -248,4 +259,14 @@ def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | N
                                     f"(its attributes are {[a.name for a in task.attributes]})")
     cascade = Cascade(task, unique, bindings)
     validate(cascade, compose(task, registry))
-    return cascade
+    if order == "given" or len(unique) <= 2:
+        return cascade
+    from calnet_core import ordering
+    if order == "auto":
+        ordered, activities = ordering.auto_order(unique[1:], base, registry)
+        record = {"rule": ordering.AUTO_RULE, "activity": activities}
+        return ordering.reordered(cascade, [index[id(m)] for m in ordered], record)
+    chosen, scores = ordering.search_order(cascade, registry=registry)
+    record = {"rule": f"search: the best clean success of each order over {ordering.SEARCH_EPISODES} episodes "
+                      f"(seed {ordering.SEARCH_SEED})", "clean_success": scores}
+    return ordering.reordered(cascade, chosen, record)

@@ -27,6 +27,15 @@ class CompensateConfig(BaseModel):
     weight_init: float = Field(0.1, ge=0, le=1, description="w_i at the start of training")
     weight_ramp_steps: int = Field(300_000, ge=0, description="environment steps over which w_i rises linearly to 1")
     action_penalty: float = Field(0.05, ge=0, description="c in the reward term -c ||a^c_i||^2")
+    action_penalty_end: float | None = Field(
+        None, ge=0, description="if set, c moves linearly from action_penalty to this over the step budget (a penalty schedule)")
+    penalty_on: Literal["output", "weighted"] = Field(
+        "output", description="'output': penalize ||a^c_i||^2; 'weighted': ||w_i a^c_i||^2, what the robot actually gets")
+    prev_noise: float = Field(0.0, ge=0, le=2, description="std of the correlated offset added to a_{i-1} in perturbed training episodes")
+    prev_noise_corr: float = Field(0.9, ge=0, lt=1, description="per-step correlation of that offset (AR(1))")
+    prev_scale_min: float = Field(1.0, ge=0, le=1, description="a_{i-1} is scaled by U(prev_scale_min, 1) per perturbed episode")
+    prev_noise_prob: float = Field(0.0, ge=0, le=1, description="fraction of training episodes whose a_{i-1} is perturbed (0: none)")
+    gate_sparsity: float = Field(0.0, ge=0, description="loss coefficient of mean g(s_i) for a gated module (net.gate = true)")
 
 
 class TrainConfig(BaseModel):

@@ -58,11 +58,14 @@ def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
     return TrainConfig.load(None, overrides, defaults_for(kind))  # type: ignore[arg-type]
 
 
+def _rate(r: Any) -> str:
+    return f"{r.rate:.1%} [{r.low:.1%}, {r.high:.1%}]"
+
+
 def _row(name: str, r: EvalReport) -> str:
     coll = r.violations_by_attribute.get("obstacle")
-    coll_text = f"{coll.rate:.1%} [{coll.low:.1%}, {coll.high:.1%}]" if coll else "-"
-    return (f"| {name} | {r.episodes} | {r.success.rate:.1%} [{r.success.low:.1%}, {r.success.high:.1%}] "
-            f"| {coll_text} | {r.episode_return.mean:.2f} | {r.episode_length.mean:.1f} |")
+    return (f"| {name} | {r.episodes} | {_rate(r.clean_success)} | {_rate(r.success)} "
+            f"| {_rate(coll) if coll else '-'} | {r.episode_return.mean:.2f} | {r.episode_length.mean:.1f} |")
 
 
 def run_demo(out_dir: str | Path = "calnet-demo", quick: bool = False, seed: int = 0, progress: bool = True,
@@ -117,11 +120,12 @@ def run_demo(out_dir: str | Path = "calnet-demo", quick: bool = False, seed: int
              f"ball2d, position control, seed {seed}{' (quick smoke run: tiny budgets)' if quick else ''}. "
              f"Wall clock {seconds:.0f} s ({', '.join(f'{k} {v:.0f} s' for k, v in timings.items())}).", "",
              f"Versions: {json.dumps(versions())}", "",
-             "| policy, task | episodes | success [95% CI] | collision rate [95% CI] | return | length |",
-             "|---|---|---|---|---|---|"]
+             "| policy, task | episodes | clean success [95% CI] | success [95% CI] | collision rate [95% CI] | return | length |",
+             "|---|---|---|---|---|---|---|"]
     lines += [_row(name, r) for name, r in reports.items()]
-    lines += ["", "Evaluated from the whole workspace (random level 1), deterministic actions. A collision is "
-              "an episode with any step touching an obstacle.", "",
+    lines += ["", "Evaluated from the whole workspace (random level 1), deterministic actions. Clean success: "
+              "the target reached with no collision; success also counts episodes that collided. A collision "
+              "is an episode with any step touching an obstacle.", "",
               f"- base module: `base/module.safetensors`, {base.module.meta.steps:,} steps, "
               f"random level reached {base.module.meta.random_level:g}",
               f"- obstacle module: `obstacle/module.safetensors`, {obstacle.module.meta.steps:,} steps, "

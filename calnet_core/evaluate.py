@@ -64,15 +64,17 @@ class Mean(BaseModel):
 
 
 class EvalReport(BaseModel):
-    """What ``calnet eval`` prints. Violation rates are per episode (any violating step counts)."""
+    """What ``calnet eval`` prints. Clean success, the headline, is an episode that reached the
+    target with no violation of any attribute; ``success`` also counts episodes that violated.
+    Violation rates are per episode (any violating step counts)."""
 
+    clean_success: Rate
+    success: Rate
     task: dict[str, Any]
     episodes: int
     deterministic: bool
     random_level: float
     seed: int
-    success: Rate
-    clean_success: Rate
     episode_return: Mean
     episode_length: Mean
     violations: dict[str, Rate]
@@ -81,13 +83,14 @@ class EvalReport(BaseModel):
     instances: dict[str, list[str]]
 
     def lines(self) -> list[str]:
-        rows = [("success", self.success.text()), ("success, no violation", self.clean_success.text()),
-                ("return", self.episode_return.text()), ("episode length", self.episode_length.text())]
+        rows = [("clean success (reached, no violation)", self.clean_success.text()),
+                ("success (violations included)", self.success.text())]
         for name, rate in self.violations_by_attribute.items():
             rows.append((f"{self.labels[name]} ({name})", rate.text()))
             insts = self.instances.get(name, [])
             if len(insts) > 1:
                 rows += [(f"  {i}", self.violations[i].text()) for i in insts]
+        rows += [("return", self.episode_return.text()), ("episode length", self.episode_length.text())]
         width = max(len(k) for k, _ in rows) + 2
         out = [f"{self.episodes} episodes, random level {self.random_level:g}, "
                f"{'deterministic' if self.deterministic else 'sampled'} actions, seed {self.seed}"]

@@ -26,6 +26,7 @@ from calnet_core.curriculum import Curriculum
 from calnet_core.env import BatchEnv
 from calnet_core.module import PolicyModule
 from calnet_core.nets import gaussian_log_prob
+from calnet_core.perturbation import PrevActionPerturbation
 from calnet_core.ppo import Rollout, compute_gae, learning_rate_at, ppo_update, ramp
 from calnet_core.sources import FlatSource, GymSource
 
@@ -174,13 +175,22 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
     obs = env.reset(seed=config.seed)[0] if isinstance(env, BatchEnv) else env.reset(seed=config.seed)
     steps, iteration, start = 0, 0, time.perf_counter()
     weight = weight_fixed if weight_fixed is not None else 1.0
+    perturb = PrevActionPerturbation(comp, n, meta.action_size, config.seed) if prefix is not None else None
+    if perturb is not None and not perturb.enabled:
+        perturb = None
+
+    def previous(o: dict[str, np.ndarray], rows: np.ndarray | None = None) -> torch.Tensor | None:
+        if prefix is None:
+            return None
+        prev = prefix.act(o)
+        return perturb.apply(prev, rows) if perturb is not None else prev
 
     def inputs(o: dict[str, np.ndarray], update: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         s, vs = torch.as_tensor(o[instance]), value_obs(o, value_instances)
         if update and ppo.normalize_obs:
             module.obs_norm.update(s)
             module.value_norm.update(vs)
-        prev = prefix.act(o) if prefix is not None else None
+        prev = previous(o)
         return module.policy_input(s, prev), module.value_input(vs, prev), prev
 
     while steps < config.total_steps:
@@ -189,6 +199,9 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
             group["lr"] = lr
         if compensate and weight_fixed is None:
             weight = ramp(comp.weight_init, steps, comp.weight_ramp_steps)
+        penalty = comp.action_penalty
+        if comp.action_penalty_end is not None:
+            penalty += (comp.action_penalty_end - comp.action_penalty) * min(1.0, steps / config.total_steps)
         rollout = Rollout.empty(ppo.rollout_steps, n, meta.policy_input_size, module.value_input_width, meta.action_size)
         rollout_start = time.perf_counter()
         with torch.no_grad():
@@ -202,11 +215,12 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
                 episodes.add(reward, ended, info)
                 train_reward = torch.as_tensor(reward, dtype=torch.float32)
                 if compensate:
-                    train_reward -= comp.action_penalty * out.square().sum(-1)
+                    scale = weight if comp.penalty_on == "weighted" else 1.0
+                    train_reward -= penalty * (scale * out).square().sum(-1)
                 cut = np.flatnonzero(truncated & ~terminated)
                 if len(cut):  # time limit: the episode did not end, so bootstrap V(final_obs)
                     final = {k: v[cut] for k, v in info["final_obs"].items()}
-                    f_prev = prefix.act(final) if prefix is not None else None
+                    f_prev = previous(final, cut)
                     f_v = module.value(module.value_input(value_obs(final, value_instances), f_prev))
                     train_reward[cut] += ppo.gamma * f_v
                 rollout.policy_in[t], rollout.value_in[t], rollout.actions[t] = p_in, v_in, out
@@ -214,12 +228,16 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
                 rollout.values[t] = module.value(v_in)
                 rollout.rewards[t] = train_reward
                 rollout.dones[t] = torch.as_tensor(ended, dtype=torch.float32)
+                if perturb is not None:
+                    perturb.step()
+                    perturb.new_episodes(np.flatnonzero(ended))
             _, last_v_in, _ = inputs(obs, update=False)
             last_values = module.value(last_v_in)
             advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, last_values,
                                               ppo.gamma, ppo.gae_lambda)
         update_start = time.perf_counter()
-        stats = ppo_update(module.policy, module.value, optimizer, rollout, advantages, returns, ppo, generator)
+        stats = ppo_update(module.policy, module.value, optimizer, rollout, advantages, returns, ppo, generator,
+                           gate_sparsity=comp.gate_sparsity if compensate else 0.0)
         steps += steps_per_iter
         iteration += 1
         finished = episodes.take()
@@ -229,7 +247,7 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
             env.set_random_level(curriculum.level)
         now = time.perf_counter()
         row: dict[str, Any] = {"iteration": iteration, "steps": steps, "time": round(now - start, 3),
-                               "random_level": level_before, "level_raised": raised,
+                               "random_level": level_before, "level_raised": raised, "action_penalty": penalty,
                                "queue_average": curriculum.queue_average(), "weight": weight,
                                "learning_rate": lr, "std": float(module.policy.log_std.detach().exp().mean()),
                                "fps": round(steps_per_iter / (now - rollout_start)),

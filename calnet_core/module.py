@@ -69,6 +69,7 @@ class ModuleMeta(BaseModel):
     action_size: int
     sees_prev_action: bool = Field(False, description="whether a_{i-1} is an input (compensate modules)")
     weight: float = Field(1.0, description="the weight w_i reached in training; the cascade uses it")
+    activity: float | None = Field(None, description="mean ||w a^c|| on its training task at the end of training (calnet_core.ordering)")
     net: NetConfig
     value_inputs: list[str] = Field(default_factory=list, description="instances whose observations feed the value network")
     value_input_size: int
@@ -109,7 +110,7 @@ class PolicyModule(nn.Module):
         super().__init__()
         self.meta = meta
         self.obs_norm = RunningNorm(meta.obs_size)
-        self.policy = GaussianPolicy(meta.policy_input_size, meta.action_size, meta.net)
+        self.policy = GaussianPolicy(meta.policy_input_size, meta.action_size, meta.net, gate_inputs=meta.obs_size)
         self.reset_value()
 
     @property

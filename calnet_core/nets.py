@@ -27,6 +27,7 @@ class NetConfig(BaseModel):
     activation: Activation = "tanh"
     init_log_std: float = Field(-0.5, description="initial log standard deviation of the Gaussian policy")
     out_init_scale: float = Field(0.01, ge=0, description="scale of the policy's last layer at init (0: start at a zero action)")
+    gate: bool = Field(False, description="a learned relevance gate g(s) in [0, 1] multiplies the mean (compensate modules)")
 
 
 def mlp(sizes: list[int], activation: Activation, out_scale: float) -> nn.Sequential:
@@ -72,16 +73,31 @@ class RunningNorm(nn.Module):
 
 
 class GaussianPolicy(nn.Module):
-    """a ~ N(mu(x), diag(exp(log_std))): an MLP mean and a state-independent log std."""
+    """a ~ N(mu(x), diag(exp(log_std))): an MLP mean and a state-independent log std.
 
-    def __init__(self, in_size: int, action_size: int, config: NetConfig):
+    With ``config.gate`` the mean is g(s) * mlp(x), where g(s) = sigmoid(gate_mlp(s)) sees only the
+    first ``gate_inputs`` entries of x (a compensate module's own state s_i, not a_{i-1}): a
+    module can then be exactly quiet where its attribute is not at stake.
+    """
+
+    def __init__(self, in_size: int, action_size: int, config: NetConfig, gate_inputs: int | None = None):
         super().__init__()
         self.mean = mlp([in_size, *config.hidden, action_size], config.activation, config.out_init_scale)
         self.log_std = nn.Parameter(torch.full((action_size,), float(config.init_log_std)))
+        self.gate_inputs = gate_inputs if gate_inputs is not None else in_size
+        self.gate = mlp([self.gate_inputs, *config.hidden, 1], config.activation, 0.01) if config.gate else None
+
+    def gate_value(self, x: torch.Tensor) -> torch.Tensor | None:
+        """g(s) in [0, 1], shape (..., 1), or None for an ungated policy."""
+        return None if self.gate is None else torch.sigmoid(self.gate(x[..., :self.gate_inputs]))
+
+    def mean_and_gate(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        mean, gate = self.mean(x), self.gate_value(x)
+        return (mean if gate is None else gate * mean), gate
 
     def log_prob(self, x: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """log pi(action | x), summed over action dimensions, and the mean it came from."""
-        mean = self.mean(x)
+        mean, _ = self.mean_and_gate(x)
         return gaussian_log_prob(mean, self.log_std, action), mean
 
     def entropy(self) -> torch.Tensor:
@@ -89,7 +105,7 @@ class GaussianPolicy(nn.Module):
         return (self.log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.mean(x)
+        return self.mean_and_gate(x)[0]
 
 
 class ValueNet(nn.Module):

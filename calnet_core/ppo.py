@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from calnet_core.nets import GaussianPolicy, ValueNet
+from calnet_core.nets import GaussianPolicy, ValueNet, gaussian_log_prob
 
 
 class PPOConfig(BaseModel):
@@ -112,8 +112,11 @@ def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:
 
 def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.Optimizer, rollout: Rollout,
                advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
-               generator: torch.Generator) -> dict[str, float]:
-    """``config.epochs`` passes of clipped-surrogate minibatch updates over one rollout."""
+               generator: torch.Generator, gate_sparsity: float = 0.0) -> dict[str, float]:
+    """``config.epochs`` passes of clipped-surrogate minibatch updates over one rollout.
+
+    ``gate_sparsity`` adds ``gate_sparsity * mean g(s)`` to the loss of a gated policy: the gate
+    closes wherever opening it does not pay in advantage."""
     flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731 - (T, N, ...) -> (T*N, ...)
     p_in, v_in, acts = flat(rollout.policy_in), flat(rollout.value_in), flat(rollout.actions)
     old_logp, old_v, adv, ret = flat(rollout.log_probs), flat(rollout.values), flat(advantages), flat(returns)
@@ -125,7 +128,8 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.O
         order = torch.randperm(n, generator=generator)
         for start in range(0, n - config.minibatch_size + 1, config.minibatch_size):
             idx = order[start:start + config.minibatch_size]
-            logp, _ = policy.log_prob(p_in[idx], acts[idx])
+            mean, gate = policy.mean_and_gate(p_in[idx])
+            logp = gaussian_log_prob(mean, policy.log_std, acts[idx])
             log_ratio = logp - old_logp[idx]
             ratio = log_ratio.exp()
             mb_adv = adv[idx]
@@ -142,6 +146,10 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.O
                 value_loss = 0.5 * (v - ret[idx]).square().mean()
             entropy = policy.entropy()
             loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
+            if gate is not None:
+                stats.setdefault("gate", []).append(float(gate.detach().mean()))
+                if gate_sparsity:
+                    loss = loss + gate_sparsity * gate.mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)

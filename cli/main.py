@@ -319,6 +319,9 @@ def assemble(
     task: Annotated[Path | None, typer.Option(
         help="a task file to bind the modules to (default: the base's task plus one instance per module)")] = None,
     force: Annotated[bool, typer.Option(help="overwrite --out")] = False,
+    order: Annotated[str, typer.Option(
+        help="'given': the order of the task (or of MODULES); 'auto': by the rule of docs/results.md; "
+             "'search': try every order on the task, keep the best clean success")] = "given",
 ) -> None:
     """Chain a base and compensate modules into a cascade file; one module may serve several instances."""
     from calnet_core.cascade import assemble as build
@@ -332,7 +335,7 @@ def assemble(
         if key not in loaded:
             loaded[key] = PolicyModule.load(path)
     spec = TaskSpec.load(task) if task is not None else None
-    cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec)
+    cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec, order=order)
     cascade.save(out)
     for line in cascade.describe():
         console.print(f"  {line}", highlight=False)
@@ -353,8 +356,11 @@ def eval_cmd(
     video: Annotated[Path | None, typer.Option(help="also record a few episodes to this .mp4 or .gif")] = None,
 ) -> None:
     """Evaluate a cascade: success rate, return, and each attribute's violation rate, with 95% intervals."""
+    import torch
+
     from calnet_core.cascade import load_policy
     from calnet_core.evaluate import evaluate, evaluate_gym, record_video
+    torch.set_num_threads(1)  # small MLPs: one thread is never slower
     from calnet_core.module import PolicyModule
     from calnet_core.task import TaskSpec
     cascade = load_policy(file)
@@ -414,7 +420,7 @@ def demo(
                       log=lambda m: console.print(f"[bold]{m}[/]"))
     for name, report in result.reports.items():
         coll = report.violations_by_attribute.get("obstacle")
-        console.print(f"  {name:<48} success {report.success.rate:6.1%}"
+        console.print(f"  {name:<48} clean success {report.clean_success.rate:6.1%}   success {report.success.rate:6.1%}"
                       + (f"   collisions {coll.rate:6.1%}" if coll else ""), highlight=False, soft_wrap=True)
     console.print(f"report written to {result.report_path} ({result.seconds:.0f} s)")
 

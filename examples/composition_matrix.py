@@ -1,0 +1,137 @@
+"""The composition matrix: separately trained modules assembled zero-shot on tasks none of them saw.
+
+For each module set (a base and one module per attribute, each trained alone on the base) and each
+task (every attribute alone, every ordered pair of different attributes, three obstacles), the
+cascade and the base alone are evaluated on the same 400 episodes from the whole workspace.
+Prints a markdown table (clean success first), writes one JSON file per set and a heatmap.
+
+    python examples/composition_matrix.py                                  # the shipped modules
+    python examples/composition_matrix.py --set v1='runs/v1/{attr}/module.safetensors' --set ...
+    python examples/composition_matrix.py --from-json docs/results/composition/*.json  # redraw only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from calnet_core.composition import Cell, ModuleSet, alone_rates, composition_tasks, evaluate_set, meets_targets
+
+HERE = Path(__file__).parent
+SHIPPED = str(HERE / "modules" / "ball2d_{attr}.safetensors")
+SHORT = {"obstacle": "coll.", "door": "door", "speed_limit": "speed", "force_disturbance": "force"}
+
+
+def rate(r) -> str:
+    return f"{r.rate:.1%} [{r.low:.1%}, {r.high:.1%}]"
+
+
+def violations(report) -> str:
+    return ", ".join(f"{SHORT.get(n, n)} {v.rate:.1%}" for n, v in report.violations_by_attribute.items()) or "-"
+
+
+def table(results: dict[str, list[Cell]]) -> list[str]:
+    """One row per (set, task): clean success, then success and each violation, and the base alone."""
+    lines = ["| set | task: reaching + | clean success [95% CI] | success | violations | base alone: clean, violations | meets target |",
+             "|---|---|---|---|---|---|---|"]
+    for name, cells in results.items():
+        alone = alone_rates(cells)
+        for c in cells:
+            ok = "" if len(c.names) == 1 else ("yes" if meets_targets(c, alone) else "no")
+            lines.append(f"| {name} | {c.label} | {rate(c.cascade.clean_success)} | {c.cascade.success.rate:.1%} | "
+                         f"{violations(c.cascade)} | {c.base_alone.clean_success.rate:.1%}, {violations(c.base_alone)} | {ok} |")
+    return lines
+
+
+def summary(results: dict[str, list[Cell]]) -> list[str]:
+    """Per set: composed tasks meeting the target, worst and mean clean success over them."""
+    lines = ["| set | composed tasks meeting the target | worst clean success | mean clean success |", "|---|---|---|---|"]
+    for name, cells in results.items():
+        alone = alone_rates(cells)
+        composed = [c for c in cells if len(c.names) > 1]
+        if not composed:
+            continue
+        worst = min(composed, key=lambda c: c.cascade.clean_success.rate)
+        mean = sum(c.cascade.clean_success.rate for c in composed) / len(composed)
+        met = sum(meets_targets(c, alone) for c in composed)
+        lines.append(f"| {name} | {met} / {len(composed)} | {worst.cascade.clean_success.rate:.1%} ({worst.label}) | {mean:.1%} |")
+    return lines
+
+
+def heatmap(results: dict[str, list[Cell]], path: Path) -> None:
+    """One panel per set: clean success of first > second (the diagonal: the module alone)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    sets = list(results)
+    fig, axes = plt.subplots(1, len(sets), figsize=(4.2 * len(sets), 4.4), squeeze=False)
+    for ax, name in zip(axes[0], sets, strict=True):
+        cells = {c.names: c for c in results[name]}
+        attrs = [a for a in ("obstacle", "door", "speed_limit", "force_disturbance") if (a,) in cells]
+        grid = np.full((len(attrs), len(attrs)), np.nan)
+        for i, first in enumerate(attrs):
+            for j, second in enumerate(attrs):
+                cell = cells.get((first,) if i == j else (first, second))
+                if cell is not None:
+                    grid[i, j] = cell.cascade.clean_success.rate
+        ax.imshow(grid, vmin=0.5, vmax=1.0, cmap="RdYlGn")
+        for (i, j), v in np.ndenumerate(grid):
+            if not np.isnan(v):
+                ax.text(j, i, f"{v:.0%}", ha="center", va="center", fontsize=10)
+        short = [a.replace("_", "\n") for a in attrs]
+        ax.set_xticks(range(len(attrs)), short, fontsize=8)
+        ax.set_yticks(range(len(attrs)), short, fontsize=8)
+        ax.set_xlabel("second module")
+        ax.set_ylabel("first module")
+        three = cells.get(("obstacle", "obstacle", "obstacle"))
+        extra = f"\nobstacle x3: {three.cascade.clean_success.rate:.0%}" if three else ""
+        ax.set_title(f"{name}{extra}", fontsize=10)
+    fig.suptitle("clean success (reached, no violation), zero-shot cascades; diagonal: module alone", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=PATTERN",
+                        help="a module set: PATTERN names its files with {attr} (base, obstacle, ...)")
+    parser.add_argument("--episodes", type=int, default=400)
+    parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (training used 0 and 1)")
+    parser.add_argument("--json-dir", type=Path, default=HERE.parent / "docs" / "results" / "composition")
+    parser.add_argument("--heatmap", type=Path, default=HERE.parent / "docs" / "images" / "composition.png")
+    parser.add_argument("--from-json", type=Path, nargs="*", help="redraw from saved sets, no evaluation")
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(1)  # small MLPs: one thread is fastest, and leaves the other core to a training
+    results: dict[str, list[Cell]] = {}
+    for path in args.from_json or []:
+        data = json.loads(path.read_text())
+        results[data["name"]] = [Cell.model_validate(c) for c in data["cells"]]
+    if not args.from_json:
+        for item in args.set or [f"shipped={SHIPPED}"]:
+            name, _, pattern = item.partition("=")
+            modules = ModuleSet.from_pattern(name, pattern)
+            cells = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed,
+                                 on_cell=lambda c: print(f"  {c.label}: clean {c.cascade.clean_success.rate:.1%}, "
+                                                         f"{violations(c.cascade)}", flush=True))
+            results[name] = cells
+            args.json_dir.mkdir(parents=True, exist_ok=True)
+            (args.json_dir / f"{name}.json").write_text(json.dumps(
+                {"name": name, "pattern": pattern, "episodes": args.episodes, "seed": args.seed,
+                 "cells": [c.model_dump(mode="json") for c in cells]}, indent=1) + "\n")
+    print("\n".join(summary(results)))
+    print()
+    print("\n".join(table(results)))
+    heatmap(results, args.heatmap)
+    print(f"\nheatmap written to {args.heatmap}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,189 @@
+"""Composition: the gate, perturbed previous actions, the penalty options, the composition matrix."""
+
+import itertools
+
+import numpy as np
+import pytest
+import torch
+
+from calnet_core.composition import Cell, alone_rates, composition_task, composition_tasks, meets_targets
+from calnet_core.config import CompensateConfig, TrainConfig
+from calnet_core.evaluate import EvalReport, Mean, Rate
+from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
+from calnet_core.perturbation import PrevActionPerturbation
+from calnet_core.ppo import PPOConfig, Rollout, ppo_update
+
+
+def test_gated_policy_mean_is_the_gate_times_the_mlp_and_the_gate_sees_the_state_only():
+    torch.manual_seed(0)
+    policy = GaussianPolicy(5 + 2, 2, NetConfig(gate=True, out_init_scale=1.0), gate_inputs=5)
+    x = torch.randn(8, 7)
+    mean, gate = policy.mean_and_gate(x)
+    assert gate.shape == (8, 1) and bool(((gate > 0) & (gate < 1)).all())
+    torch.testing.assert_close(mean, gate * policy.mean(x))
+    other_prev = x.clone()
+    other_prev[:, 5:] = torch.randn(8, 2) * 5
+    torch.testing.assert_close(policy.gate_value(other_prev), gate)  # a_{i-1} does not open or close it
+    assert not torch.allclose(policy.mean_and_gate(other_prev)[0], mean)
+    assert GaussianPolicy(7, 2, NetConfig()).gate_value(x) is None
+
+
+def test_gate_sparsity_closes_the_gate_when_nothing_pays_for_it():
+    torch.manual_seed(0)
+    net = NetConfig(gate=True)
+    policy, value = GaussianPolicy(4, 2, net, gate_inputs=4), ValueNet(4, net)
+    cfg = PPOConfig(num_envs=8, rollout_steps=32, minibatch_size=64, epochs=4, learning_rate=1e-2)
+    rollout = Rollout.empty(32, 8, 4, 4, 2)
+    rollout.policy_in.normal_()
+    rollout.value_in.copy_(rollout.policy_in)
+    with torch.no_grad():
+        rollout.log_probs.copy_(policy.log_prob(rollout.policy_in, rollout.actions)[0])
+    zeros = torch.zeros(32, 8)
+    optimizer = torch.optim.Adam([*policy.parameters(), *value.parameters()], lr=cfg.learning_rate)
+    with torch.no_grad():
+        before = float(policy.gate_value(rollout.policy_in).mean())
+    stats = ppo_update(policy, value, optimizer, rollout, zeros, zeros, cfg, torch.Generator().manual_seed(0),
+                       gate_sparsity=1.0)
+    with torch.no_grad():
+        after = float(policy.gate_value(rollout.policy_in).mean())
+    assert 0.0 < stats["gate"] < 1.0
+    assert after < before - 0.1
+
+
+def test_perturbation_is_seeded_and_leaves_unperturbed_episodes_alone():
+    cfg = CompensateConfig(prev_noise=0.3, prev_noise_prob=0.5, prev_scale_min=0.5)
+    a, b = (PrevActionPerturbation(cfg, 64, 2, seed=3) for _ in range(2))
+    prev = torch.full((64, 2), 0.4)
+    for _ in range(5):
+        a.step()
+        b.step()
+    torch.testing.assert_close(a.apply(prev), b.apply(prev))
+    out = a.apply(prev)
+    assert 0 < a.active.sum() < 64
+    torch.testing.assert_close(out[~a.active], prev[~a.active])
+    assert not torch.allclose(out[a.active], prev[a.active])
+    assert bool((out.abs() <= 1).all())
+    rows = np.array([1, 5, 9])
+    torch.testing.assert_close(a.apply(prev[rows], rows), out[rows])
+
+
+def test_perturbation_offset_is_a_stationary_correlated_process():
+    cfg = CompensateConfig(prev_noise=0.3, prev_noise_corr=0.9, prev_noise_prob=1.0)
+    p = PrevActionPerturbation(cfg, 4000, 2, seed=0)
+    first = p.offset.copy()
+    p.step()
+    assert abs(p.offset.std() - 0.3) < 0.02  # stationary: the std stays at prev_noise
+    corr = np.corrcoef(first.ravel(), p.offset.ravel())[0, 1]
+    assert abs(corr - 0.9) < 0.03
+    assert not PrevActionPerturbation(CompensateConfig(), 4, 2, seed=0).enabled
+
+
+def test_penalty_options_are_validated_and_the_schedule_is_followed():
+    from calnet_core.config import defaults_for
+    from calnet_core.errors import ConfigError
+    from calnet_core.train import train_attribute, train_base
+    with pytest.raises(ConfigError, match="penalty_on"):
+        TrainConfig.load(None, ["compensate.penalty_on=everything"])
+    with pytest.raises(ConfigError, match="prev_noise_corr"):
+        TrainConfig.load(None, ["compensate.prev_noise_corr=1.0"])
+    tiny = ["total_steps=512", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=1",
+            "curriculum.hold_iterations=0", "min_steps=512"]
+    base = train_base(TrainConfig.load(None, tiny, defaults_for("base")), progress=False)
+    from calnet_core.cascade import Cascade
+    cfg = TrainConfig.load(None, [*tiny, 'attribute={name="obstacle"}', "compensate.action_penalty=0.0",
+                                  "compensate.action_penalty_end=0.4", "compensate.penalty_on=weighted",
+                                  "compensate.prev_noise=0.2", "compensate.prev_noise_prob=1.0", "net.gate=true",
+                                  "compensate.gate_sparsity=0.1"], defaults_for("attribute"))
+    result = train_attribute(cfg, Cascade.of_base(base.module), progress=False)
+    penalties = [row["action_penalty"] for row in result.metrics]
+    assert penalties == pytest.approx([0.4 * k / 4 for k in range(4)])
+    assert all(0.0 < row["gate"] < 1.0 for row in result.metrics)
+    assert result.module.meta.net.gate and result.module.policy.gate is not None
+
+
+def test_composition_tasks_cover_every_ordered_pair_and_three_obstacles():
+    tasks = composition_tasks()
+    pairs = [t for t in tasks if len(t) == 2]
+    assert len(pairs) == 12 and ("door", "obstacle") in pairs and ("obstacle", "door") in pairs
+    assert ("obstacle", "obstacle", "obstacle") in tasks and ("speed_limit",) in tasks
+    three = composition_task(("obstacle",) * 3)
+    ranges = [a.params["between_range"] for a in three.attributes[1:]]
+    assert [a.id for a in three.attributes] == ["reaching", "obstacle_0", "obstacle_1", "obstacle_2"]
+    assert all(r0[1] < r1[0] for r0, r1 in itertools.pairwise(ranges))  # separate stretches of the way
+    assert composition_task(("obstacle", "door")).attributes[1].params == {}
+
+
+def _report(clean: float, violations: dict[str, float]) -> EvalReport:
+    r = lambda x: Rate(rate=x, low=x, high=x, count=int(100 * x))  # noqa: E731
+    m = Mean(mean=0.0, low=0.0, high=0.0)
+    return EvalReport(clean_success=r(clean), success=r(1.0), task={}, episodes=100, deterministic=True,
+                      random_level=1.0, seed=0, episode_return=m, episode_length=m, violations={},
+                      violations_by_attribute={k: r(v) for k, v in violations.items()}, labels={}, instances={})
+
+
+def test_targets_need_clean_success_and_each_violation_near_its_module_alone():
+    alone = _report(0.9, {"obstacle": 0.03})
+    cells = [Cell(names=("obstacle",), cascade=alone, base_alone=alone),
+             Cell(names=("door",), cascade=_report(0.9, {"door": 0.08}), base_alone=alone)]
+    rates = alone_rates(cells)
+    assert rates == {"obstacle": 0.03, "door": 0.08}
+    ok = Cell(names=("obstacle", "door"), cascade=_report(0.86, {"obstacle": 0.07, "door": 0.1}), base_alone=alone)
+    assert meets_targets(ok, rates)
+    too_many = Cell(names=("obstacle", "door"), cascade=_report(0.86, {"obstacle": 0.09, "door": 0.1}), base_alone=alone)
+    assert not meets_targets(too_many, rates)
+    not_clean = Cell(names=("obstacle", "door"), cascade=_report(0.84, {"obstacle": 0.0, "door": 0.0}), base_alone=alone)
+    assert not meets_targets(not_clean, rates)
+
+
+@pytest.fixture(scope="module")
+def tiny_set():
+    """A tiny base with tiny obstacle and speed-limit modules on it (their numbers mean nothing)."""
+    from calnet_core.cascade import Cascade
+    from calnet_core.config import defaults_for
+    from calnet_core.train import train_attribute, train_base
+    tiny = ["total_steps=256", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=1",
+            "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=128"]
+    base = train_base(TrainConfig.load(None, tiny, defaults_for("base")), progress=False).module
+    out = {"base": base}
+    for name in ("obstacle", "speed_limit"):
+        cfg = TrainConfig.load(None, [*tiny, f'attribute={{name="{name}"}}'], defaults_for("attribute"))
+        out[name] = train_attribute(cfg, Cascade.of_base(base), progress=False).module
+    return out
+
+
+def test_training_records_each_modules_activity_and_auto_order_sorts_by_it(tiny_set, tmp_path):
+    from calnet_core.cascade import assemble, load_cascade
+    from calnet_core.ordering import activity
+    base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
+    assert obstacle.meta.activity == pytest.approx(activity(obstacle, base))  # recorded as measured
+    assert obstacle.meta.activity > 0
+    task = composition_task(("speed_limit", "obstacle"))
+    obstacle.meta.activity, speed.meta.activity = 0.5, 0.1
+    cascade = assemble(base, [speed, obstacle], task, order="auto")
+    assert [b.instance for b in cascade.bindings] == ["reaching", "speed_limit", "obstacle"]
+    obstacle.meta.activity, speed.meta.activity = 0.1, 0.5
+    cascade = assemble(base, [speed, obstacle], task, order="auto")
+    assert [b.instance for b in cascade.bindings] == ["reaching", "obstacle", "speed_limit"]
+    assert cascade.order["activity"] == {"speed_limit": 0.5, "obstacle": 0.1}
+    cascade.save(tmp_path / "c.safetensors")
+    loaded = load_cascade(tmp_path / "c.safetensors")
+    assert loaded.order == cascade.order and loaded.bindings == cascade.bindings
+    assert assemble(base, [speed, obstacle], task).order == {"rule": "given"}
+
+
+def test_search_order_tries_every_order_and_keeps_the_best(tiny_set):
+    from calnet_core import ordering
+    from calnet_core.cascade import assemble
+    from calnet_core.errors import IncompatibleError
+    base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
+    task = composition_task(("obstacle", "speed_limit"))
+    given = assemble(base, [obstacle, speed], task)
+    chosen, scores = ordering.search_order(given, episodes=8)
+    assert set(scores) == {"obstacle > speed_limit", "speed_limit > obstacle"}
+    best = max(scores.values())
+    name = " > ".join(given.modules[m].meta.attribute for m in chosen)
+    assert scores[name] == best
+    searched = assemble(base, [obstacle, speed], task, order="search")
+    assert searched.order["rule"].startswith("search") and set(searched.order["clean_success"]) == set(scores)
+    with pytest.raises(IncompatibleError, match="order must be"):
+        assemble(base, [obstacle, speed], task, order="random")
