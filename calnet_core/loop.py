@@ -179,19 +179,25 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
     if perturb is not None and not perturb.enabled:
         perturb = None
 
-    def previous(o: dict[str, np.ndarray], rows: np.ndarray | None = None) -> torch.Tensor | None:
+    chain = comp.prev_noise_mode == "chain"
+
+    def previous(o: dict[str, np.ndarray], rows: np.ndarray | None = None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """a_{i-1} as the module sees it, and as the robot gets it (they differ in 'input' mode)."""
         if prefix is None:
-            return None
+            return None, None
         prev = prefix.act(o)
-        return perturb.apply(prev, rows) if perturb is not None else prev
+        if perturb is None:
+            return prev, prev
+        seen = perturb.apply(prev, rows)
+        return seen, seen if chain else prev
 
     def inputs(o: dict[str, np.ndarray], update: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         s, vs = torch.as_tensor(o[instance]), value_obs(o, value_instances)
         if update and ppo.normalize_obs:
             module.obs_norm.update(s)
             module.value_norm.update(vs)
-        prev = previous(o)
-        return module.policy_input(s, prev), module.value_input(vs, prev), prev
+        seen, prev = previous(o)
+        return module.policy_input(s, seen), module.value_input(vs, seen), prev
 
     while steps < config.total_steps:
         lr = learning_rate_at(ppo, steps, config.total_steps)
@@ -220,7 +226,7 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
                 cut = np.flatnonzero(truncated & ~terminated)
                 if len(cut):  # time limit: the episode did not end, so bootstrap V(final_obs)
                     final = {k: v[cut] for k, v in info["final_obs"].items()}
-                    f_prev = previous(final, cut)
+                    f_prev = previous(final, cut)[0]
                     f_v = module.value(module.value_input(value_obs(final, value_instances), f_prev))
                     train_reward[cut] += ppo.gamma * f_v
                 rollout.policy_in[t], rollout.value_in[t], rollout.actions[t] = p_in, v_in, out
@@ -237,7 +243,8 @@ def run_ppo(env: BatchEnv | GymSource | FlatSource, module: PolicyModule, config
                                               ppo.gamma, ppo.gae_lambda)
         update_start = time.perf_counter()
         stats = ppo_update(module.policy, module.value, optimizer, rollout, advantages, returns, ppo, generator,
-                           gate_sparsity=comp.gate_sparsity if compensate else 0.0)
+                           gate_sparsity=comp.gate_sparsity if compensate else 0.0,
+                           output_l2=comp.output_l2 if compensate else 0.0)
         steps += steps_per_iter
         iteration += 1
         finished = episodes.take()

@@ -70,6 +70,7 @@ class ModuleMeta(BaseModel):
     sees_prev_action: bool = Field(False, description="whether a_{i-1} is an input (compensate modules)")
     weight: float = Field(1.0, description="the weight w_i reached in training; the cascade uses it")
     activity: float | None = Field(None, description="mean ||w a^c|| on its training task at the end of training (calnet_core.ordering)")
+    fragility: float | None = Field(None, description="violation rise on its training task under a later offset (calnet_core.ordering)")
     net: NetConfig
     value_inputs: list[str] = Field(default_factory=list, description="instances whose observations feed the value network")
     value_input_size: int

@@ -1,43 +1,93 @@
-"""The order of a cascade's modules, and how ``--order auto`` picks one.
+"""The order of a cascade's modules, and how ``--order auto`` and ``--order search`` pick one.
 
 In a cascade the last module has the last word: a_j = a_{j-1} + w_j a^c_j acts on everything the
-earlier modules did. A module's *activity* is how much it changes the action on its own training
-task, with its base before it: the mean of ||w a^c|| over deterministic steps. A module that acts
-everywhere (a speed limit scales every action) and one that acts only near its attribute (an
-obstacle) disagree only where both are at stake. ``auto`` puts the modules in ascending order of
-activity, the most active last; docs/results.md gives the measurements behind that rule.
+earlier modules did, and what a later module adds can break an earlier module's attribute. How
+much that hurts depends on the attribute: any extra push can take the robot over a speed limit or
+into a closed door, while only a push towards it makes an obstacle collide. A module's
+*fragility* measures this: the rise in its attribute's violation rate, on its own training task
+with its base before it, when a correlated random offset (what later modules would add) is added
+to its output. ``auto`` puts the modules in ascending order of fragility, the most fragile last;
+docs/results.md has the measurements behind the rule. ``search`` instead tries every order on the
+task itself.
 """
 
 from __future__ import annotations
 
 import itertools
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
 
-from calnet_core.cascade import Cascade
-from calnet_core.env import BatchEnv
+from calnet_core.cascade import Binding, Cascade
 from calnet_core.errors import IncompatibleError
 from calnet_core.module import PolicyModule
 from calnet_core.registry import Registry
 from calnet_core.task import TaskSpec
 
 Order = Literal["given", "auto", "search"]
-AUTO_RULE = "auto: ascending activity (mean ||w a^c|| on the module's own task), the most active last"
+AUTO_RULE = "auto: ascending fragility (violation rise under a later offset), the most fragile last"
+FRAGILITY_EPISODES = 100
+FRAGILITY_NOISE = 0.3  # std of the offset, as a later module's correction (compensate.prev_noise's scale)
+FRAGILITY_CORR = 0.9
+FRAGILITY_SEED = 3000
+
+
+class _Offset(Cascade):
+    """A cascade whose action gets a stationary AR(1) offset: a stand-in for modules after it."""
+
+    def __init__(self, cascade: Cascade, std: float, corr: float, seed: int):
+        super().__init__(cascade.task, cascade.modules, cascade.bindings, cascade.order)
+        self.std, self.corr = std, corr
+        self.rng = np.random.default_rng(seed)
+        self.offset: np.ndarray | None = None
+
+    def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
+                 generator: torch.Generator | None = None) -> np.ndarray:
+        action = super().__call__(obs, deterministic, generator)
+        if self.offset is None or self.offset.shape != action.shape:
+            self.offset = self.rng.normal(0.0, self.std, action.shape)
+        else:
+            noise = self.rng.normal(0.0, self.std, action.shape)
+            self.offset = self.corr * self.offset + np.sqrt(1 - self.corr**2) * noise
+        return np.clip(action + self.offset, -1.0, 1.0)
+
+
+def fragility(module: PolicyModule, base: PolicyModule, registry: Registry | None = None,
+              episodes: int = FRAGILITY_EPISODES, seed: int = FRAGILITY_SEED) -> float:
+    """Violation rate of base + ``module`` on the module's training task (random level 1) with
+    an offset of std FRAGILITY_NOISE added to its action, minus the rate without; 0 for an
+    attribute without violations."""
+    from calnet_core.evaluate import evaluate
+
+    if module.meta.kind != "compensate" or module.meta.task is None:
+        raise IncompatibleError(f"fragility is measured for compensate modules, found a {module.meta.describe()}")
+    task = TaskSpec.from_dict({**module.meta.task, "random_level": 1.0},
+                              where=f"the training task of {module.meta.describe()}")
+    cascade = Cascade(task, [base, module], [Binding(0, task.attributes[0].id or ""), Binding(1, module.meta.instance)])
+    clean = evaluate(cascade, episodes=episodes, seed=seed, registry=registry)
+    if module.meta.instance not in clean.violations:
+        return 0.0
+    noisy = evaluate(_Offset(cascade, FRAGILITY_NOISE, FRAGILITY_CORR, seed), episodes=episodes, seed=seed,
+                     registry=registry)
+    return noisy.violations[module.meta.instance].rate - clean.violations[module.meta.instance].rate
+
+
 ACTIVITY_STEPS = 200
 ACTIVITY_ENVS = 32
 
 
 @torch.no_grad()
 def activity(module: PolicyModule, base: PolicyModule, registry: Registry | None = None, seed: int = 0) -> float:
-    """Mean ||w a^c|| of ``module`` on its training task with ``base`` before it (deterministic;
-    ACTIVITY_ENVS environments for ACTIVITY_STEPS steps from the whole workspace)."""
+    """How much a module acts: the mean ||w a^c|| of ``module`` on its training task with ``base``
+    before it (deterministic; ACTIVITY_ENVS environments for ACTIVITY_STEPS steps from the whole
+    workspace). A quiet module keeps it low where its attribute is not at stake."""
+    from calnet_core.env import BatchEnv
+
     if module.meta.kind != "compensate" or module.meta.task is None:
         raise IncompatibleError(f"activity is measured for compensate modules, found a {module.meta.describe()}")
-    data = dict(module.meta.task)
-    data["random_level"] = 1.0
-    task = TaskSpec.from_dict(data, where=f"the training task of {module.meta.describe()}")
+    task = TaskSpec.from_dict({**module.meta.task, "random_level": 1.0},
+                              where=f"the training task of {module.meta.describe()}")
     env = BatchEnv(task, ACTIVITY_ENVS, seed=seed, nthread=1, registry=registry)
     base_instance = task.attributes[0].id or ""
     obs, _ = env.reset(seed=seed)
@@ -53,16 +103,16 @@ def activity(module: PolicyModule, base: PolicyModule, registry: Registry | None
     return total / ACTIVITY_STEPS
 
 
-def module_activity(module: PolicyModule, base: PolicyModule, registry: Registry | None = None) -> float:
-    """The activity recorded in the module's file at the end of training, else measured now."""
-    recorded = module.meta.activity
-    return recorded if recorded is not None else activity(module, base, registry)
+def module_fragility(module: PolicyModule, base: PolicyModule, registry: Registry | None = None) -> float:
+    """The fragility recorded in the module's file at the end of training, else measured now."""
+    recorded = module.meta.fragility
+    return recorded if recorded is not None else fragility(module, base, registry)
 
 
 def auto_order(modules: list[PolicyModule], base: PolicyModule,
                registry: Registry | None = None) -> tuple[list[PolicyModule], dict[str, float]]:
-    """``modules`` sorted for a cascade (ascending activity; stable for ties) and the activities."""
-    keys = {id(m): module_activity(m, base, registry) for m in modules}
+    """``modules`` sorted for a cascade (ascending fragility; stable for ties) and the fragilities."""
+    keys = {id(m): module_fragility(m, base, registry) for m in modules}
     ordered = sorted(modules, key=lambda m: keys[id(m)])
     return ordered, {m.meta.attribute or "": keys[id(m)] for m in modules}
 
@@ -96,7 +146,7 @@ def search_order(cascade: Cascade, episodes: int = SEARCH_EPISODES, seed: int = 
     return chosen, scores
 
 
-def reordered(cascade: Cascade, module_order: list[int], record: dict | None = None) -> Cascade:
+def reordered(cascade: Cascade, module_order: list[int], record: dict[str, Any] | None = None) -> Cascade:
     """The cascade with its stages after the base sorted by ``module_order`` (module indices);
     the instances one module serves keep their order."""
     rank = {m: k for k, m in enumerate(module_order)}

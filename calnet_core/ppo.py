@@ -112,11 +112,13 @@ def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:
 
 def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.Optimizer, rollout: Rollout,
                advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
-               generator: torch.Generator, gate_sparsity: float = 0.0) -> dict[str, float]:
+               generator: torch.Generator, gate_sparsity: float = 0.0, output_l2: float = 0.0) -> dict[str, float]:
     """``config.epochs`` passes of clipped-surrogate minibatch updates over one rollout.
 
     ``gate_sparsity`` adds ``gate_sparsity * mean g(s)`` to the loss of a gated policy: the gate
-    closes wherever opening it does not pay in advantage."""
+    closes wherever opening it does not pay in advantage. ``output_l2`` adds
+    ``output_l2 * mean ||mean action||^2``: a compensate module's output is pulled to zero
+    wherever the advantage does not hold it up."""
     flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731 - (T, N, ...) -> (T*N, ...)
     p_in, v_in, acts = flat(rollout.policy_in), flat(rollout.value_in), flat(rollout.actions)
     old_logp, old_v, adv, ret = flat(rollout.log_probs), flat(rollout.values), flat(advantages), flat(returns)
@@ -150,6 +152,8 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.O
                 stats.setdefault("gate", []).append(float(gate.detach().mean()))
                 if gate_sparsity:
                     loss = loss + gate_sparsity * gate.mean()
+            if output_l2:
+                loss = loss + output_l2 * mean.square().sum(-1).mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)

@@ -118,12 +118,14 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
     module = module or new_module(env, instance, kind, config, registry)
     module.meta.train_config = config.model_dump(mode="json", exclude_none=True)
     if prefix is not None:
-        module.meta.activity = None  # measured again below, for the module as it ends
+        module.meta.activity = module.meta.fragility = None  # measured again below, for the module as it ends
     rows = _run(env, module, config, run_dir, f"train {kind} {module.meta.attribute} on {task.robot}", progress,
                 prefix, weight_fixed)
     if prefix is not None:
-        from calnet_core.ordering import activity
-        module.meta.activity = activity(module, prefix.modules[prefix.bindings[0].module], registry)
+        from calnet_core.ordering import activity, fragility
+        base = prefix.modules[prefix.bindings[0].module]
+        module.meta.activity = activity(module, base, registry)
+        module.meta.fragility = fragility(module, base, registry)
         if run_dir is not None:
             module.save(run_dir / "module.safetensors")
     cascade = None

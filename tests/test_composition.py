@@ -50,6 +50,24 @@ def test_gate_sparsity_closes_the_gate_when_nothing_pays_for_it():
     assert after < before - 0.1
 
 
+def test_output_l2_pulls_the_mean_action_to_zero_when_nothing_pays_for_it():
+    torch.manual_seed(0)
+    net = NetConfig(out_init_scale=1.0)
+    policy, value = GaussianPolicy(4, 2, net), ValueNet(4, net)
+    cfg = PPOConfig(num_envs=8, rollout_steps=32, minibatch_size=64, epochs=4, learning_rate=1e-2)
+    rollout = Rollout.empty(32, 8, 4, 4, 2)
+    rollout.policy_in.normal_()
+    with torch.no_grad():
+        rollout.log_probs.copy_(policy.log_prob(rollout.policy_in, rollout.actions)[0])
+        before = float(policy(rollout.policy_in).norm(dim=-1).mean())
+    zeros = torch.zeros(32, 8)
+    optimizer = torch.optim.Adam([*policy.parameters(), *value.parameters()], lr=cfg.learning_rate)
+    ppo_update(policy, value, optimizer, rollout, zeros, zeros, cfg, torch.Generator().manual_seed(0), output_l2=1.0)
+    with torch.no_grad():
+        after = float(policy(rollout.policy_in).norm(dim=-1).mean())
+    assert after < 0.5 * before
+
+
 def test_perturbation_is_seeded_and_leaves_unperturbed_episodes_alone():
     cfg = CompensateConfig(prev_noise=0.3, prev_noise_prob=0.5, prev_scale_min=0.5)
     a, b = (PrevActionPerturbation(cfg, 64, 2, seed=3) for _ in range(2))
@@ -151,24 +169,39 @@ def tiny_set():
     return out
 
 
-def test_training_records_each_modules_activity_and_auto_order_sorts_by_it(tiny_set, tmp_path):
+def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragility(tiny_set, tmp_path):
     from calnet_core.cascade import assemble, load_cascade
-    from calnet_core.ordering import activity
+    from calnet_core.ordering import activity, fragility
     base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
-    assert obstacle.meta.activity == pytest.approx(activity(obstacle, base))  # recorded as measured
-    assert obstacle.meta.activity > 0
+    assert obstacle.meta.activity == pytest.approx(activity(obstacle, base)) and obstacle.meta.activity > 0
+    assert obstacle.meta.fragility == pytest.approx(fragility(obstacle, base))  # recorded as measured
+    assert -1.0 <= speed.meta.fragility <= 1.0
     task = composition_task(("speed_limit", "obstacle"))
-    obstacle.meta.activity, speed.meta.activity = 0.5, 0.1
+    obstacle.meta.fragility, speed.meta.fragility = 0.5, 0.1
     cascade = assemble(base, [speed, obstacle], task, order="auto")
     assert [b.instance for b in cascade.bindings] == ["reaching", "speed_limit", "obstacle"]
-    obstacle.meta.activity, speed.meta.activity = 0.1, 0.5
+    obstacle.meta.fragility, speed.meta.fragility = 0.1, 0.5
     cascade = assemble(base, [speed, obstacle], task, order="auto")
     assert [b.instance for b in cascade.bindings] == ["reaching", "obstacle", "speed_limit"]
-    assert cascade.order["activity"] == {"speed_limit": 0.5, "obstacle": 0.1}
+    assert cascade.order["fragility"] == {"speed_limit": 0.5, "obstacle": 0.1}
     cascade.save(tmp_path / "c.safetensors")
     loaded = load_cascade(tmp_path / "c.safetensors")
     assert loaded.order == cascade.order and loaded.bindings == cascade.bindings
     assert assemble(base, [speed, obstacle], task).order == {"rule": "given"}
+
+
+def test_fragility_of_the_shipped_modules_puts_the_speed_limit_last():
+    """Measured on real modules: a later offset breaks a speed limit more than an obstacle."""
+    from pathlib import Path
+
+    from calnet_core.module import PolicyModule
+    from calnet_core.ordering import fragility
+    modules = Path(__file__).parent.parent / "examples" / "modules"
+    base = PolicyModule.load(modules / "ball2d_base.safetensors")
+    frag = {a: fragility(PolicyModule.load(modules / f"ball2d_{a}.safetensors"), base, episodes=50)
+            for a in ("obstacle", "speed_limit", "force_disturbance")}
+    assert frag["force_disturbance"] == 0.0  # no violations to break
+    assert frag["speed_limit"] > frag["obstacle"] + 0.2
 
 
 def test_search_order_tries_every_order_and_keeps_the_best(tiny_set):
