@@ -65,9 +65,11 @@ class ModuleSet:
         return cls(name, base, {a: PolicyModule.load(pattern.format(attr=a)) for a in attributes
                                 if Path(pattern.format(attr=a)).is_file()})
 
-    def cascade(self, names: tuple[str, ...], task: TaskSpec, registry: Registry | None = None) -> Cascade:
-        """One module per distinct attribute, in the order of ``names``; repeats reuse it."""
-        return assemble(self.base, [self.modules[n] for n in dict.fromkeys(names)], task, registry)
+    def cascade(self, names: tuple[str, ...], task: TaskSpec, registry: Registry | None = None,
+                order: str = "given") -> Cascade:
+        """One module per distinct attribute, in the order of ``names`` (or as ``order`` picks);
+        repeats reuse it."""
+        return assemble(self.base, [self.modules[n] for n in dict.fromkeys(names)], task, registry, order=order)
 
 
 class Cell(BaseModel):
@@ -76,6 +78,8 @@ class Cell(BaseModel):
     names: tuple[str, ...]
     cascade: EvalReport
     base_alone: EvalReport
+    stages: tuple[str, ...] = ()  # the cascade's order after the base, as assembled
+
 
     @property
     def label(self) -> str:
@@ -83,17 +87,21 @@ class Cell(BaseModel):
 
 
 def evaluate_set(modules: ModuleSet, tasks: list[tuple[str, ...]], episodes: int = 400, seed: int = 1000,
-                 registry: Registry | None = None,
+                 registry: Registry | None = None, order: str = "given",
                  on_cell: Callable[[Cell], None] | None = None) -> list[Cell]:
     """Evaluate every task of ``tasks`` that the set has modules for (deterministic actions,
-    random level 1, the same seed for the cascade and the base alone)."""
+    random level 1, the same seed for the cascade and the base alone). ``order`` is the
+    assembler's: 'given' keeps the task's order, 'auto' and 'search' pick one."""
     cells = []
     for names in tasks:
         if any(n not in modules.modules for n in names):
             continue
         task = composition_task(names, modules.base.meta.robot or "ball2d", modules.base.meta.control or "position")
-        cascade = modules.cascade(names, task, registry)
-        cell = Cell(names=names, cascade=evaluate(cascade, episodes=episodes, seed=seed, registry=registry),
+        cascade = modules.cascade(names, task, registry, order)
+        stages = tuple(cascade.task.attributes[[a.id for a in cascade.task.attributes].index(b.instance)].name
+                       for b in cascade.bindings[1:])
+        cell = Cell(names=names, stages=stages,
+                    cascade=evaluate(cascade, episodes=episodes, seed=seed, registry=registry),
                     base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=seed,
                                         registry=registry))
         cells.append(cell)

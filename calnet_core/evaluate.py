@@ -13,8 +13,8 @@ from pydantic import BaseModel
 from calnet_core.cascade import Cascade, FlatPolicy, check_flat, validate
 from calnet_core.compose import compose
 from calnet_core.env import BatchEnv
+from calnet_core.episodes import Episodes
 from calnet_core.errors import CalnetError
-from calnet_core.loop import Episodes
 from calnet_core.module import PolicyModule
 from calnet_core.registry import Registry
 from calnet_core.task import TaskSpec

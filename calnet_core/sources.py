@@ -25,14 +25,15 @@ class GymSource:
             raise IncompatibleError(f"calnet's PPO expects a Box observation (flat) and a Box action space; "
                                     f"{env_id} has {obs_space} and {space}")
         self.low, self.high = space.low.astype(np.float64), space.high.astype(np.float64)
+        self.env_id = env_id
         self.num_envs = num_envs
         self.ids = ["obs"]
         self.obs_size = int(obs_space.shape[0])
         self.action_size = int(space.shape[0])
 
-    def reset(self, seed: int) -> dict[str, np.ndarray]:
+    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
         obs, _ = self.env.reset(seed=seed)
-        return {"obs": obs.astype(np.float32)}
+        return {"obs": obs.astype(np.float32)}, {}
 
     def step(self, action: np.ndarray):
         scaled = self.low + (action + 1.0) * 0.5 * (self.high - self.low)
@@ -48,7 +49,10 @@ class GymSource:
         return {"obs": obs.astype(np.float32)}, reward, terminated, truncated, info
 
     def set_random_level(self, level: float, init_mode: str | None = None) -> None:
-        pass
+        """A Gymnasium env has its own initial states: only the terminal level (no curriculum) fits."""
+        if level < 1.0 or init_mode not in (None, "curriculum"):
+            raise ConfigError(f"a curriculum needs a calnet task; {self.env_id} has its own initial states "
+                              f"(expected random level 1, found {level:g})")
 
     def close(self) -> None:
         self.env.close()
@@ -67,8 +71,9 @@ class FlatSource:
     def _flat(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {"all": np.concatenate([obs[i] for i in self.env.ids], axis=1)}
 
-    def reset(self, seed: int) -> dict[str, np.ndarray]:
-        return self._flat(self.env.reset(seed=seed)[0])
+    def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
+        obs, info = self.env.reset(seed=seed)
+        return self._flat(obs), info
 
     def step(self, action: np.ndarray):
         obs, reward, terminated, truncated, info = self.env.step(action)

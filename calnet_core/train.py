@@ -15,13 +15,15 @@ from pathlib import Path
 from typing import Any
 
 from calnet_core.cascade import Binding, Cascade, load_cascade, validate
+from calnet_core.collector import Source
 from calnet_core.compose import ComposedTask, compose
 from calnet_core.config import TrainConfig, default_base_task
 from calnet_core.env import BatchEnv
 from calnet_core.errors import ConfigError, IncompatibleError
-from calnet_core.loop import RunLog, rich_progress, run_ppo, seed_everything
+from calnet_core.loop import run_ppo, seed_everything
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
 from calnet_core.registry import Registry, get_registry
+from calnet_core.runlog import RunLog, rich_progress
 from calnet_core.sources import FlatSource, GymSource
 from calnet_core.task import AttributeSpec, TaskSpec
 
@@ -93,7 +95,7 @@ def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Callable[[int],
     return lambda iteration: module.save(run_dir / "checkpoints" / f"iter_{iteration:05d}.safetensors")
 
 
-def _run(source: BatchEnv | GymSource | FlatSource, module: PolicyModule, config: TrainConfig, run_dir: Path | None,
+def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None,
          label: str, progress: bool, prefix: Cascade | None = None, weight_fixed: float | None = None) -> list[dict[str, Any]]:
     """Train with a progress bar and a run log, close the source, save the final module."""
     log = RunLog(run_dir)
@@ -230,6 +232,9 @@ def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: 
     """Plain PPO on a Gymnasium id (the paper's baseline, and a check against peer libraries)."""
     if not config.env_id:
         raise ConfigError("plain PPO needs a Gymnasium id: env_id = 'InvertedPendulum-v5'")
+    if config.curriculum.enabled:
+        raise ConfigError("the curriculum widens the initial states of a calnet task; a Gymnasium id has none to "
+                          "widen: expected curriculum.enabled = false, found true")
     seed_everything(config.seed, config.torch_threads)
     source = GymSource(config.env_id, config.ppo.num_envs)
     meta = ModuleMeta(kind="base", env_id=config.env_id, instance="obs", state_fields=[("obs", source.obs_size)],

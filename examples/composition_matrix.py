@@ -33,13 +33,14 @@ def violations(report) -> str:
 
 def table(results: dict[str, list[Cell]]) -> list[str]:
     """One row per (set, task): clean success, then success and each violation, and the base alone."""
-    lines = ["| set | task: reaching + | clean success [95% CI] | success | violations | base alone: clean, violations | meets target |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| set | task: reaching + | cascade order | clean success [95% CI] | success | violations "
+             "| base alone: clean, violations | meets target |", "|---|---|---|---|---|---|---|---|"]
     for name, cells in results.items():
         alone = alone_rates(cells)
         for c in cells:
             ok = "" if len(c.names) == 1 else ("yes" if meets_targets(c, alone) else "no")
-            lines.append(f"| {name} | {c.label} | {rate(c.cascade.clean_success)} | {c.cascade.success.rate:.1%} | "
+            lines.append(f"| {name} | {c.label} | {' > '.join(c.stages)} | {rate(c.cascade.clean_success)} "
+                         f"| {c.cascade.success.rate:.1%} | "
                          f"{violations(c.cascade)} | {c.base_alone.clean_success.rate:.1%}, {violations(c.base_alone)} | {ok} |")
     return lines
 
@@ -68,7 +69,7 @@ def heatmap(results: dict[str, list[Cell]], path: Path) -> None:
     import numpy as np
 
     sets = list(results)
-    fig, axes = plt.subplots(1, len(sets), figsize=(4.2 * len(sets), 4.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(sets), figsize=(max(6.0, 4.2 * len(sets)), 4.8), squeeze=False)
     for ax, name in zip(axes[0], sets, strict=True):
         cells = {c.names: c for c in results[name]}
         attrs = [a for a in ("obstacle", "door", "speed_limit", "force_disturbance") if (a,) in cells]
@@ -90,7 +91,8 @@ def heatmap(results: dict[str, list[Cell]], path: Path) -> None:
         three = cells.get(("obstacle", "obstacle", "obstacle"))
         extra = f"\nobstacle x3: {three.cascade.clean_success.rate:.0%}" if three else ""
         ax.set_title(f"{name}{extra}", fontsize=10)
-    fig.suptitle("clean success (reached, no violation), zero-shot cascades; diagonal: module alone", fontsize=10)
+    fig.suptitle("clean success (reached, no violation) of zero-shot cascades, 400 episodes each\n"
+                 "row: the task's first attribute, column: its second; diagonal: the module alone", fontsize=10)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -101,6 +103,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", action="append", default=[], metavar="NAME=PATTERN",
                         help="a module set: PATTERN names its files with {attr} (base, obstacle, ...)")
+    parser.add_argument("--order", action="append", choices=["given", "auto", "search"],
+                        help="the assembler's order (repeat to compare; default: given)")
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (training used 0 and 1)")
     parser.add_argument("--json-dir", type=Path, default=HERE.parent / "docs" / "results" / "composition")
@@ -116,16 +120,19 @@ def main() -> None:
         results[data["name"]] = [Cell.model_validate(c) for c in data["cells"]]
     if not args.from_json:
         for item in args.set or [f"shipped={SHIPPED}"]:
-            name, _, pattern = item.partition("=")
-            modules = ModuleSet.from_pattern(name, pattern)
-            cells = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed,
-                                 on_cell=lambda c: print(f"  {c.label}: clean {c.cascade.clean_success.rate:.1%}, "
-                                                         f"{violations(c.cascade)}", flush=True))
-            results[name] = cells
-            args.json_dir.mkdir(parents=True, exist_ok=True)
-            (args.json_dir / f"{name}.json").write_text(json.dumps(
-                {"name": name, "pattern": pattern, "episodes": args.episodes, "seed": args.seed,
-                 "cells": [c.model_dump(mode="json") for c in cells]}, indent=1) + "\n")
+            set_name, _, pattern = item.partition("=")
+            modules = ModuleSet.from_pattern(set_name, pattern)
+            for order in args.order or ["given"]:
+                name = set_name if order == "given" else f"{set_name}, order {order}"
+                cells = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed, order=order,
+                                     on_cell=lambda c: print(f"  {c.label} ({' > '.join(c.stages)}): clean "
+                                                             f"{c.cascade.clean_success.rate:.1%}, {violations(c.cascade)}",
+                                                             flush=True))
+                results[name] = cells
+                args.json_dir.mkdir(parents=True, exist_ok=True)
+                (args.json_dir / f"{set_name}_{order}.json").write_text(json.dumps(
+                    {"name": name, "pattern": pattern, "order": order, "episodes": args.episodes, "seed": args.seed,
+                     "cells": [c.model_dump(mode="json") for c in cells]}, indent=1) + "\n")
     print("\n".join(summary(results)))
     print()
     print("\n".join(table(results)))

@@ -369,3 +369,15 @@ def test_finetune_a_cascade_on_another_task_rebinds_and_refits(trained, tmp_path
     arm = TaskSpec.from_dict({"robot": "arm2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]})
     with pytest.raises(IncompatibleError, match="expected robot 'arm2d'"):
         finetune(tiny("finetune").model_copy(update={"task": arm}), tmp_path / "two.safetensors", progress=False)
+
+
+def test_a_curriculum_on_a_gymnasium_id_is_refused_not_ignored():
+    cfg = TrainConfig.load(None, ["env_id=InvertedPendulum-v5", "curriculum.enabled=true"], defaults_for("ppo"))
+    with pytest.raises(ConfigError, match="expected curriculum.enabled = false"):
+        train_gym(cfg, progress=False)
+    from calnet_core.sources import GymSource
+    source = GymSource("InvertedPendulum-v5", 2)
+    source.set_random_level(1.0)  # the terminal level is every Gymnasium env's own
+    with pytest.raises(ConfigError, match="a curriculum needs a calnet task"):
+        source.set_random_level(0.3)
+    source.close()

@@ -1,0 +1,123 @@
+"""The rollout half of PPO: step a source with the module's policy and fill a Rollout.
+
+To train attribute i, the earlier modules run frozen as a cascade (the *prefix*) that gives
+a_{i-1}; the module's output a^c_i is added with the weight w_i, and its reward is the task's
+(R_0 + ... + R_i) minus ``penalty * ||a^c_i||^2``. A base module is the case with no prefix.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+import torch
+
+from calnet_core.cascade import Cascade
+from calnet_core.config import TrainConfig
+from calnet_core.episodes import Episodes
+from calnet_core.module import PolicyModule
+from calnet_core.nets import gaussian_log_prob
+from calnet_core.perturbation import PrevActionPerturbation
+from calnet_core.ppo import Rollout, compute_gae
+from calnet_core.robot import InitMode
+
+Obs = dict[str, np.ndarray]
+
+
+class Source(Protocol):
+    """What the training loop steps: a ``BatchEnv``, or an adapter that behaves like one
+    (observations are a dict per instance id; same-step autoreset with ``info["final_obs"]``)."""
+
+    num_envs: int
+
+    def reset(self, seed: int | None = None) -> tuple[Obs, dict[str, Any]]: ...
+
+    def step(self, action: np.ndarray) -> tuple[Obs, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]: ...
+
+    def set_random_level(self, level: float, init_mode: InitMode | None = None) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def value_obs(obs: Obs, instances: list[str]) -> torch.Tensor:
+    return torch.as_tensor(np.concatenate([obs[i] for i in instances], axis=1))
+
+
+class Collector:
+    """Keeps the source's current observation and the episodes in progress between rollouts."""
+
+    def __init__(self, source: Source, module: PolicyModule, config: TrainConfig, prefix: Cascade | None,
+                 generator: torch.Generator):
+        self.source, self.module, self.config, self.prefix = source, module, config, prefix
+        self.generator = generator  # the action noise
+        self.episodes = Episodes(source.num_envs)
+        self.obs = source.reset(seed=config.seed)[0]
+        comp = config.compensate
+        perturb = PrevActionPerturbation(comp, source.num_envs, module.meta.action_size, config.seed)
+        self.perturb = perturb if prefix is not None and perturb.enabled else None
+        self.chain = comp.prev_noise_mode == "chain"
+
+    def previous(self, obs: Obs, rows: np.ndarray | None = None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """a_{i-1} as the module sees it, and as the robot gets it (they differ in 'input' mode)."""
+        if self.prefix is None:
+            return None, None
+        prev = self.prefix.act(obs)
+        if self.perturb is None:
+            return prev, prev
+        seen = self.perturb.apply(prev, rows)
+        return seen, seen if self.chain else prev
+
+    def inputs(self, obs: Obs, update: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """Policy input, value input and the a_{i-1} the robot gets; ``update`` feeds the normalizers."""
+        module = self.module
+        s, vs = torch.as_tensor(obs[module.meta.instance]), value_obs(obs, module.meta.value_inputs)
+        if update and self.config.ppo.normalize_obs:
+            module.obs_norm.update(s)
+            module.value_norm.update(vs)
+        seen, prev = self.previous(obs)
+        return module.policy_input(s, seen), module.value_input(vs, seen), prev
+
+    def final_values(self, info: dict[str, Any], rows: np.ndarray) -> torch.Tensor:
+        """V(final_obs) of the environments ``rows``, whose episodes were cut by the time limit."""
+        module = self.module
+        final = {k: v[rows] for k, v in info["final_obs"].items()}
+        seen = self.previous(final, rows)[0]
+        return module.value(module.value_input(value_obs(final, module.meta.value_inputs), seen))
+
+    @torch.no_grad()
+    def collect(self, weight: float, penalty: float) -> tuple[Rollout, torch.Tensor, torch.Tensor]:
+        """One rollout of ``rollout_steps`` steps of every environment, with its GAE advantages and
+        value targets. Finished episodes accumulate in ``self.episodes``."""
+        ppo, comp, module = self.config.ppo, self.config.compensate, self.module
+        compensate = module.meta.kind == "compensate"
+        n = self.source.num_envs
+        rollout = Rollout.empty(ppo.rollout_steps, n, module.meta.policy_input_size, module.value_input_width,
+                                module.meta.action_size)
+        for t in range(ppo.rollout_steps):
+            p_in, v_in, prev = self.inputs(self.obs, update=True)
+            mean = module.policy(p_in)
+            out = mean + module.policy.log_std.exp() * torch.randn(mean.shape, generator=self.generator)
+            action = out if prev is None else prev + weight * out
+            self.obs, reward, terminated, truncated, info = self.source.step(
+                action.clamp(-1.0, 1.0).numpy().astype(np.float64))
+            ended = terminated | truncated
+            self.episodes.add(reward, ended, info)
+            train_reward = torch.as_tensor(reward, dtype=torch.float32)
+            if compensate:
+                scale = weight if comp.penalty_on == "weighted" else 1.0
+                train_reward -= penalty * (scale * out).square().sum(-1)
+            cut = np.flatnonzero(truncated & ~terminated)
+            if len(cut):  # time limit: the episode did not end, so bootstrap V(final_obs)
+                train_reward[cut] += ppo.gamma * self.final_values(info, cut)
+            rollout.policy_in[t], rollout.value_in[t], rollout.actions[t] = p_in, v_in, out
+            rollout.log_probs[t] = gaussian_log_prob(mean, module.policy.log_std, out)
+            rollout.values[t] = module.value(v_in)
+            rollout.rewards[t] = train_reward
+            rollout.dones[t] = torch.as_tensor(ended, dtype=torch.float32)
+            if self.perturb is not None:
+                self.perturb.step()
+                self.perturb.new_episodes(np.flatnonzero(ended))
+        _, last_v_in, _ = self.inputs(self.obs, update=False)
+        advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, module.value(last_v_in),
+                                          ppo.gamma, ppo.gae_lambda)
+        return rollout, advantages, returns

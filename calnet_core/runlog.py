@@ -1,0 +1,68 @@
+"""What a training run shows and keeps: metrics.jsonl and metrics.csv, and a rich progress bar."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+
+class RunLog:
+    """metrics.jsonl as the run goes (so a crash keeps what was done), metrics.csv at the end."""
+
+    def __init__(self, run_dir: Path | None):
+        self.run_dir = run_dir
+        self.rows: list[dict[str, Any]] = []
+        self._file = None
+        if run_dir is not None:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            self._file = (run_dir / "metrics.jsonl").open("w")
+
+    def write(self, row: dict[str, Any]) -> None:
+        self.rows.append(row)
+        if self._file is not None:
+            self._file.write(json.dumps(row) + "\n")
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is None or self.run_dir is None:
+            return
+        self._file.close()
+        keys: list[str] = []
+        for row in self.rows:
+            keys += [k for k in row if k not in keys]
+        with (self.run_dir / "metrics.csv").open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=keys)
+            writer.writeheader()
+            writer.writerows(self.rows)
+
+
+ProgressHook = Callable[[dict[str, Any]], None]
+
+
+@contextmanager
+def rich_progress(total: int, description: str, enabled: bool = True) -> Iterator[ProgressHook]:
+    """A rich progress bar over environment steps, showing the level and the success rate."""
+    if not enabled:
+        yield lambda row: None
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("{task.fields[status]}"), TimeElapsedColumn(), transient=False) as bar:
+        task = bar.add_task(description, total=total, status="")
+
+        def hook(row: dict[str, Any]) -> None:
+            status = f"level {row['random_level']:.2f}"
+            if "success_rate" in row:
+                status += f"  success {row['success_rate']:.0%}"
+            if "episode_return" in row:
+                status += f"  return {row['episode_return']:.2f}"
+            if row.get("weight", 1.0) < 1.0:
+                status += f"  w {row['weight']:.2f}"
+            bar.update(task, completed=min(row["steps"], total), status=status)
+
+        yield hook
