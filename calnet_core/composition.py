@@ -28,14 +28,26 @@ ATTRIBUTES = ("obstacle", "door", "speed_limit", "force_disturbance")
 OBSTACLE_RANGES = {1: [(0.3, 0.7)], 2: [(0.25, 0.45), (0.55, 0.75)], 3: [(0.2, 0.35), (0.45, 0.6), (0.7, 0.85)]}
 
 
+# With a door around the target, an obstacle keeps this far clear of the target. At its default
+# clearance (0.05 m) 36% of obstacles are centred within 0.41 m of the target (the door's half size
+# 0.16 + the obstacle's radius 0.15 + the ball's diameter), so that the ball cannot wait at the
+# closed door without touching the obstacle, whatever the policy.
+CLEARANCE_WITH_DOOR = 0.35
+
+
 def composition_task(names: Iterable[str], robot: str = "ball2d", control: str = "position") -> TaskSpec:
-    """Reaching plus the attributes ``names`` in cascade order, each at its default parameters;
-    obstacles of one task get separate stretches of the way to the target."""
+    """Reaching plus the attributes ``names`` in cascade order, each at its default parameters,
+    except that obstacles of one task get separate stretches of the way to the target and keep
+    CLEARANCE_WITH_DOOR from a target that a door closes off."""
     names = list(names)
     ranges = iter(OBSTACLE_RANGES.get(names.count("obstacle"), []))
     attributes: list[dict[str, Any]] = [{"name": "reaching"}]
     for n in names:
-        params = {"between_range": list(next(ranges))} if n == "obstacle" and names.count("obstacle") > 1 else {}
+        params: dict[str, Any] = {}
+        if n == "obstacle" and names.count("obstacle") > 1:
+            params["between_range"] = list(next(ranges))
+        if n == "obstacle" and "door" in names:
+            params["clearance"] = CLEARANCE_WITH_DOOR
         attributes.append({"name": n, "params": params})
     return TaskSpec.from_dict({"robot": robot, "control": control, "attributes": attributes},
                               where="composition task")
@@ -98,8 +110,7 @@ def evaluate_set(modules: ModuleSet, tasks: list[tuple[str, ...]], episodes: int
             continue
         task = composition_task(names, modules.base.meta.robot or "ball2d", modules.base.meta.control or "position")
         cascade = modules.cascade(names, task, registry, order)
-        stages = tuple(cascade.task.attributes[[a.id for a in cascade.task.attributes].index(b.instance)].name
-                       for b in cascade.bindings[1:])
+        stages = tuple(a.name for b in cascade.bindings[1:] for a in task.attributes if a.id == b.instance)
         cell = Cell(names=names, stages=stages,
                     cascade=evaluate(cascade, episodes=episodes, seed=seed, registry=registry),
                     base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=seed,
@@ -126,3 +137,32 @@ def meets_targets(cell: Cell, alone: dict[str, float], clean: float = 0.85, slac
         return False
     return all(rate.rate <= alone.get(name, 1.0) + slack
                for name, rate in cell.cascade.violations_by_attribute.items())
+
+
+def finetune_cell(modules: ModuleSet, names: tuple[str, ...], steps: int, order: str = "given", seed: int = 0,
+                  episodes: int = 400, eval_seed: int = 1000, registry: Registry | None = None,
+                  work_dir: str | Path | None = None) -> tuple[Cell, int]:
+    """The paper's fallback when zero-shot is not enough: assemble the cascade for ``names``,
+    fine-tune its last module on that task for ``steps`` environment steps (the earlier ones
+    frozen, ``calnet train finetune``), and evaluate it as ``evaluate_set`` does. Returns the
+    cell and the steps spent."""
+    import tempfile
+
+    from calnet_core.config import TrainConfig, defaults_for
+    from calnet_core.train import finetune
+
+    task = composition_task(names, modules.base.meta.robot or "ball2d", modules.base.meta.control or "position")
+    cascade = modules.cascade(names, task, registry, order)
+    with tempfile.TemporaryDirectory() as tmp:
+        where = Path(work_dir or tmp)
+        cascade.save(where / "cascade.safetensors")
+        config = TrainConfig.load(None, [f"total_steps={steps}", f"seed={seed}", "checkpoint_every=0"],
+                                  defaults_for("finetune"))
+        result = finetune(config, where / "cascade.safetensors", where / "run", progress=False, registry=registry)
+    assert result.cascade is not None
+    stages = tuple(a.name for b in result.cascade.bindings[1:] for a in task.attributes if a.id == b.instance)
+    cell = Cell(names=names, stages=stages,
+                cascade=evaluate(result.cascade, episodes=episodes, seed=eval_seed, registry=registry),
+                base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=eval_seed,
+                                    registry=registry))
+    return cell, result.module.meta.steps

@@ -38,7 +38,7 @@ class CompensateConfig(BaseModel):
     prev_noise_mode: Literal["chain", "input"] = Field(
         "chain", description="'chain': the robot gets the perturbed a_{i-1} too, as from another module; "
         "'input': only the module's input is perturbed, the robot gets the true a_{i-1}")
-    gate_sparsity: float = Field(0.0, ge=0, description="loss coefficient of mean g(s_i) for a gated module (net.gate = true)")
+    gate_sparsity: float = Field(0.02, ge=0, description="loss coefficient of mean g(s_i) for a gated module (net.gate = true)")
     output_l2: float = Field(0.0, ge=0, description="loss coefficient of the mean ||mu(s_i, a_{i-1})||^2 of the policy's "
                              "(gated) mean: a direct pull to zero, unlike the reward penalty seen only through returns")
 
@@ -130,7 +130,8 @@ def defaults_for(kind: TrainKind) -> dict[str, Any]:
     """Defaults that differ by what is trained (TOML and overrides apply on top)."""
     if kind == "attribute":
         # The base already reaches from anywhere: start the curriculum wide, explore gently.
-        return {"net": {"init_log_std": -1.0}, "curriculum": {"initial_level": 0.3},
+        # A relevance gate on the compensate output: the composition matrix of docs/results.md.
+        return {"net": {"init_log_std": -1.0, "gate": True}, "curriculum": {"initial_level": 0.3},
                 "total_steps": 3_000_000}
     if kind == "finetune":
         return {"net": {"init_log_std": -1.5}, "curriculum": {"enabled": False, "hold_iterations": 0},

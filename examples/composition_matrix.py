@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from calnet_core.composition import Cell, ModuleSet, alone_rates, composition_tasks, evaluate_set, meets_targets
+from calnet_core.composition import Cell, ModuleSet, alone_rates, composition_tasks, evaluate_set, finetune_cell, meets_targets
 
 HERE = Path(__file__).parent
 SHIPPED = str(HERE / "modules" / "ball2d_{attr}.safetensors")
@@ -42,6 +42,26 @@ def table(results: dict[str, list[Cell]]) -> list[str]:
             lines.append(f"| {name} | {c.label} | {' > '.join(c.stages)} | {rate(c.cascade.clean_success)} "
                          f"| {c.cascade.success.rate:.1%} | "
                          f"{violations(c.cascade)} | {c.base_alone.clean_success.rate:.1%}, {violations(c.base_alone)} | {ok} |")
+    return lines
+
+
+def wide(results: dict[str, list[Cell]]) -> list[str]:
+    """Variant x task: one row per task, one column per set; each cell is clean success, then each
+    violation rate (a * marks a composed task that meets the target)."""
+    names = list(results)
+    tasks = list(dict.fromkeys(c.names for cells in results.values() for c in cells))
+    lines = ["| task: reaching + | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for task in tasks:
+        row = []
+        for name in names:
+            alone = alone_rates(results[name])
+            cell = next((c for c in results[name] if c.names == task), None)
+            if cell is None:
+                row.append("")
+                continue
+            mark = "*" if len(task) > 1 and meets_targets(cell, alone) else ""
+            row.append(f"{cell.cascade.clean_success.rate:.1%}{mark} ({violations(cell.cascade)})")
+        lines.append(f"| {' > '.join(task)} | " + " | ".join(row) + " |")
     return lines
 
 
@@ -86,8 +106,8 @@ def heatmap(results: dict[str, list[Cell]], path: Path) -> None:
         short = [a.replace("_", "\n") for a in attrs]
         ax.set_xticks(range(len(attrs)), short, fontsize=8)
         ax.set_yticks(range(len(attrs)), short, fontsize=8)
-        ax.set_xlabel("second module")
-        ax.set_ylabel("first module")
+        ax.set_xlabel("second attribute of the task")
+        ax.set_ylabel("first attribute of the task")
         three = cells.get(("obstacle", "obstacle", "obstacle"))
         extra = f"\nobstacle x3: {three.cascade.clean_success.rate:.0%}" if three else ""
         ax.set_title(f"{name}{extra}", fontsize=10)
@@ -99,12 +119,43 @@ def heatmap(results: dict[str, list[Cell]], path: Path) -> None:
     plt.close(fig)
 
 
+def slug(name: str) -> str:
+    return "".join(ch if ch.isalnum() else "_" for ch in name).strip("_").replace("__", "_")
+
+
+def save(path: Path, name: str, cells: list[Cell], **info: object) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"name": name, **info, "cells": [c.model_dump(mode="json") for c in cells]},
+                               indent=1) + "\n")
+
+
+def printed(c: Cell, prefix: str = "") -> None:
+    print(f"  {prefix}{c.label} ({' > '.join(c.stages)}): clean {c.cascade.clean_success.rate:.1%}, "
+          f"{violations(c.cascade)}", flush=True)
+
+
+def finetuned(modules: ModuleSet, cells: list[Cell], steps: int, order: str, episodes: int, seed: int) -> list[Cell]:
+    """The composed cells that miss the target, with their last module fine-tuned on the task."""
+    alone = alone_rates(cells)
+    out = [c for c in cells if len(c.names) == 1]
+    for c in cells:
+        if len(c.names) == 1 or meets_targets(c, alone) or len(set(c.names)) < len(c.names):
+            continue  # a module bound to several instances is not fine-tuned alone
+        cell, spent = finetune_cell(modules, c.names, steps, order=order, episodes=episodes, eval_seed=seed)
+        printed(cell, f"fine-tuned {spent:,} steps: ")
+        out.append(cell)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", action="append", default=[], metavar="NAME=PATTERN",
                         help="a module set: PATTERN names its files with {attr} (base, obstacle, ...)")
     parser.add_argument("--order", action="append", choices=["given", "auto", "search"],
                         help="the assembler's order (repeat to compare; default: given)")
+    parser.add_argument("--finetune", type=int, default=0, metavar="STEPS",
+                        help="also fine-tune the last module of each composed cascade that misses the target, "
+                             "for STEPS environment steps on its task (the paper's fallback)")
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (training used 0 and 1)")
     parser.add_argument("--json-dir", type=Path, default=HERE.parent / "docs" / "results" / "composition")
@@ -118,22 +169,22 @@ def main() -> None:
     for path in args.from_json or []:
         data = json.loads(path.read_text())
         results[data["name"]] = [Cell.model_validate(c) for c in data["cells"]]
-    if not args.from_json:
-        for item in args.set or [f"shipped={SHIPPED}"]:
-            set_name, _, pattern = item.partition("=")
-            modules = ModuleSet.from_pattern(set_name, pattern)
-            for order in args.order or ["given"]:
-                name = set_name if order == "given" else f"{set_name}, order {order}"
-                cells = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed, order=order,
-                                     on_cell=lambda c: print(f"  {c.label} ({' > '.join(c.stages)}): clean "
-                                                             f"{c.cascade.clean_success.rate:.1%}, {violations(c.cascade)}",
-                                                             flush=True))
-                results[name] = cells
-                args.json_dir.mkdir(parents=True, exist_ok=True)
-                (args.json_dir / f"{set_name}_{order}.json").write_text(json.dumps(
-                    {"name": name, "pattern": pattern, "order": order, "episodes": args.episodes, "seed": args.seed,
-                     "cells": [c.model_dump(mode="json") for c in cells]}, indent=1) + "\n")
+    for item in [] if args.from_json else args.set or [f"shipped={SHIPPED}"]:
+        set_name, _, pattern = item.partition("=")
+        modules = ModuleSet.from_pattern(set_name, pattern)
+        for order in args.order or ["given"]:
+            name = set_name if order == "given" else f"{set_name}, order {order}"
+            info = {"pattern": pattern, "order": order, "episodes": args.episodes, "seed": args.seed}
+            results[name] = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed,
+                                         order=order, on_cell=printed)
+            save(args.json_dir / f"{slug(name)}.json", name, results[name], **info)
+            if args.finetune:
+                tuned = f"{name}, fine-tuned {args.finetune:,} steps"
+                results[tuned] = finetuned(modules, results[name], args.finetune, order, args.episodes, args.seed)
+                save(args.json_dir / f"{slug(tuned)}.json", tuned, results[tuned], finetune_steps=args.finetune, **info)
     print("\n".join(summary(results)))
+    print()
+    print("\n".join(wide(results)))
     print()
     print("\n".join(table(results)))
     heatmap(results, args.heatmap)

@@ -128,7 +128,8 @@ def test_composition_tasks_cover_every_ordered_pair_and_three_obstacles():
     ranges = [a.params["between_range"] for a in three.attributes[1:]]
     assert [a.id for a in three.attributes] == ["reaching", "obstacle_0", "obstacle_1", "obstacle_2"]
     assert all(r0[1] < r1[0] for r0, r1 in itertools.pairwise(ranges))  # separate stretches of the way
-    assert composition_task(("obstacle", "door")).attributes[1].params == {}
+    assert composition_task(("obstacle", "speed_limit")).attributes[1].params == {}
+    assert composition_task(("door", "obstacle")).attributes[2].params == {"clearance": 0.35}
 
 
 def _report(clean: float, violations: dict[str, float]) -> EvalReport:

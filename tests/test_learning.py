@@ -355,7 +355,25 @@ def test_shipped_modules_still_solve_their_tasks():
     one = evaluate(assemble(base, [obstacle], TaskSpec.load(root / "tasks" / "ball2d_obstacle.toml")), episodes=100)
     assert one.success.rate >= 0.9 and one.violations_by_attribute["obstacle"].rate <= 0.1
     two = evaluate(assemble(base, [obstacle], TaskSpec.load(root / "tasks" / "ball2d_two_obstacles.toml")), episodes=100)
-    assert two.success.rate >= 0.8
+    assert two.clean_success.rate >= 0.8
+
+
+def test_shipped_modules_compose_across_attributes():
+    """Issue 7: different attributes keep their protection in one cascade. The modules shipped
+    before the gate failed both checks (obstacle > speed limit: 19% collisions; three obstacles:
+    60% clean success)."""
+    from pathlib import Path
+
+    from calnet_core.composition import ModuleSet, composition_task
+    modules = ModuleSet.from_pattern("shipped", str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{attr}.safetensors"),
+                                     ("obstacle", "speed_limit"))
+    names = ("obstacle", "speed_limit")
+    mixed = evaluate(modules.cascade(names, composition_task(names)), episodes=100)
+    assert mixed.clean_success.rate >= 0.8
+    assert mixed.violations["obstacle"].rate <= 0.12 and mixed.violations["speed_limit"].rate <= 0.12
+    names = ("obstacle",) * 3
+    three = evaluate(modules.cascade(names, composition_task(names)), episodes=100)
+    assert three.clean_success.rate >= 0.68
 
 
 def test_finetune_a_cascade_on_another_task_rebinds_and_refits(trained, tmp_path):
