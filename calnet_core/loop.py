@@ -3,12 +3,22 @@
 The rollout is ``calnet_core.collector``'s; the update ``calnet_core.ppo``'s. This file holds the
 schedules of one iteration (learning rate, compensate weight, action penalty), the curriculum
 step, the per-iteration metrics row, and the stopping rule.
+
+With ``ppo.overlap`` the next rollout is collected in a thread while the learner updates on the
+last one (the physics and torch's kernels release the GIL, so on two cores both run at once).
+The collector acts with its own copy of the module (the *behaviour* module), refreshed with the
+learner's weights once per iteration, so it is one update behind; the PPO ratio is taken against
+the behaviour policy's log-probabilities, which the rollout holds. Everything the two threads
+share is handed over at the join, in program order, and each has its own random generator, so
+a seed still fixes the result.
 """
 
 from __future__ import annotations
 
+import copy
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import torch
@@ -44,6 +54,19 @@ def record_progress(meta: ModuleMeta, steps: int, iterations: int, curriculum: C
     meta.steps, meta.iterations, meta.random_level, meta.weight = steps, iterations, curriculum.level, weight
 
 
+def sync_weights(target: PolicyModule, source: PolicyModule) -> None:
+    """Copy the policy and value weights (not the normalizers) of ``source`` into ``target``."""
+    with torch.no_grad():
+        for net in ("policy", "value"):
+            for t, s in zip(getattr(target, net).parameters(), getattr(source, net).parameters(), strict=True):
+                t.copy_(s)
+
+
+def sync_normalizers(target: PolicyModule, source: PolicyModule) -> None:
+    target.obs_norm.load_state_dict(source.obs_norm.state_dict())
+    target.value_norm.load_state_dict(source.value_norm.state_dict())
+
+
 def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             prefix: Cascade | None = None, weight_fixed: float | None = None,
             log: RunLog | None = None, progress: ProgressHook | None = None,
@@ -53,58 +76,90 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     ramps unless ``weight_fixed`` is given."""
     ppo, comp, meta = config.ppo, config.compensate, module.meta
     compensate = meta.kind == "compensate"
-    generator = torch.Generator().manual_seed(config.seed)  # action noise and minibatch order
     curriculum = Curriculum(config.curriculum)
     source.set_random_level(curriculum.level, config.curriculum.init_mode)
     module.train()
     module.requires_grad_(True)
     params = [*module.policy.parameters(), *module.value.parameters()]
     optimizer = torch.optim.Adam(params, lr=ppo.learning_rate, eps=1e-5, fused=True)  # fused: fewer small CPU ops
-    collector = Collector(source, module, config, prefix, generator)
+    generator = torch.Generator().manual_seed(config.seed)  # minibatch order (and, synchronous, action noise)
+    behaviour = module
+    if ppo.overlap:
+        behaviour = copy.deepcopy(module)
+        behaviour.requires_grad_(False)
+    collector = Collector(source, behaviour, config, prefix,
+                          torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else generator)
+    executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
     steps, iteration, start = 0, 0, time.perf_counter()
     weight = weight_fixed if weight_fixed is not None else 1.0
 
-    while steps < config.total_steps:
-        lr = learning_rate_at(ppo, steps, config.total_steps)
-        for group in optimizer.param_groups:
-            group["lr"] = lr
-        if compensate and weight_fixed is None:
-            weight = ramp(comp.weight_init, steps, comp.weight_ramp_steps)
-        penalty = penalty_at(config, steps)
-        rollout_start = time.perf_counter()
-        rollout, advantages, returns = collector.collect(weight, penalty)
-        update_start = time.perf_counter()
-        stats = ppo_update(module.policy, module.value, optimizer, rollout, advantages, returns, ppo, generator,
-                           gate_sparsity=comp.gate_sparsity if compensate else 0.0,
-                           output_l2=comp.output_l2 if compensate else 0.0)
-        steps += ppo.batch_size
-        iteration += 1
-        finished = collector.episodes.take()
-        level_before = curriculum.level
-        raised = curriculum.update([float(e[config.curriculum.metric]) for e in finished])  # "return" or "success"
-        if raised:
-            source.set_random_level(curriculum.level)
-        now = time.perf_counter()
-        row: dict[str, Any] = {"iteration": iteration, "steps": steps, "time": round(now - start, 3),
-                               "random_level": level_before, "level_raised": raised, "action_penalty": penalty,
-                               "queue_average": curriculum.queue_average(), "weight": weight,
-                               "learning_rate": lr, "std": float(module.policy.log_std.detach().exp().mean()),
-                               "fps": round(ppo.batch_size / (now - rollout_start)),
-                               "rollout_seconds": round(update_start - rollout_start, 4),
-                               "update_seconds": round(now - update_start, 4)}
-        row.update(summarize(finished))
-        row.update(stats)
-        if log is not None:
-            log.write(row)
-        if progress is not None:
-            progress(row)
-        if checkpoint is not None and config.checkpoint_every and iteration % config.checkpoint_every == 0:
-            record_progress(meta, steps, iteration, curriculum, weight)
-            checkpoint(iteration)
-        weight_done = not compensate or weight_fixed is not None or weight >= 1.0
-        # without a curriculum the budget is the only end; with one, its terminal level (and hold)
-        if config.curriculum.enabled and curriculum.finished and weight_done and steps >= config.min_steps:
-            break
+    def schedules(at: int) -> tuple[float, float]:
+        w = ramp(comp.weight_init, at, comp.weight_ramp_steps) if compensate and weight_fixed is None else weight
+        return w, penalty_at(config, at)
+
+    pending: Future | None = None
+    if executor is not None:
+        pending = executor.submit(collector.collect, *schedules(0))
+    try:
+        while steps < config.total_steps:
+            lr = learning_rate_at(ppo, steps, config.total_steps)
+            for group in optimizer.param_groups:
+                group["lr"] = lr
+            weight, penalty = schedules(steps)
+            rollout_start = time.perf_counter()
+            if pending is None:
+                rollout, advantages, returns = collector.collect(weight, penalty)
+            else:  # the rollout collected during the last update; start the next with the weights so far
+                rollout, advantages, returns = pending.result()
+            finished = collector.episodes.take()
+            level_before = curriculum.level
+            raised = curriculum.update([float(e[config.curriculum.metric]) for e in finished])  # "return" or "success"
+            if raised:
+                source.set_random_level(curriculum.level)
+            pending = None
+            if executor is not None and steps + ppo.batch_size < config.total_steps:
+                sync_weights(behaviour, module)
+                pending = executor.submit(collector.collect, *schedules(steps + ppo.batch_size))
+            update_start = time.perf_counter()
+            stats = ppo_update(module.policy, module.value, optimizer, rollout, advantages, returns, ppo, generator,
+                               gate_sparsity=comp.gate_sparsity if compensate else 0.0,
+                               output_l2=comp.output_l2 if compensate else 0.0)
+            steps += ppo.batch_size
+            iteration += 1
+            now = time.perf_counter()
+            row: dict[str, Any] = {"iteration": iteration, "steps": steps, "time": round(now - start, 3),
+                                   "random_level": level_before, "level_raised": raised, "action_penalty": penalty,
+                                   "queue_average": curriculum.queue_average(), "weight": weight,
+                                   "learning_rate": lr, "std": float(module.policy.log_std.detach().exp().mean()),
+                                   "fps": round(ppo.batch_size / (now - rollout_start)),
+                                   "rollout_seconds": round(update_start - rollout_start, 4),
+                                   "update_seconds": round(now - update_start, 4)}
+            row.update(summarize(finished))
+            row.update(stats)
+            if log is not None:
+                log.write(row)
+            if progress is not None:
+                progress(row)
+            if checkpoint is not None and config.checkpoint_every and iteration % config.checkpoint_every == 0:
+                if behaviour is not module:
+                    sync_normalizers(module, behaviour)
+                record_progress(meta, steps, iteration, curriculum, weight)
+                checkpoint(iteration)
+            weight_done = not compensate or weight_fixed is not None or weight >= 1.0
+            # without a curriculum the budget is the only end; with one, its terminal level (and hold)
+            if config.curriculum.enabled and curriculum.finished and weight_done and steps >= config.min_steps:
+                break
+    finally:
+        if executor is not None:
+            if pending is not None:
+                pending.cancel()
+                try:
+                    pending.result()  # a rollout already under way: let it end before the source closes
+                except Exception:
+                    pass
+            executor.shutdown(wait=True)
+    if behaviour is not module:
+        sync_normalizers(module, behaviour)
     module.eval()
     module.requires_grad_(False)
     record_progress(meta, steps, iteration, curriculum, weight)

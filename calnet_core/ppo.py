@@ -36,6 +36,8 @@ class PPOConfig(BaseModel):
     normalize_obs: bool = True
     normalize_advantages: bool = True
     target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early past this KL")
+    overlap: bool = Field(False, description="collect the next rollout while the learner updates (a thread; the "
+                          "policy that acts is one update behind); a seed still fixes the result")
 
     @model_validator(mode="after")
     def _minibatch(self) -> PPOConfig:
