@@ -399,3 +399,18 @@ def test_a_curriculum_on_a_gymnasium_id_is_refused_not_ignored():
     with pytest.raises(ConfigError, match="a curriculum needs a calnet task"):
         source.set_random_level(0.3)
     source.close()
+
+
+def test_overlapped_collection_is_deterministic_and_keeps_the_collectors_normalizer():
+    def run():
+        cfg = TrainConfig.load(None, [*TINY, "total_steps=512", "ppo.overlap=true", "checkpoint_every=0"],
+                               defaults_for("base"))
+        return train_base(cfg, progress=False)
+    a, b = run(), run()
+    for name, tensor in a.module.tensors().items():
+        assert torch.equal(tensor, b.module.tensors()[name]), name
+    assert float(a.module.obs_norm.count) == pytest.approx(512, abs=1e-3)  # every collected step, synced back
+    assert [r["iteration"] for r in a.metrics] == [1, 2, 3, 4] and a.module.meta.steps == 512
+    sync = train_base(TrainConfig.load(None, [*TINY, "total_steps=512", "checkpoint_every=0"], defaults_for("base")),
+                      progress=False)
+    assert not torch.equal(sync.module.policy.mean[0].weight, a.module.policy.mean[0].weight)  # its own noise, one update behind
