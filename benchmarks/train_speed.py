@@ -1,152 +1,130 @@
-"""Training speed against Stable-Baselines3 PPO, and a PPO check on InvertedPendulum-v5.
+"""Training speed: calnet's PPO against Stable-Baselines3 PPO, and both against the raw physics.
 
-All in one process, so that the ratios are what to read on a shared, noisy machine:
+All runs are interleaved round by round in one process, so that the machine's load (these are
+shared, noisy machines) falls on every contender alike; each ratio is printed as its median over
+the rounds with the lowest and highest round. Contenders, at identical hyperparameters (envs,
+rollout length, minibatch, epochs, 64-64 tanh policy and value networks, one torch thread):
 
-1. identical settings (two of them): calnet's trainer and SB3 PPO on the same calnet task (ball2d reaching),
-   SB3 through the Gymnasium adapter (``CalnetEnv`` in a ``DummyVecEnv``), with the same number
-   of environments, rollout length, epochs, minibatch size and network (64-64 tanh, separate
-   policy and value MLPs). Environment steps per second, updates included.
-2. defaults: calnet's default batched configuration against SB3's defaults, same task.
-3. InvertedPendulum-v5: the steps SB3 PPO on its defaults needs until the mean return of its last
-   20 training episodes reaches 950; then calnet's PPO gets that budget and is evaluated on 20
-   deterministic episodes.
+- calnet, synchronous loop (the default) and overlapped (``ppo.overlap``);
+- SB3 PPO on calnet's batched env (``calnet_core.sb3.CalnetVecEnv``): the strongest fair peer;
+- SB3 PPO on ``CalnetEnv`` copies in a ``DummyVecEnv`` (what a Gymnasium user would do first);
+- the raw physics: the same compiled model stepped by ``mujoco.batch`` alone, the ceiling.
 
-    pip install ".[bench]"; python benchmarks/train_speed.py [--steps 32768] [--skip-pendulum]
+Rates count the training loop only (environment construction excluded), like SB3's ``learn()``.
+
+    pip install ".[bench]"; python benchmarks/train_speed.py [--steps 65536] [--rounds 3] [--envs 64 1024]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import time
+from collections.abc import Callable
 
 import gymnasium as gym
-import numpy as np
+import mujoco
 import torch
 
 from calnet_core import CalnetEnv
 from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.evaluate import evaluate_gym
-from calnet_core.train import train_base, train_gym
+from calnet_core.env import BatchEnv
+from calnet_core.train import train_base
 
 TASK = default_base_task("ball2d")
+NET = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": torch.nn.Tanh, "log_std_init": -0.5}
 
 
-REPEATS = 2
+def settings_for(envs: int) -> tuple[int, int, int, int]:
+    """(environments, rollout length, minibatch, epochs): 4,096 steps a rollout at 64 envs."""
+    rollout = max(8, 4096 // envs)
+    return envs, rollout, min(1024, envs * rollout), 10
 
 
-def best_of(run) -> float:
-    """The fastest of a few runs: on a shared machine, the one least disturbed by others."""
-    return max(run() for _ in range(REPEATS))
-
-
-def calnet_rate(steps: int, overrides: list[str]) -> float:
+def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool) -> float:
+    envs, rollout, minibatch, epochs = settings
     cfg = TrainConfig.load(None, [f"total_steps={steps}", "curriculum.enabled=false", "checkpoint_every=0",
-                                  *overrides], defaults_for("base"))
-    cfg = cfg.model_copy(update={"task": TASK})
-    result = train_base(cfg, progress=False)
-    # the training loop's own clock, like SB3's learn(): building the environments is not counted
-    return result.module.meta.steps / result.metrics[-1]["time"]
+                                  f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}", f"ppo.minibatch_size={minibatch}",
+                                  f"ppo.epochs={epochs}", f"ppo.overlap={str(overlap).lower()}"], defaults_for("base"))
+    result = train_base(cfg.model_copy(update={"task": TASK}), progress=False)
+    return result.module.meta.steps / result.metrics[-1]["time"]  # the loop's own clock
 
 
-def sb3_env(num_envs: int):
-    from stable_baselines3.common.vec_env import DummyVecEnv
-    return DummyVecEnv([lambda: gym.wrappers.FlattenObservation(CalnetEnv(TASK)) for _ in range(num_envs)])
-
-
-def sb3_rate(steps: int, **ppo_kwargs) -> float:
-    """Steps per second of SB3's learn(); the model and its environments are built beforehand."""
+def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool) -> float:
     from stable_baselines3 import PPO
-    num_envs = ppo_kwargs.pop("num_envs", 1)
-    model = PPO("MlpPolicy", sb3_env(num_envs), device="cpu", seed=0, verbose=0, **ppo_kwargs)
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from calnet_core.sb3 import CalnetVecEnv
+    envs, rollout, minibatch, epochs = settings
+    if batched:
+        venv = CalnetVecEnv(TASK, num_envs=envs, seed=0)
+    else:
+        venv = DummyVecEnv([lambda: gym.wrappers.FlattenObservation(CalnetEnv(TASK)) for _ in range(envs)])
+    model = PPO("MlpPolicy", venv, n_steps=rollout, batch_size=minibatch, n_epochs=epochs, policy_kwargs=dict(NET),
+                device="cpu", seed=0, verbose=0)
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
     return model.num_timesteps / (time.perf_counter() - start)
 
 
-SETTINGS = [  # (environments, rollout length, minibatch size, epochs)
-    (64, 64, 1024, 10),   # calnet's default batch
-    (16, 128, 256, 10),   # a small batch, many small updates
-]
-
-
-def same_settings(steps: int, settings: tuple[int, int, int, int]) -> None:
-    envs, rollout, minibatch, epochs = settings
-    net = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": torch.nn.Tanh, "log_std_init": -0.5}
-    ours = best_of(lambda: calnet_rate(steps, [f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}",
-                                               f"ppo.minibatch_size={minibatch}", f"ppo.epochs={epochs}"]))
-    theirs = best_of(lambda: sb3_rate(steps, num_envs=envs, n_steps=rollout, batch_size=minibatch, n_epochs=epochs,
-                                      policy_kwargs=dict(net)))
-    print(f"\n1. identical settings: {envs} envs x {rollout} steps, minibatch {minibatch}, {epochs} epochs, 64-64 tanh; "
-          f"{steps} steps of ball2d reaching")
-    print(f"   calnet train        {ours:9,.0f} steps/s")
-    print(f"   SB3 PPO             {theirs:9,.0f} steps/s")
-    print(f"   ratio calnet / SB3  {ours / theirs:9.1f}x   (target >= 5x)")
-
-
-def defaults(steps: int) -> None:
-    ours = best_of(lambda: calnet_rate(steps, []))
-    theirs = best_of(lambda: sb3_rate(steps // 2))
-    cfg = TrainConfig()
-    print(f"\n2. defaults: calnet ({cfg.ppo.num_envs} envs x {cfg.ppo.rollout_steps}, minibatch {cfg.ppo.minibatch_size}) "
-          "against SB3 (1 env x 2048, minibatch 64)")
-    print(f"   calnet train        {ours:9,.0f} steps/s")
-    print(f"   SB3 PPO             {theirs:9,.0f} steps/s")
-    print(f"   ratio calnet / SB3  {ours / theirs:9.1f}x")
-
-
-def pendulum(cap: int) -> None:
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class UntilSolved(BaseCallback):
-        def __init__(self):
-            super().__init__()
-            self.solved_at: int | None = None
-
-        def _on_rollout_end(self) -> None:
-            buf = [e["r"] for e in self.model.ep_info_buffer]
-            if self.solved_at is None and len(buf) >= 20 and np.mean(buf[-20:]) >= 950:
-                self.solved_at = self.num_timesteps
-
-        def _on_step(self) -> bool:
-            return self.solved_at is None
-
-    env_id = "InvertedPendulum-v5"
-    model = PPO("MlpPolicy", env_id, device="cpu", seed=0, verbose=0)
-    callback = UntilSolved()
+def raw_rate(steps: int, envs: int) -> float:
+    """Environment steps per second of the task's compiled model stepped by mujoco.batch alone."""
+    env = BatchEnv(TASK, envs, seed=0, nthread=1)
+    env.reset(seed=0)
+    batch = mujoco.batch.Batch(env.model, envs, nthread=1, persistent=True)
+    calls = max(1, steps // envs)
     start = time.perf_counter()
-    model.learn(total_timesteps=cap, callback=callback)
-    sb3_seconds = time.perf_counter() - start
-    budget = callback.solved_at or cap
-    cfg = TrainConfig.load(None, [f"total_steps={budget}", f'env_id="{env_id}"', "checkpoint_every=0"], defaults_for("ppo"))
-    start = time.perf_counter()
-    result = train_gym(cfg, progress=False)
-    ours_seconds = time.perf_counter() - start
-    ours = evaluate_gym(result.module, episodes=20, seed=100)
-    last = [r["episode_return"] for r in result.metrics[-3:] if "episode_return" in r]
-    print(f"\n3. {env_id}: SB3 PPO defaults reached a mean return of 950 over its last 20 training episodes "
-          f"after {budget:,} steps ({'solved' if callback.solved_at else 'NOT solved within the cap'}, {sb3_seconds:.0f} s)")
-    print(f"   calnet PPO ({cfg.ppo.num_envs} envs x {cfg.ppo.rollout_steps}, minibatch {cfg.ppo.minibatch_size}) with the same "
-          f"{result.module.meta.steps:,} steps, {ours_seconds:.0f} s: deterministic return over 20 episodes "
-          f"{ours.mean:.1f} [{ours.low:.1f}, {ours.high:.1f}]; last training iterations {np.mean(last) if last else float('nan'):.1f}")
-    print(f"   target >= 950: {'met' if ours.mean >= 950 else 'missed'}")
+    for _ in range(calls):
+        batch.step(nstep=TASK.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+    return calls * envs / (time.perf_counter() - start)
+
+
+def spread(values: list[float]) -> str:
+    return f"{statistics.median(values):6.2f}x  [{min(values):.2f}, {max(values):.2f}]"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=65536, help="environment steps per speed run")
-    parser.add_argument("--pendulum-cap", type=int, default=300_000)
-    parser.add_argument("--skip-pendulum", action="store_true")
-    parser.add_argument("--repeats", type=int, default=2, help="runs of each speed measurement; the fastest counts")
+    parser.add_argument("--steps", type=int, default=65536, help="environment steps per training run")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--envs", type=int, nargs="*", default=[64, 1024])
+    parser.add_argument("--dummy-max-envs", type=int, default=256,
+                        help="SB3 on a DummyVecEnv only up to this many envs (1024 Python envs take minutes to build)")
     args = parser.parse_args()
-    global REPEATS
-    REPEATS = args.repeats
     torch.set_num_threads(1)
-    for settings in SETTINGS:
-        same_settings(args.steps, settings)
-    defaults(args.steps)
-    if not args.skip_pendulum:
-        pendulum(args.pendulum_cap)
+    for envs in args.envs:
+        settings = settings_for(envs)
+        runs: dict[str, Callable[[], float]] = {
+            "calnet": lambda s=settings: calnet_rate(args.steps, s, overlap=False),
+            "calnet overlapped": lambda s=settings: calnet_rate(args.steps, s, overlap=True),
+            "SB3 on CalnetVecEnv": lambda s=settings: sb3_rate(args.steps, s, batched=True),
+            "raw mujoco.batch": lambda e=envs: raw_rate(args.steps, e),
+        }
+        if envs <= args.dummy_max_envs:
+            runs["SB3 on DummyVecEnv"] = lambda s=settings: sb3_rate(args.steps, s, batched=False)
+        rates: dict[str, list[float]] = {k: [] for k in runs}
+        loads = []
+        for _ in range(args.rounds):
+            for name, run in runs.items():
+                rates[name].append(run())
+            loads.append(os.getloadavg()[0])
+        env_n, rollout, minibatch, epochs = settings
+        print(f"\n{env_n} envs x {rollout} steps, minibatch {minibatch}, {epochs} epochs, 64-64 tanh, ball2d reaching; "
+              f"{args.steps:,} steps a run, {args.rounds} rounds, load average {min(loads):.1f}-{max(loads):.1f} on "
+              f"{os.cpu_count()} cores")
+        for name, values in rates.items():
+            print(f"  {name:22} {statistics.median(values):9,.0f} steps/s  [{min(values):,.0f}, {max(values):,.0f}]")
+
+        def per_round(a: str, b: str, rates: dict[str, list[float]] = rates) -> list[float]:
+            return [x / y for x, y in zip(rates[a], rates[b], strict=True)]
+
+        print(f"  calnet / SB3 on CalnetVecEnv      {spread(per_round('calnet', 'SB3 on CalnetVecEnv'))}  (target >= 2x)")
+        if "SB3 on DummyVecEnv" in rates:
+            print(f"  calnet / SB3 on DummyVecEnv       {spread(per_round('calnet', 'SB3 on DummyVecEnv'))}")
+        print(f"  calnet overlapped / synchronous   {spread(per_round('calnet overlapped', 'calnet'))}")
+        print(f"  calnet / raw physics              {spread(per_round('calnet', 'raw mujoco.batch'))}  (target >= 0.8)")
+        print(f"  overlapped / raw physics          {spread(per_round('calnet overlapped', 'raw mujoco.batch'))}")
 
 
 if __name__ == "__main__":

@@ -36,6 +36,9 @@ class PPOConfig(BaseModel):
     normalize_obs: bool = True
     normalize_advantages: bool = True
     target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early past this KL")
+    update: Literal["lean", "reference"] = Field(
+        "lean", description="'lean': hand-written backward over one flat buffer (calnet_core.lean, the same update, "
+        "faster); 'reference': autograd and per-parameter Adam")
     overlap: bool = Field(False, description="collect the next rollout while the learner updates (a thread; the "
                           "policy that acts is one update behind); a seed still fixes the result")
 

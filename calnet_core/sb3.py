@@ -15,7 +15,8 @@ monolithic baseline sees them). Episodes that end are reset in the same step, th
 ``infos[i]["terminal_observation"]`` holds the last observation and
 ``infos[i]["TimeLimit.truncated"]`` marks a time limit, so SB3 bootstraps the value there.
 Each info also carries ``success`` and, when an episode ends, ``episode`` (``r``, ``l``) for
-``ep_info_buffer`` and ``is_success`` for SB3's success logging.
+``ep_info_buffer``, ``is_success`` for SB3's success logging and ``violated`` (any attribute's
+violation during the episode), so that clean success can be counted.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ class CalnetVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._returns = np.zeros(num_envs)
         self._lengths = np.zeros(num_envs, dtype=np.int64)
+        self._violated = np.zeros(num_envs, dtype=bool)
 
     def _flat(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         return np.concatenate([obs[i] for i in self.ids], axis=1)
@@ -64,6 +66,7 @@ class CalnetVecEnv(VecEnv):
         self._reset_seeds()
         self._returns[:] = 0.0
         self._lengths[:] = 0
+        self._violated[:] = False
         return self._flat(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -74,6 +77,8 @@ class CalnetVecEnv(VecEnv):
         obs, reward, terminated, truncated, info = self.env.step(self._actions)
         self._returns += reward
         self._lengths += 1
+        for flag in info["violation"].values():
+            self._violated |= flag
         dones = terminated | truncated
         infos: list[dict[str, Any]] = [{"success": bool(s)} for s in info["success"]]
         if dones.any():
@@ -82,9 +87,11 @@ class CalnetVecEnv(VecEnv):
                 infos[i]["terminal_observation"] = final[i]
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 infos[i]["is_success"] = bool(info["success"][i])
+                infos[i]["violated"] = bool(self._violated[i])  # any attribute, at any step of the episode
                 infos[i]["episode"] = {"r": float(self._returns[i]), "l": int(self._lengths[i])}
             self._returns[dones] = 0.0
             self._lengths[dones] = 0
+            self._violated[dones] = False
         return self._flat(obs), reward.astype(np.float32), dones, infos
 
     def close(self) -> None:

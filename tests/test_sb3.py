@@ -56,4 +56,5 @@ def test_sb3_adapter_follows_the_vecenv_contract():
     assert all(info["TimeLimit.truncated"] for info in infos)  # the time limit, not a terminal state
     assert all(info["terminal_observation"].shape == (25,) for info in infos)
     assert all(info["episode"]["l"] == 5 for info in infos)
+    assert all(isinstance(info["violated"], bool) for info in infos)
     assert venv.env_is_wrapped(object) == [False] * 4 and venv.get_attr("num_envs") == [4] * 4

@@ -1,0 +1,121 @@
+"""Time to solve: wall clock from the start of training to a module that passes its evaluation.
+
+- base: ball2d reaching from the whole workspace, >= 95% success;
+- obstacle: reaching + obstacle, >= 95% clean success (reached, no collision).
+
+calnet trains with its defaults (the base: examples/configs/base.toml; the obstacle module on the
+shipped base: examples/configs/obstacle.toml with ``--steps``), then evaluates once; its time is
+training plus that evaluation. SB3 PPO (its defaults but 64 envs of calnet's batched env, the
+strongest fair setup) learns from scratch and is evaluated after every chunk of steps, until it
+passes or reaches its cap; its time includes those evaluations. Every evaluation: 200 episodes,
+deterministic actions, random level 1, seed 1000. Median over the seeds.
+
+    pip install ".[bench]"; python benchmarks/time_to_solve.py [--seeds 3] [--obstacle-steps 3000000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from calnet_core.cascade import Cascade
+from calnet_core.composition import composition_task
+from calnet_core.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.evaluate import evaluate
+from calnet_core.train import train_attribute, train_base
+
+HERE = Path(__file__).parent.parent
+EPISODES, EVAL_SEED, TARGET = 200, 1000, 0.95
+
+
+def calnet_base(seed: int) -> tuple[float, float, int]:
+    start = time.perf_counter()
+    cfg = TrainConfig.load(HERE / "examples" / "configs" / "base.toml", [f"seed={seed}", "checkpoint_every=0"],
+                           defaults_for("base"))
+    result = train_base(cfg, progress=False)
+    report = evaluate(Cascade.of_base(result.module), episodes=EPISODES, seed=EVAL_SEED)
+    return time.perf_counter() - start, report.success.rate, result.module.meta.steps
+
+
+def calnet_obstacle(seed: int, steps: int) -> tuple[float, float, int]:
+    start = time.perf_counter()
+    cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
+                           [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}", f"min_steps={steps}"],
+                           defaults_for("attribute"))
+    result = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", progress=False)
+    assert result.cascade is not None
+    report = evaluate(result.cascade, composition_task(("obstacle",)), episodes=EPISODES, seed=EVAL_SEED)
+    return time.perf_counter() - start, report.clean_success.rate, result.module.meta.steps
+
+
+def sb3_rate_of(model, task, clean: bool) -> float:
+    from calnet_core.sb3 import CalnetVecEnv
+    venv = CalnetVecEnv(task, num_envs=50, seed=EVAL_SEED)
+    obs = venv.reset()
+    outcomes: list[bool] = []
+    counted = np.zeros(50, dtype=int)
+    quota = EPISODES // 50
+    while (counted < quota).any():
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, dones, infos = venv.step(action)
+        for i in np.flatnonzero(dones):
+            if counted[i] < quota:
+                outcomes.append(infos[i]["is_success"] and not (clean and infos[i]["violated"]))
+            counted[i] += 1
+    return float(np.mean(outcomes))
+
+
+def sb3(task, seed: int, cap: int, chunk: int, clean: bool) -> tuple[float, float, int]:
+    from stable_baselines3 import PPO
+
+    from calnet_core.sb3 import CalnetVecEnv
+    start = time.perf_counter()
+    model = PPO("MlpPolicy", CalnetVecEnv(task, num_envs=64, seed=seed), n_steps=64, batch_size=1024,
+                device="cpu", seed=seed, verbose=0)
+    rate = 0.0
+    while model.num_timesteps < cap:
+        model.learn(chunk, reset_num_timesteps=False)
+        rate = sb3_rate_of(model, task, clean)
+        if rate >= TARGET:
+            break
+    return time.perf_counter() - start, rate, model.num_timesteps
+
+
+def report(name: str, runs: list[tuple[float, float, int]]) -> None:
+    solved = [r for r in runs if r[1] >= TARGET]
+    rows = ", ".join(f"{t:.0f} s / {s:,} steps / {rate:.1%}" for t, rate, s in runs)
+    med = f"median {statistics.median(t for t, _, _ in solved):.0f} s" if len(solved) == len(runs) else \
+        f"{len(solved)}/{len(runs)} seeds solved"
+    print(f"  {name:34} {med:16} ({rows})", flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--obstacle-steps", type=int, default=3_000_000)
+    parser.add_argument("--sb3-cap", type=int, default=1_000_000)
+    parser.add_argument("--sb3-chunk", type=int, default=65_536)
+    parser.add_argument("--only", choices=["base", "obstacle"], default=None)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    seeds = range(args.seeds)
+    if args.only in (None, "base"):
+        print(f"ball2d reaching, >= {TARGET:.0%} success over {EPISODES} episodes (wall clock, training + evaluation):")
+        report("calnet train base", [calnet_base(s) for s in seeds])
+        report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), s, args.sb3_cap, args.sb3_chunk, False)
+                                                     for s in seeds])
+    if args.only in (None, "obstacle"):
+        print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {EPISODES} episodes:")
+        report(f"calnet obstacle module ({args.obstacle_steps:,} steps)",
+               [calnet_obstacle(s, args.obstacle_steps) for s in seeds])
+        report("SB3 PPO from scratch, 64 envs", [sb3(composition_task(("obstacle",)), s, args.sb3_cap, args.sb3_chunk, True)
+                                                 for s in seeds])
+
+
+if __name__ == "__main__":
+    main()

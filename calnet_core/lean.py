@@ -1,0 +1,189 @@
+"""A lean PPO update: the same update as ``calnet_core.ppo.ppo_update``, with the backward pass
+written out for the MLPs instead of autograd's, every parameter a view into one flat buffer (one
+fused Adam step, one gradient norm), and no host synchronisation per minibatch.
+
+For the small MLPs of this project on a CPU, the reference update is bound by per-op dispatch and
+autograd bookkeeping, not by arithmetic; this one issues a few large ops per layer. It computes
+the same loss and the same gradients (tests/test_lean.py checks it against the reference within
+float32 tolerance), so it is a drop-in choice (``ppo.update = "lean"``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from calnet_core.errors import ConfigError
+from calnet_core.nets import GaussianPolicy, ValueNet
+from calnet_core.ppo import PPOConfig, Rollout, explained_variance
+
+SUPPORTED_ACTIVATIONS = (nn.Tanh, nn.ReLU)
+
+
+def _linears(seq: nn.Sequential) -> list[nn.Linear]:
+    return [m for m in seq if isinstance(m, nn.Linear)]
+
+
+def supported(policy: GaussianPolicy, value: ValueNet) -> bool:
+    """Whether the lean update can run these networks (tanh or ReLU MLPs)."""
+    seqs = [policy.mean, value.net] + ([policy.gate] if policy.gate is not None else [])
+    return all(isinstance(m, (nn.Linear, *SUPPORTED_ACTIVATIONS)) for seq in seqs for m in seq)
+
+
+class _MLP:
+    """Forward keeping each layer's output; backward writing weight and bias gradients in place."""
+
+    def __init__(self, seq: nn.Sequential):
+        self.layers = _linears(seq)
+        acts = [m for m in seq if not isinstance(m, nn.Linear)]
+        self.tanh = bool(acts) and isinstance(acts[0], nn.Tanh)
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        outs = [x]
+        last = len(self.layers) - 1
+        for i, lin in enumerate(self.layers):
+            y = torch.addmm(lin.bias, outs[-1], lin.weight.t())
+            if i < last:
+                y = y.tanh_() if self.tanh else y.clamp_(min=0.0)
+            outs.append(y)
+        return outs
+
+    def backward(self, outs: list[torch.Tensor], d: torch.Tensor) -> None:
+        """``d``: the loss's gradient with respect to the MLP's output."""
+        for i in range(len(self.layers) - 1, -1, -1):
+            lin = self.layers[i]
+            torch.mm(d.t(), outs[i], out=lin.weight.grad)
+            torch.sum(d, 0, out=lin.bias.grad)
+            if i:
+                d = d.mm(lin.weight)
+                h = outs[i]
+                d = d.mul_(1.0 - h * h) if self.tanh else d.mul_(h > 0)
+
+
+class LeanUpdater:
+    """Owns the flat parameter and gradient buffers of one module's policy and value networks
+    and the Adam state over them. Build it once per training run; the networks' parameters
+    become views into the flat buffer (their values are unchanged)."""
+
+    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float):
+        if not supported(policy, value):
+            raise ConfigError("ppo.update = 'lean' expects tanh or relu networks, found another activation; "
+                              "set ppo.update = 'reference'")
+        self.policy, self.value = policy, value
+        params = [*policy.parameters(), *value.parameters()]
+        self.flat = nn.Parameter(torch.cat([p.detach().reshape(-1) for p in params]))
+        self.flat.grad = torch.zeros_like(self.flat)
+        offset = 0
+        for p in params:
+            n = p.numel()
+            p.data = self.flat.data[offset:offset + n].view_as(p)
+            p.grad = self.flat.grad[offset:offset + n].view_as(p)
+            offset += n
+        self.optimizer = torch.optim.Adam([self.flat], lr=learning_rate, eps=1e-5, fused=True)
+        self.mean_mlp, self.value_mlp = _MLP(policy.mean), _MLP(value.net)
+        self.gate_mlp = _MLP(policy.gate) if policy.gate is not None else None
+
+    def set_learning_rate(self, lr: float) -> None:
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+    def update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
+               generator: torch.Generator, gate_sparsity: float = 0.0, output_l2: float = 0.0) -> dict[str, float]:
+        """``config.epochs`` passes of clipped-surrogate minibatch updates, as ``ppo_update``."""
+        with torch.no_grad():
+            return self._update(rollout, advantages, returns, config, generator, gate_sparsity, output_l2)
+
+    def _update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
+                generator: torch.Generator, gate_sparsity: float, output_l2: float) -> dict[str, float]:
+        flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731 - (T, N, ...) -> (T*N, ...)
+        p_in, v_in, acts = flat(rollout.policy_in), flat(rollout.value_in), flat(rollout.actions)
+        old_logp, old_v, adv, ret = flat(rollout.log_probs), flat(rollout.values), flat(advantages), flat(returns)
+        n, m = p_in.shape[0], config.minibatch_size
+        log_std = self.policy.log_std
+        eps = config.clip_range
+        action_size = acts.shape[1]
+        sums = torch.zeros(6)  # policy loss, value loss, entropy, approx kl, clip fraction, gate
+        count = 0
+        stop = False
+        for _ in range(config.epochs):
+            order = torch.randperm(n, generator=generator)
+            for start in range(0, n - m + 1, m):
+                idx = order[start:start + m]
+                x, a, mb_adv = p_in[idx], acts[idx], adv[idx]
+                if config.normalize_advantages:
+                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                self.flat.grad.zero_()
+                # policy: mean = g * mu, log pi = sum(-z^2 / 2 - log_std) - const
+                mu_outs = self.mean_mlp.forward(x)
+                mu = mu_outs[-1]
+                gate_outs = None
+                if self.gate_mlp is not None:
+                    gate_outs = self.gate_mlp.forward(x[:, :self.policy.gate_inputs])
+                    g = torch.sigmoid(gate_outs[-1])
+                    mean = g * mu
+                else:
+                    mean = mu
+                inv_std = torch.exp(-log_std)
+                z = (a - mean) * inv_std
+                logp = (-0.5 * z.square() - log_std).sum(-1) - 0.5 * action_size * math.log(2 * math.pi)
+                log_ratio = logp - old_logp[idx]
+                ratio = log_ratio.exp()
+                clipped = ratio.clamp(1 - eps, 1 + eps)
+                unclipped_term, clipped_term = -mb_adv * ratio, -mb_adv * clipped
+                surrogate = torch.maximum(unclipped_term, clipped_term)
+                # d surrogate / d ratio: -A where the unclipped term is the max or the ratio is in range
+                active = (unclipped_term >= clipped_term) | ((ratio >= 1 - eps) & (ratio <= 1 + eps))
+                d_logp = torch.where(active, -mb_adv, torch.zeros_like(mb_adv)) * ratio / m
+                d_mean = (d_logp[:, None] * z) * inv_std  # d log pi / d mean = z / std
+                if output_l2:
+                    d_mean = d_mean + (2.0 * output_l2 / m) * mean
+                # d log pi / d log_std = z^2 - 1; the entropy term is -ent_coef * sum(log_std + c)
+                log_std.grad.copy_((d_logp[:, None] * (z.square() - 1.0)).sum(0) - config.ent_coef)
+                if gate_outs is not None:
+                    d_mu = d_mean * g
+                    d_g = (d_mean * mu).sum(-1, keepdim=True)
+                    if gate_sparsity:
+                        d_g = d_g + gate_sparsity / m
+                    self.gate_mlp.backward(gate_outs, d_g * g * (1.0 - g))
+                else:
+                    d_mu = d_mean
+                self.mean_mlp.backward(mu_outs, d_mu)
+                # value: vf_coef * 0.5 * mean (v - R)^2, optionally clipped like the policy
+                v_outs = self.value_mlp.forward(v_in[idx])
+                v = v_outs[-1].squeeze(-1)
+                err = v - ret[idx]
+                if config.clip_value is not None:
+                    v_clipped = old_v[idx] + (v - old_v[idx]).clamp(-config.clip_value, config.clip_value)
+                    err_clipped = v_clipped - ret[idx]
+                    use_raw = err.square() >= err_clipped.square()
+                    in_range = (v - old_v[idx]).abs() <= config.clip_value
+                    d_v = torch.where(use_raw, err, torch.where(in_range, err_clipped, torch.zeros_like(err)))
+                    value_loss = 0.5 * torch.maximum(err.square(), err_clipped.square()).mean()
+                else:
+                    d_v = err
+                    value_loss = 0.5 * err.square().mean()
+                self.value_mlp.backward(v_outs, (config.vf_coef / m) * d_v[:, None])
+                entropy = (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
+                # the update: global-norm clip over the flat gradient, one fused Adam step
+                norm = torch.linalg.vector_norm(self.flat.grad)
+                self.flat.grad.mul_(torch.clamp(config.max_grad_norm / (norm + 1e-6), max=1.0))
+                self.optimizer.step()
+                approx_kl = ((ratio - 1) - log_ratio).mean()
+                sums += torch.stack([surrogate.mean(), value_loss, entropy, approx_kl,
+                                     ((ratio - 1).abs() > eps).float().mean(),
+                                     g.mean() if gate_outs is not None else torch.zeros(())])
+                count += 1
+                if config.target_kl is not None and float(approx_kl) > 1.5 * config.target_kl:
+                    stop = True
+                    break
+            if stop:
+                break
+        means = (sums / max(count, 1)).tolist()
+        out = dict(zip(("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"), means[:5], strict=True))
+        if self.gate_mlp is not None:
+            out["gate"] = means[5]
+        out["explained_variance"] = explained_variance(old_v, ret)
+        return {k: float(np.float64(v)) for k, v in out.items()}

@@ -1,0 +1,78 @@
+"""The lean update computes what the reference update (autograd, per-parameter Adam) computes."""
+
+import copy
+
+import pytest
+import torch
+
+from calnet_core.lean import LeanUpdater
+from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
+from calnet_core.ppo import PPOConfig, Rollout, ppo_update
+
+
+def setup(net: NetConfig, seed: int = 0, steps: int = 32, envs: int = 16, obs: int = 9, act: int = 3, value_in: int = 11):
+    torch.manual_seed(seed)
+    policy = GaussianPolicy(obs + act, act, net, gate_inputs=obs)
+    value = ValueNet(value_in, net)
+    rollout = Rollout.empty(steps, envs, obs + act, value_in, act)
+    rollout.policy_in.normal_()
+    rollout.value_in.normal_()
+    with torch.no_grad():
+        mean = policy(rollout.policy_in)
+        rollout.actions.copy_(mean + 0.6 * torch.randn_like(mean))
+        rollout.log_probs.copy_(policy.log_prob(rollout.policy_in, rollout.actions)[0] + 0.05 * torch.randn(steps, envs))
+        rollout.values.copy_(value(rollout.value_in) + 0.1 * torch.randn(steps, envs))
+    advantages, returns = torch.randn(steps, envs), torch.randn(steps, envs)
+    return policy, value, rollout, advantages, returns
+
+
+@pytest.mark.parametrize("case", [
+    {"net": {}, "ppo": {}},
+    {"net": {"gate": True, "out_init_scale": 1.0}, "ppo": {"clip_value": 0.2, "ent_coef": 0.01},
+     "gate_sparsity": 0.05, "output_l2": 0.1},
+    {"net": {"activation": "relu", "hidden": [32, 16, 8]}, "ppo": {"normalize_advantages": False, "clip_range": 0.05}},
+])
+def test_lean_update_matches_the_reference(case):
+    net = NetConfig(**case["net"])
+    cfg = PPOConfig(num_envs=16, rollout_steps=32, minibatch_size=128, epochs=3, learning_rate=3e-3, **case["ppo"])
+    policy, value, rollout, adv, ret = setup(net)
+    ref_policy, ref_value = copy.deepcopy(policy), copy.deepcopy(value)
+    extra = {k: case[k] for k in ("gate_sparsity", "output_l2") if k in case}
+
+    ref_opt = torch.optim.Adam([*ref_policy.parameters(), *ref_value.parameters()], lr=cfg.learning_rate, eps=1e-5,
+                               fused=True)
+    ref_stats = ppo_update(ref_policy, ref_value, ref_opt, rollout, adv, ret, cfg, torch.Generator().manual_seed(1),
+                           **extra)
+    lean = LeanUpdater(policy, value, cfg.learning_rate)
+    stats = lean.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(1), **extra)
+
+    initial = setup(net)
+    start = [*initial[0].parameters(), *initial[1].parameters()]
+    for (name, p), (_, q), p0 in zip([*policy.named_parameters(), *value.named_parameters()],
+                                     [*ref_policy.named_parameters(), *ref_value.named_parameters()], start, strict=True):
+        assert not torch.equal(q, p0), f"{name} did not move: the comparison would prove nothing"
+        torch.testing.assert_close(p, q, atol=2e-5, rtol=1e-4, msg=name)
+    for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"):
+        assert stats[key] == pytest.approx(ref_stats[key], rel=1e-4, abs=1e-6), key
+    if net.gate:
+        assert stats["gate"] == pytest.approx(ref_stats["gate"], rel=1e-4)
+
+
+def test_lean_update_moves_the_parameters_and_keeps_them_views_of_one_buffer():
+    policy, value, rollout, adv, ret = setup(NetConfig())
+    before = [p.detach().clone() for p in policy.parameters()]
+    lean = LeanUpdater(policy, value, 1e-3)
+    for p in [*policy.parameters(), *value.parameters()]:
+        assert p.data_ptr() >= lean.flat.data_ptr()  # a view into the flat buffer
+    cfg = PPOConfig(num_envs=16, rollout_steps=32, minibatch_size=128, epochs=2)
+    lean.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(0))
+    assert any(not torch.equal(b, p) for b, p in zip(before, policy.parameters(), strict=True))
+    torch.testing.assert_close(torch.cat([p.detach().reshape(-1) for p in [*policy.parameters(), *value.parameters()]]),
+                               lean.flat.detach())
+
+
+def test_lean_update_refuses_an_activation_it_does_not_know():
+    from calnet_core.errors import ConfigError
+    policy, value, *_ = setup(NetConfig(activation="elu"))
+    with pytest.raises(ConfigError, match="set ppo.update = 'reference'"):
+        LeanUpdater(policy, value, 1e-3)
