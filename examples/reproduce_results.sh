@@ -4,12 +4,15 @@
 # every attribute alone, every ordered pair, three obstacles, in the task's order and in the
 # order `--order auto` picks, plus fine-tuning where zero-shot misses the target.
 # About 50 minutes on 2 cores. Usage: examples/reproduce_results.sh [OUT_DIR]
+# The shipped modules were trained with the reference PPO update; to remake them bit for bit, run
+# with CALNET_UPDATE=reference (the default lean update agrees to float32 rounding at each step).
 set -euo pipefail
 out=${1:-runs/results}
+update=(--set "ppo.update=${CALNET_UPDATE:-lean}")
 here=$(dirname "$0")
 mkdir -p "$out"
 
-calnet train base --config "$here/configs/base.toml" --seed 0 --out "$out/base" --force
+calnet train base --config "$here/configs/base.toml" --seed 0 --out "$out/base" --force "${update[@]}"
 calnet eval "$out/base/module.safetensors" --episodes 400 --json > "$out/eval_base.json"
 
 # examples/train_module_set.sh trains on the shipped base; train on this run's base instead
@@ -19,7 +22,7 @@ for seed in 0 1; do
   cp "$out/base/module.safetensors" "$set_dir/base.safetensors"
   for attr in obstacle door speed_limit force_disturbance; do
     calnet train attribute "$attr" --on "$set_dir/base.safetensors" --config "$here/configs/$attr.toml" \
-      --seed "$seed" --out "$set_dir/runs/$attr" --force --quiet
+      --seed "$seed" --out "$set_dir/runs/$attr" --force --quiet "${update[@]}"
     cp "$set_dir/runs/$attr/module.safetensors" "$set_dir/$attr.safetensors"
   done
 done
