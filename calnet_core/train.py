@@ -95,9 +95,11 @@ def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Callable[[int],
     return lambda iteration: module.save(run_dir / "checkpoints" / f"iter_{iteration:05d}.safetensors")
 
 
-def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None,
-         label: str, progress: bool, prefix: Cascade | None = None, weight_fixed: float | None = None) -> list[dict[str, Any]]:
-    """Train with a progress bar and a run log, close the source, save the final module."""
+def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None, label: str, progress: bool,
+         prefix: Cascade | None = None, weight_fixed: float | None = None,
+         registry: Registry | None = None) -> list[dict[str, Any]]:
+    """Train with a progress bar and a run log, close the source, save the final module (a
+    compensate module with its activity and fragility, measured once training is over)."""
     log = RunLog(run_dir)
     try:
         with rich_progress(config.total_steps, label, progress) as hook:
@@ -106,6 +108,11 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
     finally:
         log.close()
         source.close()
+    if prefix is not None:
+        from calnet_core.ordering import activity, fragility
+        base = prefix.modules[prefix.bindings[0].module]
+        module.meta.activity = activity(module, base, registry)
+        module.meta.fragility = fragility(module, base, registry)
     if run_dir is not None:
         module.save(run_dir / "module.safetensors")
     return log.rows
@@ -120,16 +127,9 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
     module = module or new_module(env, instance, kind, config, registry)
     module.meta.train_config = config.model_dump(mode="json", exclude_none=True)
     if prefix is not None:
-        module.meta.activity = module.meta.fragility = None  # measured again below, for the module as it ends
+        module.meta.activity = module.meta.fragility = None  # measured again at the end, for the module as it ends
     rows = _run(env, module, config, run_dir, f"train {kind} {module.meta.attribute} on {task.robot}", progress,
-                prefix, weight_fixed)
-    if prefix is not None:
-        from calnet_core.ordering import activity, fragility
-        base = prefix.modules[prefix.bindings[0].module]
-        module.meta.activity = activity(module, base, registry)
-        module.meta.fragility = fragility(module, base, registry)
-        if run_dir is not None:
-            module.save(run_dir / "module.safetensors")
+                prefix, weight_fixed, registry)
     cascade = None
     if prefix is not None:
         cascade = Cascade(task, [*prefix.modules, module],

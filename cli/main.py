@@ -355,14 +355,15 @@ def eval_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
     video: Annotated[Path | None, typer.Option(help="also record a few episodes to this .mp4 or .gif")] = None,
 ) -> None:
-    """Evaluate a cascade: success rate, return, and each attribute's violation rate, with 95% intervals."""
+    """Evaluate a cascade: clean success (reached, no violation), success, each attribute's violation
+    rate, return and length, with 95% intervals."""
     import torch
 
     from calnet_core.cascade import load_policy
     from calnet_core.evaluate import evaluate, evaluate_gym, record_video
-    torch.set_num_threads(1)  # small MLPs: one thread is never slower
     from calnet_core.module import PolicyModule
     from calnet_core.task import TaskSpec
+    torch.set_num_threads(1)  # small MLPs: one thread is never slower
     cascade = load_policy(file)
     if isinstance(cascade, PolicyModule):  # a plain PPO policy on a Gymnasium id
         result = evaluate_gym(cascade, episodes=episodes, seed=seed, deterministic=not stochastic)
