@@ -44,6 +44,21 @@ def mlp(sizes: list[int], activation: Activation, out_scale: float) -> nn.Sequen
     return nn.Sequential(*layers)
 
 
+_ACTIVATION_FNS = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu, nn.ELU: nn.functional.elu}
+
+
+def run_mlp(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """``seq(x)`` without a module call per layer: the same ops (``F.linear`` is ``addmm`` for a
+    batch of vectors), a fraction of the dispatch cost, which dominates for these small nets."""
+    for layer in seq:
+        if isinstance(layer, nn.Linear):
+            x = (torch.addmm(layer.bias, x, layer.weight.t()) if x.dim() == 2
+                 else nn.functional.linear(x, layer.weight, layer.bias))
+        else:
+            x = _ACTIVATION_FNS[type(layer)](x)
+    return x
+
+
 class RunningNorm(nn.Module):
     """Running mean and variance of inputs (parallel Welford), saved as buffers with the module."""
 
@@ -89,10 +104,10 @@ class GaussianPolicy(nn.Module):
 
     def gate_value(self, x: torch.Tensor) -> torch.Tensor | None:
         """g(s) in [0, 1], shape (..., 1), or None for an ungated policy."""
-        return None if self.gate is None else torch.sigmoid(self.gate(x[..., :self.gate_inputs]))
+        return None if self.gate is None else torch.sigmoid(run_mlp(self.gate, x[..., :self.gate_inputs]))
 
     def mean_and_gate(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
-        mean, gate = self.mean(x), self.gate_value(x)
+        mean, gate = run_mlp(self.mean, x), self.gate_value(x)
         return (mean if gate is None else gate * mean), gate
 
     def log_prob(self, x: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -114,7 +129,7 @@ class ValueNet(nn.Module):
         self.net = mlp([in_size, *config.hidden, 1], config.activation, 1.0)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x).squeeze(-1)
+        return run_mlp(self.net, x).squeeze(-1)
 
 
 def gaussian_log_prob(mean: torch.Tensor, log_std: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
