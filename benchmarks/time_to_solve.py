@@ -6,7 +6,8 @@
 calnet trains with its defaults (the base: examples/configs/base.toml; the obstacle module on the
 shipped base: examples/configs/obstacle.toml with ``--steps``), then evaluates once; its time is
 training plus that evaluation. SB3 PPO (its defaults but 64 envs of calnet's batched env, the
-strongest fair setup) learns from scratch and is evaluated after every chunk of steps, until it
+strongest fair setup) learns from scratch on the same training reward (for the obstacle: shaped
+reaching, a collision ends the episode) and is evaluated after every chunk of steps, until it
 passes or reaches its cap; its time includes those evaluations. Every evaluation: 200 episodes,
 deterministic actions, random level 1, seed 1000. Median over the seeds.
 
@@ -27,6 +28,7 @@ from calnet_core.cascade import Cascade
 from calnet_core.composition import composition_task
 from calnet_core.config import TrainConfig, default_base_task, defaults_for
 from calnet_core.evaluate import evaluate
+from calnet_core.task import TaskSpec
 from calnet_core.train import train_attribute, train_base
 
 HERE = Path(__file__).parent.parent
@@ -70,17 +72,18 @@ def sb3_rate_of(model, task, clean: bool) -> float:
     return float(np.mean(outcomes))
 
 
-def sb3(task, seed: int, cap: int, chunk: int, clean: bool) -> tuple[float, float, int]:
+def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool) -> tuple[float, float, int]:
+    """SB3 PPO trained on ``train_task`` (the reward calnet's module trains on), judged on ``eval_task``."""
     from stable_baselines3 import PPO
 
     from calnet_core.sb3 import CalnetVecEnv
     start = time.perf_counter()
-    model = PPO("MlpPolicy", CalnetVecEnv(task, num_envs=64, seed=seed), n_steps=64, batch_size=1024,
+    model = PPO("MlpPolicy", CalnetVecEnv(train_task, num_envs=64, seed=seed), n_steps=64, batch_size=1024,
                 device="cpu", seed=seed, verbose=0)
     rate = 0.0
     while model.num_timesteps < cap:
         model.learn(chunk, reset_num_timesteps=False)
-        rate = sb3_rate_of(model, task, clean)
+        rate = sb3_rate_of(model, eval_task, clean)
         if rate >= TARGET:
             break
     return time.perf_counter() - start, rate, model.num_timesteps
@@ -101,20 +104,29 @@ def main() -> None:
     parser.add_argument("--sb3-cap", type=int, default=1_000_000)
     parser.add_argument("--sb3-chunk", type=int, default=65_536)
     parser.add_argument("--only", choices=["base", "obstacle"], default=None)
+    parser.add_argument("--who", choices=["calnet", "sb3", "both"], default="both")
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = range(args.seeds)
     if args.only in (None, "base"):
         print(f"ball2d reaching, >= {TARGET:.0%} success over {EPISODES} episodes (wall clock, training + evaluation):")
-        report("calnet train base", [calnet_base(s) for s in seeds])
-        report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), s, args.sb3_cap, args.sb3_chunk, False)
-                                                     for s in seeds])
+        if args.who != "sb3":
+            report("calnet train base", [calnet_base(s) for s in seeds])
+        if args.who != "calnet":
+            report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
+                                                         args.sb3_chunk, False) for s in seeds])
     if args.only in (None, "obstacle"):
         print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {EPISODES} episodes:")
-        report(f"calnet obstacle module ({args.obstacle_steps:,} steps)",
-               [calnet_obstacle(s, args.obstacle_steps) for s in seeds])
-        report("SB3 PPO from scratch, 64 envs", [sb3(composition_task(("obstacle",)), s, args.sb3_cap, args.sb3_chunk, True)
-                                                 for s in seeds])
+        if args.who != "sb3":
+            report(f"calnet obstacle module ({args.obstacle_steps:,} steps)",
+                   [calnet_obstacle(s, args.obstacle_steps) for s in seeds])
+        # the reward of the module's training: shaped reaching, a collision ends the episode
+        train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
+            {"name": "reaching", "params": {"shaping": 2.0}},
+            {"name": "obstacle", "params": {"terminate_on_collision": True}}]})
+        if args.who != "calnet":
+            report("SB3 PPO from scratch, 64 envs", [sb3(train, composition_task(("obstacle",)), s, args.sb3_cap,
+                                                     args.sb3_chunk, True) for s in seeds])
 
 
 if __name__ == "__main__":
