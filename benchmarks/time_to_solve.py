@@ -33,25 +33,27 @@ from calnet_core.train import train_attribute, train_base
 
 HERE = Path(__file__).parent.parent
 EPISODES, EVAL_SEED, TARGET = 200, 1000, 0.95
+SETTINGS = {"episodes": EPISODES}  # --episodes
+UPDATE: list[str] = []  # the --update override for calnet's trainings
 
 
 def calnet_base(seed: int) -> tuple[float, float, int]:
     start = time.perf_counter()
-    cfg = TrainConfig.load(HERE / "examples" / "configs" / "base.toml", [f"seed={seed}", "checkpoint_every=0"],
+    cfg = TrainConfig.load(HERE / "examples" / "configs" / "base.toml", [f"seed={seed}", "checkpoint_every=0", *UPDATE],
                            defaults_for("base"))
     result = train_base(cfg, progress=False)
-    report = evaluate(Cascade.of_base(result.module), episodes=EPISODES, seed=EVAL_SEED)
+    report = evaluate(Cascade.of_base(result.module), episodes=SETTINGS["episodes"], seed=EVAL_SEED)
     return time.perf_counter() - start, report.success.rate, result.module.meta.steps
 
 
 def calnet_obstacle(seed: int, steps: int) -> tuple[float, float, int]:
     start = time.perf_counter()
     cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
-                           [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}", f"min_steps={steps}"],
+                           [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}", f"min_steps={steps}", *UPDATE],
                            defaults_for("attribute"))
     result = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", progress=False)
     assert result.cascade is not None
-    report = evaluate(result.cascade, composition_task(("obstacle",)), episodes=EPISODES, seed=EVAL_SEED)
+    report = evaluate(result.cascade, composition_task(("obstacle",)), episodes=SETTINGS["episodes"], seed=EVAL_SEED)
     return time.perf_counter() - start, report.clean_success.rate, result.module.meta.steps
 
 
@@ -61,7 +63,7 @@ def sb3_rate_of(model, task, clean: bool) -> float:
     obs = venv.reset()
     outcomes: list[bool] = []
     counted = np.zeros(50, dtype=int)
-    quota = EPISODES // 50
+    quota = SETTINGS["episodes"] // 50
     while (counted < quota).any():
         action, _ = model.predict(obs, deterministic=True)
         obs, _, dones, infos = venv.step(action)
@@ -105,18 +107,22 @@ def main() -> None:
     parser.add_argument("--sb3-chunk", type=int, default=65_536)
     parser.add_argument("--only", choices=["base", "obstacle"], default=None)
     parser.add_argument("--who", choices=["calnet", "sb3", "both"], default="both")
+    parser.add_argument("--update", choices=["lean", "reference"], default="lean", help="calnet's PPO update")
+    parser.add_argument("--episodes", type=int, default=EPISODES, help="evaluation episodes")
     args = parser.parse_args()
+    SETTINGS["episodes"] = args.episodes
+    UPDATE.append(f"ppo.update={args.update}")
     torch.set_num_threads(1)
     seeds = range(args.seeds)
     if args.only in (None, "base"):
-        print(f"ball2d reaching, >= {TARGET:.0%} success over {EPISODES} episodes (wall clock, training + evaluation):")
+        print(f"ball2d reaching, >= {TARGET:.0%} success over {args.episodes} episodes (wall clock, training + evaluation):")
         if args.who != "sb3":
             report("calnet train base", [calnet_base(s) for s in seeds])
         if args.who != "calnet":
             report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
                                                          args.sb3_chunk, False) for s in seeds])
     if args.only in (None, "obstacle"):
-        print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {EPISODES} episodes:")
+        print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {args.episodes} episodes:")
         if args.who != "sb3":
             report(f"calnet obstacle module ({args.obstacle_steps:,} steps)",
                    [calnet_obstacle(s, args.obstacle_steps) for s in seeds])
