@@ -33,37 +33,36 @@ from calnet_core.train import train_attribute, train_base
 
 HERE = Path(__file__).parent.parent
 EPISODES, EVAL_SEED, TARGET = 200, 1000, 0.95
-SETTINGS = {"episodes": EPISODES}  # --episodes
-UPDATE: list[str] = []  # the --update override for calnet's trainings
 
 
-def calnet_base(seed: int) -> tuple[float, float, int]:
+def calnet_base(seed: int, update: str, episodes: int) -> tuple[float, float, int]:
     start = time.perf_counter()
-    cfg = TrainConfig.load(HERE / "examples" / "configs" / "base.toml", [f"seed={seed}", "checkpoint_every=0", *UPDATE],
-                           defaults_for("base"))
+    cfg = TrainConfig.load(HERE / "examples" / "configs" / "base.toml", [f"seed={seed}", "checkpoint_every=0",
+                                                                           f"ppo.update={update}"], defaults_for("base"))
     result = train_base(cfg, progress=False)
-    report = evaluate(Cascade.of_base(result.module), episodes=SETTINGS["episodes"], seed=EVAL_SEED)
+    report = evaluate(Cascade.of_base(result.module), episodes=episodes, seed=EVAL_SEED)
     return time.perf_counter() - start, report.success.rate, result.module.meta.steps
 
 
-def calnet_obstacle(seed: int, steps: int) -> tuple[float, float, int]:
+def calnet_obstacle(seed: int, steps: int, update: str, episodes: int) -> tuple[float, float, int]:
     start = time.perf_counter()
     cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
-                           [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}", f"min_steps={steps}", *UPDATE],
+                           [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}", f"min_steps={steps}",
+                            f"ppo.update={update}"],
                            defaults_for("attribute"))
     result = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", progress=False)
     assert result.cascade is not None
-    report = evaluate(result.cascade, composition_task(("obstacle",)), episodes=SETTINGS["episodes"], seed=EVAL_SEED)
+    report = evaluate(result.cascade, composition_task(("obstacle",)), episodes=episodes, seed=EVAL_SEED)
     return time.perf_counter() - start, report.clean_success.rate, result.module.meta.steps
 
 
-def sb3_rate_of(model, task, clean: bool) -> float:
+def sb3_rate_of(model, task, clean: bool, episodes: int) -> float:
     from calnet_core.sb3 import CalnetVecEnv
     venv = CalnetVecEnv(task, num_envs=50, seed=EVAL_SEED)
     obs = venv.reset()
     outcomes: list[bool] = []
     counted = np.zeros(50, dtype=int)
-    quota = SETTINGS["episodes"] // 50
+    quota = episodes // 50
     while (counted < quota).any():
         action, _ = model.predict(obs, deterministic=True)
         obs, _, dones, infos = venv.step(action)
@@ -74,7 +73,7 @@ def sb3_rate_of(model, task, clean: bool) -> float:
     return float(np.mean(outcomes))
 
 
-def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool) -> tuple[float, float, int]:
+def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, episodes: int) -> tuple[float, float, int]:
     """SB3 PPO trained on ``train_task`` (the reward calnet's module trains on), judged on ``eval_task``."""
     from stable_baselines3 import PPO
 
@@ -85,7 +84,7 @@ def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool) -> 
     rate = 0.0
     while model.num_timesteps < cap:
         model.learn(chunk, reset_num_timesteps=False)
-        rate = sb3_rate_of(model, eval_task, clean)
+        rate = sb3_rate_of(model, eval_task, clean, episodes)
         if rate >= TARGET:
             break
     return time.perf_counter() - start, rate, model.num_timesteps
@@ -110,29 +109,27 @@ def main() -> None:
     parser.add_argument("--update", choices=["lean", "reference"], default="lean", help="calnet's PPO update")
     parser.add_argument("--episodes", type=int, default=EPISODES, help="evaluation episodes")
     args = parser.parse_args()
-    SETTINGS["episodes"] = args.episodes
-    UPDATE.append(f"ppo.update={args.update}")
     torch.set_num_threads(1)
     seeds = range(args.seeds)
     if args.only in (None, "base"):
         print(f"ball2d reaching, >= {TARGET:.0%} success over {args.episodes} episodes (wall clock, training + evaluation):")
         if args.who != "sb3":
-            report("calnet train base", [calnet_base(s) for s in seeds])
+            report("calnet train base", [calnet_base(s, args.update, args.episodes) for s in seeds])
         if args.who != "calnet":
             report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
-                                                         args.sb3_chunk, False) for s in seeds])
+                                                         args.sb3_chunk, False, args.episodes) for s in seeds])
     if args.only in (None, "obstacle"):
         print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {args.episodes} episodes:")
         if args.who != "sb3":
             report(f"calnet obstacle module ({args.obstacle_steps:,} steps)",
-                   [calnet_obstacle(s, args.obstacle_steps) for s in seeds])
+                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes) for s in seeds])
         # the reward of the module's training: shaped reaching, a collision ends the episode
         train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
             {"name": "reaching", "params": {"shaping": 2.0}},
             {"name": "obstacle", "params": {"terminate_on_collision": True}}]})
         if args.who != "calnet":
             report("SB3 PPO from scratch, 64 envs", [sb3(train, composition_task(("obstacle",)), s, args.sb3_cap,
-                                                     args.sb3_chunk, True) for s in seeds])
+                                                     args.sb3_chunk, True, args.episodes) for s in seeds])
 
 
 if __name__ == "__main__":

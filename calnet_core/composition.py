@@ -77,6 +77,10 @@ class ModuleSet:
         return cls(name, base, {a: PolicyModule.load(pattern.format(attr=a)) for a in attributes
                                 if Path(pattern.format(attr=a)).is_file()})
 
+    def task(self, names: Iterable[str]) -> TaskSpec:
+        """The composition task of ``names`` for this set's robot and control mode."""
+        return composition_task(names, self.base.meta.robot or "ball2d", self.base.meta.control or "position")
+
     def cascade(self, names: tuple[str, ...], task: TaskSpec, registry: Registry | None = None,
                 order: str = "given") -> Cascade:
         """One module per distinct attribute, in the order of ``names`` (or as ``order`` picks);
@@ -91,7 +95,6 @@ class Cell(BaseModel):
     cascade: EvalReport
     base_alone: EvalReport
     stages: tuple[str, ...] = ()  # the cascade's order after the base, as assembled
-
 
     @property
     def label(self) -> str:
@@ -108,17 +111,22 @@ def evaluate_set(modules: ModuleSet, tasks: list[tuple[str, ...]], episodes: int
     for names in tasks:
         if any(n not in modules.modules for n in names):
             continue
-        task = composition_task(names, modules.base.meta.robot or "ball2d", modules.base.meta.control or "position")
-        cascade = modules.cascade(names, task, registry, order)
-        stages = tuple(a.name for b in cascade.bindings[1:] for a in task.attributes if a.id == b.instance)
-        cell = Cell(names=names, stages=stages,
-                    cascade=evaluate(cascade, episodes=episodes, seed=seed, registry=registry),
-                    base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=seed,
-                                        registry=registry))
+        task = modules.task(names)
+        cell = _cell(modules, names, task, modules.cascade(names, task, registry, order), episodes, seed, registry)
         cells.append(cell)
         if on_cell is not None:
             on_cell(cell)
     return cells
+
+
+def _cell(modules: ModuleSet, names: tuple[str, ...], task: TaskSpec, cascade: Cascade, episodes: int, seed: int,
+          registry: Registry | None) -> Cell:
+    """``cascade`` and the base alone on ``task``, the same episodes."""
+    stages = tuple(a.name for b in cascade.bindings[1:] for a in task.attributes if a.id == b.instance)
+    return Cell(names=names, stages=stages,
+                cascade=evaluate(cascade, episodes=episodes, seed=seed, registry=registry),
+                base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=seed,
+                                    registry=registry))
 
 
 def alone_rates(cells: list[Cell]) -> dict[str, float]:
@@ -151,7 +159,7 @@ def finetune_cell(modules: ModuleSet, names: tuple[str, ...], steps: int, order:
     from calnet_core.config import TrainConfig, defaults_for
     from calnet_core.train import finetune
 
-    task = composition_task(names, modules.base.meta.robot or "ball2d", modules.base.meta.control or "position")
+    task = modules.task(names)
     cascade = modules.cascade(names, task, registry, order)
     with tempfile.TemporaryDirectory() as tmp:
         where = Path(work_dir or tmp)
@@ -160,9 +168,4 @@ def finetune_cell(modules: ModuleSet, names: tuple[str, ...], steps: int, order:
                                   defaults_for("finetune"))
         result = finetune(config, where / "cascade.safetensors", where / "run", progress=False, registry=registry)
     assert result.cascade is not None
-    stages = tuple(a.name for b in result.cascade.bindings[1:] for a in task.attributes if a.id == b.instance)
-    cell = Cell(names=names, stages=stages,
-                cascade=evaluate(result.cascade, episodes=episodes, seed=eval_seed, registry=registry),
-                base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=eval_seed,
-                                    registry=registry))
-    return cell, result.module.meta.steps
+    return _cell(modules, names, task, result.cascade, episodes, eval_seed, registry), result.module.meta.steps

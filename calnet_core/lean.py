@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -186,4 +185,4 @@ class LeanUpdater:
         if self.gate_mlp is not None:
             out["gate"] = means[5]
         out["explained_variance"] = explained_variance(old_v, ret)
-        return {k: float(np.float64(v)) for k, v in out.items()}
+        return out

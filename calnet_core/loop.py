@@ -30,7 +30,7 @@ from calnet_core.curriculum import Curriculum
 from calnet_core.episodes import summarize
 from calnet_core.lean import LeanUpdater
 from calnet_core.module import ModuleMeta, PolicyModule
-from calnet_core.ppo import learning_rate_at, ppo_update, ramp
+from calnet_core.ppo import ReferenceUpdater, learning_rate_at, ramp
 from calnet_core.runlog import ProgressHook, RunLog
 
 __all__ = ["run_ppo", "seed_everything"]
@@ -81,9 +81,9 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     source.set_random_level(curriculum.level, config.curriculum.init_mode)
     module.train()
     module.requires_grad_(True)
-    lean = LeanUpdater(module.policy, module.value, ppo.learning_rate) if ppo.update == "lean" else None
-    params = [*module.policy.parameters(), *module.value.parameters()]
-    optimizer = None if lean is not None else torch.optim.Adam(params, lr=ppo.learning_rate, eps=1e-5, fused=True)
+    updater = (LeanUpdater if ppo.update == "lean" else ReferenceUpdater)(module.policy, module.value, ppo.learning_rate)
+    regularizers = {"gate_sparsity": comp.gate_sparsity if compensate else 0.0,
+                    "output_l2": comp.output_l2 if compensate else 0.0}
     generator = torch.Generator().manual_seed(config.seed)  # minibatch order (and, synchronous, action noise)
     behaviour = module
     if ppo.overlap:
@@ -105,11 +105,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     try:
         while steps < config.total_steps:
             lr = learning_rate_at(ppo, steps, config.total_steps)
-            if lean is not None:
-                lean.set_learning_rate(lr)
-            else:
-                for group in optimizer.param_groups:
-                    group["lr"] = lr
+            updater.set_learning_rate(lr)
             weight, penalty = schedules(steps)
             rollout_start = time.perf_counter()
             if pending is None:
@@ -126,13 +122,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
                 sync_weights(behaviour, module)
                 pending = executor.submit(collector.collect, *schedules(steps + ppo.batch_size))
             update_start = time.perf_counter()
-            regularizers = {"gate_sparsity": comp.gate_sparsity if compensate else 0.0,
-                            "output_l2": comp.output_l2 if compensate else 0.0}
-            if lean is not None:
-                stats = lean.update(rollout, advantages, returns, ppo, generator, **regularizers)
-            else:
-                stats = ppo_update(module.policy, module.value, optimizer, rollout, advantages, returns, ppo, generator,
-                                   **regularizers)
+            stats = updater.update(rollout, advantages, returns, ppo, generator, **regularizers)
             steps += ppo.batch_size
             iteration += 1
             now = time.perf_counter()

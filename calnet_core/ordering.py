@@ -14,7 +14,7 @@ task itself.
 from __future__ import annotations
 
 import itertools
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,7 +25,6 @@ from calnet_core.module import PolicyModule
 from calnet_core.registry import Registry
 from calnet_core.task import TaskSpec
 
-Order = Literal["given", "auto", "search"]
 AUTO_RULE = "auto: ascending fragility (violation rise under a later offset), the most fragile last"
 FRAGILITY_EPISODES = 100
 FRAGILITY_NOISE = 0.3  # std of the offset, as a later module's correction (compensate.prev_noise's scale)
@@ -53,6 +52,14 @@ class _Offset(Cascade):
         return np.clip(action + self.offset, -1.0, 1.0)
 
 
+def _own_task(module: PolicyModule, what: str) -> TaskSpec:
+    """The task a compensate module was trained on, from the whole workspace (random level 1)."""
+    if module.meta.kind != "compensate" or module.meta.task is None:
+        raise IncompatibleError(f"{what} is measured for compensate modules, found a {module.meta.describe()}")
+    return TaskSpec.from_dict({**module.meta.task, "random_level": 1.0},
+                              where=f"the training task of {module.meta.describe()}")
+
+
 def fragility(module: PolicyModule, base: PolicyModule, registry: Registry | None = None,
               episodes: int = FRAGILITY_EPISODES, seed: int = FRAGILITY_SEED) -> float:
     """Violation rate of base + ``module`` on the module's training task (random level 1) with
@@ -60,10 +67,7 @@ def fragility(module: PolicyModule, base: PolicyModule, registry: Registry | Non
     attribute without violations."""
     from calnet_core.evaluate import evaluate
 
-    if module.meta.kind != "compensate" or module.meta.task is None:
-        raise IncompatibleError(f"fragility is measured for compensate modules, found a {module.meta.describe()}")
-    task = TaskSpec.from_dict({**module.meta.task, "random_level": 1.0},
-                              where=f"the training task of {module.meta.describe()}")
+    task = _own_task(module, "fragility")
     cascade = Cascade(task, [base, module], [Binding(0, task.attributes[0].id or ""), Binding(1, module.meta.instance)])
     clean = evaluate(cascade, episodes=episodes, seed=seed, registry=registry)
     if module.meta.instance not in clean.violations:
@@ -84,10 +88,7 @@ def activity(module: PolicyModule, base: PolicyModule, registry: Registry | None
     workspace). A quiet module keeps it low where its attribute is not at stake."""
     from calnet_core.env import BatchEnv
 
-    if module.meta.kind != "compensate" or module.meta.task is None:
-        raise IncompatibleError(f"activity is measured for compensate modules, found a {module.meta.describe()}")
-    task = TaskSpec.from_dict({**module.meta.task, "random_level": 1.0},
-                              where=f"the training task of {module.meta.describe()}")
+    task = _own_task(module, "activity")
     env = BatchEnv(task, ACTIVITY_ENVS, seed=seed, nthread=1, registry=registry)
     base_instance = task.attributes[0].id or ""
     obs, _ = env.reset(seed=seed)

@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from calnet_core.composition import Cell, ModuleSet, alone_rates, composition_tasks, evaluate_set, finetune_cell, meets_targets
+from calnet_core.composition import ATTRIBUTES, Cell, ModuleSet, alone_rates, composition_tasks, evaluate_set, finetune_cell, meets_targets
 
 HERE = Path(__file__).parent
 SHIPPED = str(HERE / "modules" / "ball2d_{attr}.safetensors")
@@ -92,7 +92,7 @@ def heatmap(results: dict[str, list[Cell]], path: Path) -> None:
     fig, axes = plt.subplots(1, len(sets), figsize=(max(6.0, 4.2 * len(sets)), 4.8), squeeze=False)
     for ax, name in zip(axes[0], sets, strict=True):
         cells = {c.names: c for c in results[name]}
-        attrs = [a for a in ("obstacle", "door", "speed_limit", "force_disturbance") if (a,) in cells]
+        attrs = [a for a in ATTRIBUTES if (a,) in cells]
         grid = np.full((len(attrs), len(attrs)), np.nan)
         for i, first in enumerate(attrs):
             for j, second in enumerate(attrs):

@@ -15,16 +15,8 @@ mkdir -p "$out"
 calnet train base --config "$here/configs/base.toml" --seed 0 --out "$out/base" --force "${update[@]}"
 calnet eval "$out/base/module.safetensors" --episodes 400 --json > "$out/eval_base.json"
 
-# examples/train_module_set.sh trains on the shipped base; train on this run's base instead
 for seed in 0 1; do
-  set_dir="$out/seed$seed"
-  mkdir -p "$set_dir"
-  cp "$out/base/module.safetensors" "$set_dir/base.safetensors"
-  for attr in obstacle door speed_limit force_disturbance; do
-    calnet train attribute "$attr" --on "$set_dir/base.safetensors" --config "$here/configs/$attr.toml" \
-      --seed "$seed" --out "$set_dir/runs/$attr" --force --quiet "${update[@]}"
-    cp "$set_dir/runs/$attr/module.safetensors" "$set_dir/$attr.safetensors"
-  done
+  BASE="$out/base/module.safetensors" "$here/train_module_set.sh" "$out/seed$seed" "$seed" "${update[@]}"
 done
 
 python "$here/composition_matrix.py" --set "seed 0=$out/seed0/{attr}.safetensors" --set "seed 1=$out/seed1/{attr}.safetensors" \
