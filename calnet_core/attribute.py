@@ -20,8 +20,9 @@ from typing import TYPE_CHECKING, ClassVar
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel
 
+from calnet_core.checks import STRICT
 from calnet_core.robot import Robot, StateField
 
 if TYPE_CHECKING:
@@ -31,7 +32,7 @@ if TYPE_CHECKING:
 class AttributeParams(BaseModel):
     """Base of attribute parameter models: unknown fields are an error, every field has a default."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
 
 
 @dataclass

@@ -14,6 +14,7 @@ import mujoco
 from pydantic import BaseModel, ValidationError
 
 from calnet_core.attribute import Attribute
+from calnet_core.checks import non_finite
 from calnet_core.errors import CalnetError, IncompatibleError, InvalidParamsError, one_line_validation
 from calnet_core.registry import Registry, get_registry
 from calnet_core.robot import Robot
@@ -35,9 +36,20 @@ class ComposedTask:
 
 def validate_params(model: type[BaseModel], data: dict[str, Any], where: str) -> BaseModel:
     try:
-        return model.model_validate(data)
+        params = model.model_validate(data)
     except ValidationError as exc:
         raise InvalidParamsError(one_line_validation(where, exc)) from exc
+    bad = non_finite(params.model_dump())  # also for a plugin whose model does not derive from calnet's
+    if bad is not None:
+        raise InvalidParamsError(f"{where}: {bad} must be a finite number, found {_at(params.model_dump(), bad)!r}")
+    return params
+
+
+def _at(data: dict[str, Any], path: str) -> Any:
+    value: Any = data
+    for part in path.replace("[", ".").replace("]", "").split("."):
+        value = value[int(part)] if isinstance(value, (list, tuple)) else value[part]
+    return value
 
 
 def compose(spec: TaskSpec, registry: Registry | None = None) -> ComposedTask:

@@ -8,8 +8,9 @@ from typing import Any, Literal
 
 import tomli_w
 import tomllib
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError
 
+from calnet_core.checks import MAX_STEPS, STRICT
 from calnet_core.curriculum import CurriculumConfig
 from calnet_core.errors import ConfigError, one_line_validation
 from calnet_core.nets import NetConfig
@@ -22,7 +23,7 @@ TrainKind = Literal["base", "attribute", "ppo", "finetune"]
 class CompensateConfig(BaseModel):
     """How a compensate module joins the cascade."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     sees_prev_action: bool = Field(True, description="feed a_{i-1} to the compensate network (the paper); False: s_i only")
     weight_init: float = Field(0.1, ge=0, le=1, description="w_i at the start of training")
     weight_ramp_steps: int = Field(300_000, ge=0, description="environment steps over which w_i rises linearly to 1")
@@ -46,15 +47,15 @@ class CompensateConfig(BaseModel):
 class TrainConfig(BaseModel):
     """One training run. Read from TOML; any field can be overridden from the command line."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     task: TaskSpec | None = Field(None, description="base: the task to train on; attribute: taken from --on plus `attribute`")
     attribute: AttributeSpec | None = Field(None, description="attribute training: the attribute instance to add")
     env_id: str | None = Field(None, description="plain PPO: a Gymnasium id")
-    total_steps: int = Field(3_000_000, gt=0, description="environment-step budget; training stops here at the latest")
-    min_steps: int = Field(0, ge=0, description="do not stop before this many steps even if the curriculum is done")
-    seed: int = 0
-    nthread: int = Field(1, ge=0, description="threads for mujoco.batch (0: all cores)")
-    torch_threads: int = Field(1, gt=0, description="torch threads; 1 is fastest for small MLPs on few cores")
+    total_steps: int = Field(3_000_000, gt=0, le=MAX_STEPS, description="environment-step budget; training stops here at the latest")
+    min_steps: int = Field(0, ge=0, le=MAX_STEPS, description="do not stop before this many steps even if the curriculum is done")
+    seed: int = Field(0, ge=0, lt=2**63, description="fixes the result on CPU")
+    nthread: int = Field(1, ge=0, le=1024, description="threads for mujoco.batch (0: all cores)")
+    torch_threads: int = Field(1, gt=0, le=1024, description="torch threads; 1 is fastest for small MLPs on few cores")
     net: NetConfig = Field(default_factory=NetConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = Field(default_factory=CurriculumConfig)

@@ -12,13 +12,14 @@ from collections import deque
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
+from calnet_core.checks import STRICT
 from calnet_core.robot import InitMode
 
 
 class CurriculumConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     enabled: bool = Field(True, description="False: train at the terminal level from the start")
     init_mode: InitMode = Field("curriculum", description="'curriculum' (around home) or 'reverse' (RCL, around the target)")
     initial_level: float = Field(0.05, gt=0, le=1)
@@ -27,9 +28,9 @@ class CurriculumConfig(BaseModel):
     metric: Literal["return", "success"] = Field("return", description="what the queue averages: episode return (the paper) or success")
     threshold: float = Field(8.0, description="the queue's average must exceed this to raise the level")
     min_episodes: int = Field(64, gt=0, description="episodes the queue must hold before it is judged")
-    queue_size: int = Field(256, gt=0, description="the long-term queue keeps this many latest episodes, "
+    queue_size: int = Field(256, gt=0, le=10**6, description="the long-term queue keeps this many latest episodes, "
                             "so that early failures do not count forever")
-    hold_iterations: int = Field(100, ge=0, description="iterations to keep training once the terminal level is reached")
+    hold_iterations: int = Field(100, ge=0, le=10**7, description="iterations to keep training once the terminal level is reached")
 
     @model_validator(mode="after")
     def _levels(self) -> CurriculumConfig:

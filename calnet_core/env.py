@@ -7,6 +7,8 @@ the sum of named per-attribute terms, returned in ``info["reward_terms"]``.
 
 from __future__ import annotations
 
+import logging
+import threading
 from typing import Any
 
 import gymnasium as gym
@@ -14,13 +16,56 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
+from calnet_core.checks import MAX_ENVS
 from calnet_core.compose import ComposedTask, compose
+from calnet_core.errors import ActionError, ConfigError
 from calnet_core.registry import Registry
 from calnet_core.robot import InitMode, StateField
 from calnet_core.sim import Sim
 from calnet_core.task import TaskSpec
 
 OBS_BOUND = np.inf
+log = logging.getLogger("calnet.env")
+mujoco_log = logging.getLogger("calnet.mujoco")
+_seen_warnings: set[str] = set()
+_warnings_lock = threading.Lock()
+
+
+def _mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings go to Python logging: each kind once at WARNING, repeats at DEBUG."""
+    kind = message.split(" Time =")[0]
+    with _warnings_lock:
+        first = kind not in _seen_warnings
+        _seen_warnings.add(kind)
+    mujoco_log.log(logging.WARNING if first else logging.DEBUG, "MuJoCo: %s", message)
+
+
+def route_mujoco_log() -> None:
+    """Send MuJoCo's warnings to the ``calnet.mujoco`` logger instead of the console and a
+    MUJOCO_LOG.TXT in the working directory (unless the application installed its own handler)."""
+    if mujoco.get_mju_user_warning() is None:
+        mujoco.set_mju_user_warning(_mujoco_warning)
+        config = mujoco.MjLogConfig.get()
+        config.logto_file = False
+        config.logto_console = False
+        config.set()
+
+
+def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as a float64 array of ``shape``, or an ActionError saying what was wrong."""
+    if action is None:
+        raise ActionError(f"expected an action array of shape {shape} of finite numbers, found None")
+    try:
+        array = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ActionError(f"expected an action array of shape {shape} of finite numbers, found "
+                          f"{type(action).__name__} ({exc})") from exc
+    if array.shape != shape:
+        raise ActionError(f"action shape mismatch: expected {shape}, found {array.shape}")
+    if not np.isfinite(array).all():
+        where = np.argwhere(~np.isfinite(array))[0]
+        raise ActionError(f"expected finite actions, found {array[tuple(where)]} at index {tuple(int(i) for i in where)}")
+    return array
 
 
 class BatchEnv:
@@ -44,7 +89,11 @@ class BatchEnv:
         self.max_episode_steps = self.spec.max_episode_steps
         # persistent: each simulation keeps its MjData, so a step that ends at the velocity
         # stage leaves positions and sensors current at no extra cost
+        if not 1 <= num_envs <= MAX_ENVS:
+            raise ConfigError(f"num_envs must be between 1 and {MAX_ENVS}, found {num_envs}")
+        route_mujoco_log()
         self.batch = mjbatch.Batch(self.model, num_envs, nthread=nthread, persistent=True)
+        self._time, self._qpos, self._qvel = (self.batch.bind(f) for f in ("time", "qpos", "qvel"))
         self.sim = Sim(self.model, self.batch, self.robot, np.random.default_rng(seed),
                        dt=self.spec.control_dt, substeps=self.spec.substeps,
                        random_level=self.spec.random_level, init_mode=self.spec.init_mode)
@@ -103,16 +152,18 @@ class BatchEnv:
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray,
                                                 np.ndarray, dict[str, Any]]:
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != (self.num_envs, self.robot.nu):
-            raise ValueError(f"action shape mismatch: expected ({self.num_envs}, {self.robot.nu}), "
-                             f"found {action.shape}")
+        action = as_actions(action, (self.num_envs, self.robot.nu))
         sim = self.sim
         self.robot.apply_action(action)
         for attribute in self.attributes:
             attribute.before_step(sim)
-        self.batch.step(nstep=sim.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        failed = np.zeros(self.num_envs, dtype=bool)
+        try:
+            self.batch.step(nstep=sim.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
+        except mjbatch.SimulationError as exc:  # those simulations kept their state; the others stepped
+            failed[exc.ids] = True
         sim.steps += 1
+        diverged = self._diverged(failed)
 
         reward = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=bool)
@@ -133,10 +184,17 @@ class BatchEnv:
                 violation[attribute.instance] = out.violation
             for name, value in out.info.items():
                 attr_info[f"{attribute.instance}/{name}"] = value
+        if diverged.any():  # the state is MuJoCo's reset or garbage: end the episode, earn nothing
+            terminated |= diverged
+            success &= ~diverged
+            reward[diverged] = 0.0
+            for value in terms.values():
+                value[diverged] = 0.0
         truncated = (sim.steps >= self.max_episode_steps) & ~terminated
         obs = self._observe()
         info: dict[str, Any] = {"reward_terms": terms, "success": success, "violation": violation,
-                                "attribute_info": attr_info, "episode_step": sim.steps.copy()}
+                                "attribute_info": attr_info, "episode_step": sim.steps.copy(),
+                                "diverged": diverged}
         done = terminated | truncated
         if self.autoreset and done.any():
             ids = np.flatnonzero(done)
@@ -147,6 +205,18 @@ class BatchEnv:
             for k in obs:
                 obs[k][ids] = fresh[k][ids]
         return obs, reward, terminated, truncated, info
+
+    def _diverged(self, failed: np.ndarray) -> np.ndarray:
+        """Environments whose physics blew up in this step: MuJoCo raised, its state is not finite,
+        or it reset itself after a "Nan, Inf or huge value" warning (its clock went back)."""
+        expected = self.sim.steps * self.sim.substeps * self.model.opt.timestep
+        diverged = failed | (self._time < expected - 0.5 * self.model.opt.timestep)
+        diverged |= ~np.isfinite(self._qpos).all(axis=1) | ~np.isfinite(self._qvel).all(axis=1)
+        if diverged.any():
+            log.warning("the simulation diverged in %d of %d environments (%s); their episodes end, "
+                        "with info['diverged'] set", int(diverged.sum()), self.num_envs,
+                        ", ".join(str(i) for i in np.flatnonzero(diverged)[:5]))
+        return diverged
 
     def _observe(self) -> dict[str, np.ndarray]:
         agent = self.robot.agent_state()

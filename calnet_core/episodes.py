@@ -16,6 +16,7 @@ class Episodes:
     returns: np.ndarray = field(init=False)
     lengths: np.ndarray = field(init=False)
     success: np.ndarray = field(init=False)
+    diverged: np.ndarray = field(init=False)
     violated: dict[str, np.ndarray] = field(init=False)
     done: list[dict[str, Any]] = field(default_factory=list)
 
@@ -23,6 +24,7 @@ class Episodes:
         self.returns = np.zeros(self.num_envs)
         self.lengths = np.zeros(self.num_envs, dtype=np.int64)
         self.success = np.zeros(self.num_envs, dtype=bool)
+        self.diverged = np.zeros(self.num_envs, dtype=bool)
         self.violated = {}
 
     def add(self, reward: np.ndarray, ended: np.ndarray, info: dict[str, Any]) -> None:
@@ -30,16 +32,20 @@ class Episodes:
         self.lengths += 1
         if "success" in info:
             self.success |= info["success"]
+        if "diverged" in info:
+            self.diverged |= info["diverged"]
         for inst, flag in info.get("violation", {}).items():
             self.violated.setdefault(inst, np.zeros(self.num_envs, dtype=bool))
             self.violated[inst] |= flag
         for i in np.flatnonzero(ended):
             self.done.append({"return": float(self.returns[i]), "length": int(self.lengths[i]),
-                              "success": bool(self.success[i]),
+                              "success": bool(self.success[i] and not self.diverged[i]),
+                              "diverged": bool(self.diverged[i]),
                               "violation": {k: bool(v[i]) for k, v in self.violated.items()}})
         self.returns[ended] = 0.0
         self.lengths[ended] = 0
         self.success[ended] = False
+        self.diverged[ended] = False
         for v in self.violated.values():
             v[ended] = False
 
@@ -55,6 +61,8 @@ def summarize(episodes: list[dict[str, Any]]) -> dict[str, float]:
                              "episode_return": float(np.mean([e["return"] for e in episodes])),
                              "episode_length": float(np.mean([e["length"] for e in episodes])),
                              "success_rate": float(np.mean([e["success"] for e in episodes]))}
+    if any(e.get("diverged") for e in episodes):
+        out["diverged_rate"] = float(np.mean([e.get("diverged", False) for e in episodes]))
     for inst in episodes[0]["violation"]:
         out[f"violation_rate/{inst}"] = float(np.mean([e["violation"].get(inst, False) for e in episodes]))
     return out

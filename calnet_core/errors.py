@@ -50,14 +50,20 @@ def one_line_validation(where: str, exc: Exception) -> str:
         return f"{where}: {exc}"
     parts = []
     for err in errors():
-        loc = ".".join(str(p) for p in err.get("loc", ())) or "(root)"
-        found = err.get("input")
-        parts.append(f"{loc}: {err.get('msg')} (found {found!r})")
+        loc = ".".join(str(p) for p in err.get("loc", ()))
+        msg = str(err.get("msg", "")).removeprefix("Value error, ")
+        said = " found " in f" {msg}"  # a validator of ours that already names what it found
+        found = "" if said else f" (found {err.get('input')!r})"
+        parts.append(f"{loc}: {msg}{found}" if loc else f"{msg}{found}")
     return f"{where}: " + "; ".join(parts)
 
 
 class ModuleFileError(CalnetError):
     """A module or cascade file that is missing, not safetensors, truncated or not calnet's."""
+
+
+class ActionError(CalnetError, ValueError):
+    """An action of the wrong shape, or holding NaN, infinity or something that is not a number."""
 
 
 class ConfigError(CalnetError):

@@ -8,9 +8,10 @@ from typing import Any
 
 import numpy as np
 import torch
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from calnet_core.cascade import Cascade, FlatPolicy, check_flat, validate
+from calnet_core.checks import MAX_ENVS
 from calnet_core.compose import compose
 from calnet_core.env import BatchEnv
 from calnet_core.episodes import Episodes
@@ -20,6 +21,7 @@ from calnet_core.registry import Registry
 from calnet_core.task import TaskSpec
 
 Z95 = 1.959964
+MAX_EPISODES = 10_000_000
 
 
 def wilson(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -78,6 +80,8 @@ class EvalReport(BaseModel):
     episode_return: Mean
     episode_length: Mean
     violations: dict[str, Rate]
+    diverged: Rate | None = Field(None, description="episodes whose physics diverged (ended early, never a "
+                                  "success); None in reports written before calnet measured it")
     violations_by_attribute: dict[str, Rate]
     labels: dict[str, str]
     instances: dict[str, list[str]]
@@ -90,6 +94,8 @@ class EvalReport(BaseModel):
             insts = self.instances.get(name, [])
             if len(insts) > 1:
                 rows += [(f"  {i}", self.violations[i].text()) for i in insts]
+        if self.diverged is not None:
+            rows.append(("physics diverged", self.diverged.text()))
         rows += [("return", self.episode_return.text()), ("episode length", self.episode_length.text())]
         width = max(len(k) for k, _ in rows) + 2
         out = [f"{self.episodes} episodes, random level {self.random_level:g}, "
@@ -109,14 +115,16 @@ def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episod
              seed: int = 0, deterministic: bool = True, random_level: float | None = None,
              registry: Registry | None = None, nthread: int = 1) -> EvalReport:
     """Run ``episodes`` episodes (at least; a whole number per environment) and summarize them."""
-    if episodes <= 0:
-        raise CalnetError(f"episodes must be positive, found {episodes}")
+    if not 0 < episodes <= MAX_EPISODES:
+        raise CalnetError(f"episodes must be between 1 and {MAX_EPISODES:,}, found {episodes}")
+    if not 0 < num_envs <= MAX_ENVS:
+        raise CalnetError(f"num_envs must be between 1 and {MAX_ENVS}, found {num_envs}")
     task = task or cascade.task
     if random_level is not None:
         task = task.model_copy(update={"random_level": random_level})
     composed = compose(task, registry)
     _check(cascade, composed)
-    num_envs = max(1, min(num_envs, episodes))
+    num_envs = min(num_envs, episodes)  # never more environments than episodes
     quota = math.ceil(episodes / num_envs)
     env = BatchEnv(composed, num_envs, seed=seed, nthread=nthread)
     generator = torch.Generator().manual_seed(seed)
@@ -152,7 +160,8 @@ def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episod
         clean_success=Rate.of([r["success"] and not any(r["violation"].values()) for r in records]),
         episode_return=Mean.of([r["return"] for r in records]),
         episode_length=Mean.of([float(r["length"]) for r in records]),
-        violations=violations, violations_by_attribute=by_attribute, labels=labels, instances=instances)
+        violations=violations, diverged=Rate.of([r["diverged"] for r in records]),
+        violations_by_attribute=by_attribute, labels=labels, instances=instances)
 
 
 def record_video(cascade: Cascade | FlatPolicy, path: str | Path, task: TaskSpec | None = None, episodes: int = 3,

@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
-from calnet_core.env import BatchEnv
+from calnet_core.env import BatchEnv, as_actions
 from calnet_core.task import AttributeSpec, TaskSpec
 
 ROBOT_IDS = {"Ball2D": "ball2d", "Arm2D": "arm2d", "Arm3D": "arm3d"}
@@ -51,6 +51,7 @@ def _flat_info(info: dict[str, Any], index: int) -> dict[str, Any]:
     """One environment's info, with Gymnasium's ``reward_<term>`` keys."""
     out: dict[str, Any] = {f"reward_{k}": float(v[index]) for k, v in info["reward_terms"].items()}
     out["success"] = bool(info["success"][index])
+    out["diverged"] = bool(info["diverged"][index])
     for k, v in info["violation"].items():
         out[f"violation_{k}"] = bool(v[index])
     for k, v in info["attribute_info"].items():
@@ -84,7 +85,7 @@ class CalnetEnv(gym.Env):
         return {k: v[0] for k, v in obs.items()}, {}
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = self.core.step(np.asarray(action)[None, :])
+        obs, reward, terminated, truncated, info = self.core.step(as_actions(action, (self.core.robot.nu,))[None, :])
         return ({k: v[0] for k, v in obs.items()}, float(reward[0]), bool(terminated[0]),
                 bool(truncated[0]), _flat_info(info, 0))
 

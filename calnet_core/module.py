@@ -15,20 +15,22 @@ import json
 import os
 import platform
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import mujoco
 import safetensors
 import safetensors.torch
 import torch
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError, model_validator
 from torch import nn
 
+from calnet_core.checks import MAX_WIDTH, STRICT, non_finite
 from calnet_core.errors import ModuleFileError, one_line_validation
 from calnet_core.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet
 
 FORMAT_VERSION = 1
 METADATA_KEY = "calnet"
+MAX_VALUE_INPUT = 16 * MAX_WIDTH  # the value network may see every instance of a task
 ModuleKind = Literal["base", "compensate"]
 
 
@@ -45,6 +47,8 @@ def versions() -> dict[str, str]:
 def now() -> str:
     return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
 
+Width = Annotated[int, Field(ge=0, le=MAX_WIDTH)]
+
 
 class ProviderInfo(BaseModel):
     plugin: str
@@ -55,7 +59,7 @@ class ProviderInfo(BaseModel):
 class ModuleMeta(BaseModel):
     """Everything a module file says about itself, stored as JSON in the safetensors header."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     format: Literal["calnet.module"] = "calnet.module"
     format_version: int = FORMAT_VERSION
     kind: ModuleKind
@@ -65,30 +69,40 @@ class ModuleMeta(BaseModel):
     attribute: str | None = Field(None, description="the attribute this module learned")
     attribute_params: dict[str, Any] = Field(default_factory=dict)
     instance: str = Field(description="the instance id the module was trained on (its observation key)")
-    state_fields: list[tuple[str, int]] = Field(description="(name, size) of each slice of s_i")
-    action_size: int
+    state_fields: list[tuple[str, Width]] = Field(max_length=MAX_WIDTH, description="(name, size) of each slice of s_i")
+    action_size: int = Field(gt=0, le=MAX_WIDTH)
     sees_prev_action: bool = Field(False, description="whether a_{i-1} is an input (compensate modules)")
-    weight: float = Field(1.0, description="the weight w_i reached in training; the cascade uses it")
+    weight: float = Field(1.0, ge=0, le=1, description="the weight w_i reached in training; the cascade uses it")
     activity: float | None = Field(None, description="mean ||w a^c|| on its training task at the end of training (calnet_core.ordering)")
     fragility: float | None = Field(None, description="violation rise on its training task under a later offset (calnet_core.ordering)")
     net: NetConfig
     value_inputs: list[str] = Field(default_factory=list, description="instances whose observations feed the value network")
-    value_input_size: int
+    value_input_size: int = Field(ge=0, le=MAX_VALUE_INPUT)
     action_low: list[float] | None = Field(None, description="Gymnasium action bounds a [-1, 1] output maps to")
     action_high: list[float] | None = None
     normalization: dict[str, list[float]] = Field(default_factory=dict,
                                                   description="observation mean and variance (a copy of the tensors, for reading)")
     task: dict[str, Any] | None = Field(None, description="the task it was trained on (TaskSpec)")
     train_config: dict[str, Any] = Field(default_factory=dict)
-    random_level: float | None = None
+    random_level: float | None = Field(None, ge=0, le=1)
     init_mode: str | None = None
-    steps: int = 0
-    iterations: int = 0
+    steps: int = Field(0, ge=0)
+    iterations: int = Field(0, ge=0)
     seed: int | None = None
     provider: ProviderInfo | None = Field(None, description="the plugin and distribution providing the attribute")
     robot_provider: ProviderInfo | None = None
     versions: dict[str, str] = Field(default_factory=versions)
     created: str = Field(default_factory=now)
+
+    @model_validator(mode="after")
+    def _finite_and_bounded(self) -> ModuleMeta:
+        for name in ("attribute_params", "task", "train_config", "normalization"):
+            where = non_finite(getattr(self, name))
+            if where is not None:
+                raise ValueError(f"{name} must hold finite numbers, found a NaN or infinity at {where}")
+        if self.obs_size > MAX_WIDTH:
+            raise ValueError(f"the state fields' sizes must sum to at most {MAX_WIDTH}, found {self.obs_size}")
+        return self
 
     @property
     def obs_size(self) -> int:
@@ -161,14 +175,28 @@ class PolicyModule(nn.Module):
 
     @classmethod
     def from_tensors(cls, meta: ModuleMeta, tensors: dict[str, torch.Tensor], where: str) -> PolicyModule:
-        module = cls(meta)
-        try:
-            module.load_state_dict(tensors, strict=True)
-        except RuntimeError as exc:
-            first = str(exc).strip().splitlines()
-            detail = " ".join(line.strip() for line in first[1:3]) if len(first) > 1 else first[0]
-            raise ModuleFileError(f"{where}: its tensors do not match its metadata ({detail}); "
-                                  f"the file is damaged or was edited") from exc
+        """The module ``meta`` describes, holding ``tensors``; checked before anything is allocated:
+        the same names and shapes as the metadata declares, every value finite."""
+        with torch.device("meta"):
+            skeleton = cls(meta)  # shapes only: no memory, no initialization
+        expected = {k: tuple(v.shape) for k, v in skeleton.state_dict().items()}
+        found = {k: tuple(v.shape) for k, v in tensors.items()}
+        missing, extra = sorted(expected.keys() - found.keys()), sorted(found.keys() - expected.keys())
+        if missing or extra:
+            what = (f"missing {missing[:3]}" if missing else "") + (" and " if missing and extra else "") + \
+                   (f"unexpected {extra[:3]}" if extra else "")
+            raise ModuleFileError(f"{where}: its tensors do not match its metadata ({what}); "
+                                  "the file is damaged or was edited")
+        for name, shape in expected.items():
+            if found[name] != shape:
+                raise ModuleFileError(f"{where}: tensor {name!r} has shape {list(found[name])}, its metadata declares "
+                                      f"{list(shape)}; the file is damaged or was edited")
+        for name, tensor in tensors.items():
+            if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                raise ModuleFileError(f"{where}: tensor {name!r} holds NaN or infinite values; expected finite weights "
+                                      "(the training that wrote it diverged, or the file was edited)")
+        module = skeleton.to_empty(device="cpu")
+        module.load_state_dict(tensors, strict=True)
         return module
 
     @classmethod

@@ -8,24 +8,28 @@ from __future__ import annotations
 
 import itertools
 import math
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
 from torch import nn
+
+from calnet_core.checks import MAX_LAYERS, MAX_WIDTH, STRICT
 
 Activation = Literal["tanh", "relu", "elu"]
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
+
 class NetConfig(BaseModel):
     """Shape of a module's networks."""
 
-    model_config = ConfigDict(extra="forbid")
-    hidden: tuple[int, ...] = Field((64, 64), description="hidden layer widths of the policy and value MLPs")
+    model_config = STRICT
+    hidden: tuple[Annotated[int, Field(gt=0, le=MAX_WIDTH)], ...] = Field(
+        (64, 64), max_length=MAX_LAYERS, description="hidden layer widths of the policy and value MLPs")
     activation: Activation = "tanh"
-    init_log_std: float = Field(-0.5, description="initial log standard deviation of the Gaussian policy")
+    init_log_std: float = Field(-0.5, ge=-20, le=5, description="initial log standard deviation of the Gaussian policy")
     out_init_scale: float = Field(0.01, ge=0, description="scale of the policy's last layer at init (0: start at a zero action)")
     gate: bool = Field(False, description="a learned relevance gate g(s) in [0, 1] multiplies the mean (compensate modules)")
 

@@ -11,18 +11,21 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, Field, model_validator
 
+from calnet_core.checks import MAX_ENVS, STRICT
 from calnet_core.nets import GaussianPolicy, ValueNet, gaussian_log_prob
+
+MAX_BATCH = 4_194_304  # transitions in one rollout: about 1 GB of float32 at 64 floats each
 
 
 class PPOConfig(BaseModel):
     """PPO hyperparameters (names as in CleanRL and Stable-Baselines3)."""
 
-    model_config = ConfigDict(extra="forbid")
-    num_envs: int = Field(64, gt=0, description="environments stepped together")
-    rollout_steps: int = Field(64, gt=0, description="steps per environment per rollout")
-    epochs: int = Field(10, gt=0, description="passes over each rollout")
+    model_config = STRICT
+    num_envs: int = Field(64, gt=0, le=MAX_ENVS, description="environments stepped together")
+    rollout_steps: int = Field(64, gt=0, le=100_000, description="steps per environment per rollout")
+    epochs: int = Field(10, gt=0, le=1000, description="passes over each rollout")
     minibatch_size: int = Field(1024, gt=0)
     gamma: float = Field(0.99, gt=0, le=1)
     gae_lambda: float = Field(0.95, ge=0, le=1)
@@ -31,7 +34,7 @@ class PPOConfig(BaseModel):
     vf_coef: float = Field(0.5, ge=0)
     ent_coef: float = Field(0.0, ge=0)
     max_grad_norm: float = Field(0.5, gt=0)
-    learning_rate: float = Field(3e-4, gt=0)
+    learning_rate: float = Field(3e-4, gt=0, le=1)
     lr_schedule: Literal["constant", "linear"] = Field("linear", description="'linear': anneal to 0 over the step budget")
     normalize_obs: bool = True
     normalize_advantages: bool = True
@@ -45,6 +48,8 @@ class PPOConfig(BaseModel):
     @model_validator(mode="after")
     def _minibatch(self) -> PPOConfig:
         batch = self.num_envs * self.rollout_steps
+        if batch > MAX_BATCH:
+            raise ValueError(f"num_envs * rollout_steps (one rollout) must be at most {MAX_BATCH:,}, found {batch:,}")
         if self.minibatch_size > batch:
             raise ValueError(f"minibatch_size must be at most num_envs * rollout_steps = {batch}, "
                              f"found {self.minibatch_size}")

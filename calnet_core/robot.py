@@ -14,7 +14,9 @@ from typing import TYPE_CHECKING, ClassVar, Literal
 
 import mujoco
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
+
+from calnet_core.checks import STRICT
 
 if TYPE_CHECKING:
     from calnet_core.sim import Sim
@@ -26,10 +28,10 @@ InitMode = Literal["curriculum", "reverse"]
 class RobotParams(BaseModel):
     """Parameters every robot accepts; robots extend this model."""
 
-    model_config = ConfigDict(extra="forbid")
-    position_step: float = Field(0.1, gt=0, description="largest joint target change per step, position mode (rad or m)")
-    position_kp: float = Field(30.0, gt=0, description="stiffness of position actuators")
-    force_scale: float = Field(1.0, gt=0, description="multiplies the force mode's gear")
+    model_config = STRICT
+    position_step: float = Field(0.1, gt=0, le=10, description="largest joint target change per step, position mode (rad or m)")
+    position_kp: float = Field(30.0, gt=0, le=10_000, description="stiffness of position actuators")
+    force_scale: float = Field(1.0, gt=0, le=100, description="multiplies the force mode's gear")
 
 
 @dataclass(frozen=True)

@@ -12,8 +12,9 @@ from typing import Any
 
 import tomli_w
 import tomllib
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
+from calnet_core.checks import MAX_EPISODE_STEPS, MAX_SUBSTEPS, STRICT
 from calnet_core.errors import TaskFileError, one_line_validation
 from calnet_core.robot import ControlMode, InitMode
 
@@ -21,7 +22,7 @@ from calnet_core.robot import ControlMode, InitMode
 class AttributeSpec(BaseModel):
     """One attribute instance of a task."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     name: str = Field(description="the attribute plugin's name, e.g. 'obstacle'")
     id: str | None = Field(None, description="instance id (observation key, MJCF prefix); default: the name, numbered when repeated")
     params: dict[str, Any] = Field(default_factory=dict, description="the plugin's parameters")
@@ -30,14 +31,14 @@ class AttributeSpec(BaseModel):
 class TaskSpec(BaseModel):
     """A composed task. The first attribute is the base attribute (target reaching)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = STRICT
     robot: str = Field(description="robot plugin name, e.g. 'ball2d'")
     control: ControlMode = "position"
     robot_params: dict[str, Any] = Field(default_factory=dict)
     attributes: list[AttributeSpec] = Field(min_length=1)
-    max_episode_steps: int = Field(200, gt=0, description="steps before truncation")
-    control_dt: float = Field(0.04, gt=0, description="seconds of simulation per environment step")
-    timestep: float = Field(0.004, gt=0, description="physics timestep; control_dt / timestep substeps a step")
+    max_episode_steps: int = Field(200, gt=0, le=MAX_EPISODE_STEPS, description="steps before truncation")
+    control_dt: float = Field(0.04, gt=0, le=10.0, description="seconds of simulation per environment step")
+    timestep: float = Field(0.004, ge=1e-6, le=1.0, description="physics timestep; control_dt / timestep substeps a step")
     random_level: float = Field(1.0, ge=0, le=1, description="Algorithm 1's random level of the initial state (1: whole workspace)")
     init_mode: InitMode = Field("curriculum", description="'curriculum': around the home position; 'reverse': around the target")
 
@@ -63,6 +64,9 @@ class TaskSpec(BaseModel):
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(f"control_dt must be a whole multiple of timestep, found "
                              f"{self.control_dt} / {self.timestep} = {ratio:.3f}")
+        if round(ratio) > MAX_SUBSTEPS:
+            raise ValueError(f"control_dt / timestep (physics steps per environment step) must be at most "
+                             f"{MAX_SUBSTEPS}, found {ratio:.0f}")
         return self
 
     @property

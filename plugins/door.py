@@ -21,9 +21,9 @@ OPEN_LIFT = 5.0  # an open door is moved this far up, out of every robot's reach
 
 
 class DoorParams(AttributeParams):
-    half_size: float = Field(0.16, gt=0, description="half the edge of the box around the target (m)")
-    period: float = Field(4.0, gt=0, description="seconds between openings")
-    open_duration: float = Field(1.5, gt=0, description="seconds the door stays open each period")
+    half_size: float = Field(0.16, gt=0, le=5, description="half the edge of the box around the target (m)")
+    period: float = Field(4.0, gt=0, le=1e4, description="seconds between openings")
+    open_duration: float = Field(1.5, gt=0, le=1e4, description="seconds the door stays open each period")
     randomize_phase: bool = Field(True, description="draw the opening time each episode")
     hit_penalty: float = Field(1.0, ge=0, description="penalty for each step touching the closed door")
 

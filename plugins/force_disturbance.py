@@ -18,8 +18,8 @@ from calnet_plugins.schedule import random_phase
 
 
 class ForceDisturbanceParams(AttributeParams):
-    amplitude: float = Field(0.4, ge=0, description="peak force as a fraction of each joint's motor gear")
-    period: float = Field(3.0, gt=0, description="seconds per cycle")
+    amplitude: float = Field(0.4, ge=0, le=10, description="peak force as a fraction of each joint's motor gear")
+    period: float = Field(3.0, gt=0, le=1e4, description="seconds per cycle")
     randomize_phase: bool = True
     randomize_scale: bool = Field(True, description="scale each episode's amplitude by a draw from [0.5, 1]")
 

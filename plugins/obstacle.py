@@ -7,27 +7,38 @@ not include the target.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 import mujoco
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
 from calnet_core.sim import Sim
 
+Fraction = Annotated[float, Field(ge=0, le=1)]
+
 
 class ObstacleParams(AttributeParams):
-    radius: float = Field(0.15, gt=0, description="radius of the obstacle ball (m)")
+    radius: float = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
     placement: Literal["between", "uniform", "fixed"] = Field(
         "between", description="'between': on the way from the start to the target, with jitter; "
         "'uniform': anywhere in the workspace; 'fixed': at `position`")
     position: tuple[float, float, float] | None = Field(None, description="the position for placement='fixed'")
-    between_range: tuple[float, float] = Field((0.3, 0.7), description="fraction of the way from start to target")
-    jitter: float = Field(0.1, ge=0, description="sideways jitter for 'between' placement (m)")
-    clearance: float = Field(0.05, ge=0, description="free margin kept around the start and the target (m)")
+    between_range: tuple[Fraction, Fraction] = Field((0.3, 0.7), description="fraction of the way from start to target")
+    jitter: float = Field(0.1, ge=0, le=5, description="sideways jitter for 'between' placement (m)")
+    clearance: float = Field(0.05, ge=0, le=5, description="free margin kept around the start and the target (m)")
+
+    @model_validator(mode="after")
+    def _placement(self) -> ObstacleParams:
+        low, high = self.between_range
+        if low > high:
+            raise ValueError(f"between_range must be (low, high) with low <= high, found ({low}, {high})")
+        if self.placement == "fixed" and self.position is None:
+            raise ValueError("placement = 'fixed' needs a position, e.g. position = [0.3, 0.2, 0.0]; found none")
+        return self
 
 
 class Obstacle(Attribute):

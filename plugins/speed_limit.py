@@ -16,9 +16,9 @@ from calnet_plugins.schedule import random_phase
 
 
 class SpeedLimitParams(AttributeParams):
-    base: float = Field(0.6, gt=0, description="mean speed limit (m/s)")
-    amplitude: float = Field(0.3, ge=0, description="amplitude of the limit's variation (m/s)")
-    period: float = Field(4.0, gt=0, description="seconds per cycle of the limit")
+    base: float = Field(0.6, gt=0, le=100, description="mean speed limit (m/s)")
+    amplitude: float = Field(0.3, ge=0, le=100, description="amplitude of the limit's variation (m/s)")
+    period: float = Field(4.0, gt=0, le=1e4, description="seconds per cycle of the limit")
     randomize_phase: bool = True
     penalty: float = Field(0.1, ge=0, description="penalty for each step over the limit")
     excess_penalty: float = Field(1.0, ge=0, description="penalty per m/s over the limit, each step")

@@ -51,7 +51,7 @@ def _collision_task(robot):
     """Obstacles at the home position, so that contacts certainly happen."""
     return TaskSpec(robot=robot, random_level=0.0, max_episode_steps=30, attributes=[
         AttributeSpec(name="reaching", params={"shaping": 1.0}),
-        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": None}),
+        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.0, 0.0, 0.0)}),  # moved below
         AttributeSpec(name="door"), AttributeSpec(name="speed_limit", params={"base": 0.05, "amplitude": 0.0}),
         AttributeSpec(name="force_disturbance")])
 
