@@ -11,8 +11,7 @@ from calnet_core import BatchEnv, CalnetEnv
 from calnet_core.cascade import Cascade
 from calnet_core.compose import compose
 from calnet_core.config import TrainConfig
-from calnet_core.errors import (ActionError, CalnetError, ConfigError, InvalidParamsError, ModuleFileError,
-                                TaskFileError)
+from calnet_core.errors import ActionError, CalnetError, ConfigError, InvalidParamsError, ModuleFileError, TaskFileError
 from calnet_core.evaluate import evaluate
 from calnet_core.module import PolicyModule, read_file, write_file
 from calnet_core.task import TaskSpec
