@@ -17,6 +17,7 @@ from typing import Any
 from calnet_core.cascade import Cascade, assemble
 from calnet_core.config import TrainConfig, defaults_for
 from calnet_core.evaluate import EvalReport, evaluate, record_video
+from calnet_core.files import atomic_write_text
 from calnet_core.module import versions
 from calnet_core.plot import plot_runs
 from calnet_core.task import TaskSpec
@@ -134,8 +135,8 @@ def run_demo(out_dir: str | Path = "calnet-demo", quick: bool = False, seed: int
               f"![training curves]({plot.name})", ""]
     lines.append(f"Video of the zero-shot cascade: [{video_path.name}]({video_path.name})" if video_path else video_note)
     report_path = out / "report.md"
-    report_path.write_text("\n".join(lines) + "\n")
-    (out / "report.json").write_text(json.dumps({"seconds": seconds, "timings": timings, "quick": quick, "seed": seed,
-                                                 "reports": {k: v.model_dump() for k, v in reports.items()}}, indent=2))
+    atomic_write_text(report_path, "\n".join(lines) + "\n")
+    atomic_write_text(out / "report.json", json.dumps({"seconds": seconds, "timings": timings, "quick": quick, "seed": seed,
+                                                       "reports": {k: v.model_dump() for k, v in reports.items()}}, indent=2))
     return DemoResult(out, reports, seconds, report_path)
 

@@ -120,8 +120,8 @@ def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episod
     if not 0 < num_envs <= MAX_ENVS:
         raise CalnetError(f"num_envs must be between 1 and {MAX_ENVS}, found {num_envs}")
     task = task or cascade.task
-    if random_level is not None:
-        task = task.model_copy(update={"random_level": random_level})
+    if random_level is not None:  # validated like a task file's (model_copy would skip the checks)
+        task = TaskSpec.from_dict({**task.to_dict(), "random_level": random_level}, where="--random-level")
     composed = compose(task, registry)
     _check(cascade, composed)
     num_envs = min(num_envs, episodes)  # never more environments than episodes

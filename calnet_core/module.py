@@ -12,7 +12,6 @@ from __future__ import annotations
 import datetime as dt
 import importlib.metadata as md
 import json
-import os
 import platform
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -26,6 +25,7 @@ from torch import nn
 
 from calnet_core.checks import MAX_WIDTH, STRICT, non_finite
 from calnet_core.errors import ModuleFileError, one_line_validation
+from calnet_core.files import atomic_write_bytes
 from calnet_core.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet
 
 FORMAT_VERSION = 1
@@ -220,16 +220,9 @@ def parse_meta(data: dict[str, Any], where: str) -> ModuleMeta:
 
 
 def write_file(path: str | Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> Path:
-    """Write atomically: a failed write leaves any existing file as it was."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial")
-    safetensors.torch.save_file(tensors, str(tmp), metadata={METADATA_KEY: json.dumps(meta)})
-    umask = os.umask(0)
-    os.umask(umask)
-    tmp.chmod(0o666 & ~umask)  # the mode an ordinary file gets, not the temporary file's
-    tmp.replace(path)
-    return path
+    """Write atomically: a failed write leaves any existing file as it was, and no temporary file."""
+    data = safetensors.torch.save(tensors, metadata={METADATA_KEY: json.dumps(meta, allow_nan=False)})
+    return atomic_write_bytes(path, data)
 
 
 def read_file(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:

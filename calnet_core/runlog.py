@@ -4,10 +4,16 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
+
+
+def finite_or_null(row: dict[str, Any]) -> dict[str, Any]:
+    """NaN and infinities become null: metrics files are valid JSON (``json.dumps`` writes bare NaN)."""
+    return {k: None if isinstance(v, float) and not math.isfinite(v) else v for k, v in row.items()}
 
 
 class RunLog:
@@ -24,7 +30,7 @@ class RunLog:
     def write(self, row: dict[str, Any]) -> None:
         self.rows.append(row)
         if self._file is not None:
-            self._file.write(json.dumps(row) + "\n")
+            self._file.write(json.dumps(finite_or_null(row), allow_nan=False) + "\n")
             self._file.flush()
 
     def close(self) -> None:

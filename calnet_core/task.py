@@ -16,6 +16,7 @@ from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from calnet_core.checks import MAX_EPISODE_STEPS, MAX_SUBSTEPS, STRICT
 from calnet_core.errors import TaskFileError, one_line_validation
+from calnet_core.files import atomic_write_text
 from calnet_core.robot import ControlMode, InitMode
 
 
@@ -79,10 +80,8 @@ class TaskSpec(BaseModel):
 
     def save(self, path: str | Path) -> None:
         path = Path(path)
-        if path.suffix == ".json":
-            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
-        else:
-            path.write_text(tomli_w.dumps(self.to_dict()))
+        text = json.dumps(self.to_dict(), indent=2) + "\n" if path.suffix == ".json" else tomli_w.dumps(self.to_dict())
+        atomic_write_text(path, text)
 
     @classmethod
     def load(cls, path: str | Path) -> TaskSpec:

@@ -20,6 +20,7 @@ from calnet_core.compose import ComposedTask, compose
 from calnet_core.config import TrainConfig, default_base_task
 from calnet_core.env import BatchEnv
 from calnet_core.errors import ConfigError, IncompatibleError
+from calnet_core.files import atomic_write_text
 from calnet_core.loop import run_ppo, seed_everything
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
 from calnet_core.registry import Registry, get_registry
@@ -85,8 +86,8 @@ def _write_config(run_dir: Path | None, config: TrainConfig, kind: str, extra: d
     if run_dir is None:
         return
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.toml").write_text(f"# calnet train {kind}\n" + config.to_toml())
-    (run_dir / "run.json").write_text(json.dumps({"kind": kind, **(extra or {})}, indent=2) + "\n")
+    atomic_write_text(run_dir / "config.toml", f"# calnet train {kind}\n" + config.to_toml())
+    atomic_write_text(run_dir / "run.json", json.dumps({"kind": kind, **(extra or {})}, indent=2) + "\n")
 
 
 def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Callable[[int], None] | None:

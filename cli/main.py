@@ -101,15 +101,20 @@ def show(
     control: Annotated[str, typer.Option(help="position or force")] = "position",
     task: Annotated[Path | None, typer.Option(help="a task file (TOML or JSON) instead")] = None,
     image: Annotated[Path | None, typer.Option(help="write a rendered PNG here")] = None,
-    steps: Annotated[int, typer.Option(help="random-action steps to take")] = 50,
+    steps: Annotated[int, typer.Option(min=0, max=1_000_000, help="random-action steps to take")] = 50,
     random_level: Annotated[float | None, typer.Option(help="random level of the initial state")] = None,
     seed: int = 0,
     save_task: Annotated[Path | None, typer.Option(help="write the task spec (TOML or JSON) here")] = None,
+    force: Annotated[bool, typer.Option(help="overwrite --save-task and --image")] = False,
 ) -> None:
     """Compose a task, step it with random actions, and describe (and render) it."""
     import numpy as np
 
     from calnet_core.env import BatchEnv
+    from calnet_core.files import refuse_existing
+    for path in (save_task, image):
+        if path is not None:
+            refuse_existing(path, force)
     spec = _task(task, robot, attributes or [], control, random_level)
     env = BatchEnv(spec, num_envs=1, seed=seed)
     env.reset(seed=seed)
@@ -135,7 +140,9 @@ def show(
         console.print(f"task spec written to {save_task}")
     if image is not None:
         import imageio.v3 as iio
-        iio.imwrite(image, env.render(0))
+
+        from calnet_core.files import atomic_write_bytes
+        atomic_write_bytes(image, iio.imwrite("<bytes>", env.render(0), extension=image.suffix or ".png"))
         console.print(f"image written to {image}")
     env.close()
 
@@ -174,8 +181,9 @@ def _run_dir(out: Path | None, kind: str) -> Path:
 
 
 def _refuse_existing(path: Path, force: bool) -> None:
-    if path.exists() and any(path.iterdir() if path.is_dir() else [path]) and not force:
-        _fail(f"{path} exists; expected a new run folder (pass --force to write into it)")
+    """A new run folder, or with --force an old one emptied of what calnet wrote (nothing else)."""
+    from calnet_core.files import prepare_folder
+    prepare_folder(path, force)
 
 
 def _summary(result, run_dir: Path) -> None:
@@ -195,7 +203,7 @@ def train_base_cmd(
     robot: Annotated[str | None, typer.Option(help="robot (default ball2d) when the config has no task")] = None,
     control: Annotated[str, typer.Option(help="position or force")] = "position",
     task: Annotated[Path | None, typer.Option(help="a task file whose first attribute is the base")] = None,
-    force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
+    force: Annotated[bool, typer.Option(help="start an existing run folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Train a base module (target reaching) under Algorithm 1's curriculum."""
@@ -223,7 +231,7 @@ def train_attribute_cmd(
     state_only: Annotated[bool, typer.Option("--state-only", help="the compensate network sees s_i only, not a_{i-1}")] = False,
     task: Annotated[Path | None, typer.Option(
         help="train on this task: the cascade's instances, then NAME's (default: the cascade's task plus NAME)")] = None,
-    force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
+    force: Annotated[bool, typer.Option(help="start an existing run folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Train a compensate module for attribute NAME on top of a frozen base or cascade."""
@@ -260,7 +268,7 @@ def train_ppo_cmd(
     reverse: Annotated[bool, typer.Option(help="with --task: reverse curriculum (RCL), initial states around the target")] = False,
     no_curriculum: Annotated[bool, typer.Option("--no-curriculum", help="with --task: train at the terminal level throughout")] = False,
     config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
-    force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
+    force: Annotated[bool, typer.Option(help="start an existing run folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Plain PPO: on a Gymnasium id, or on a whole calnet task under the curriculum (the paper's baselines)."""
@@ -295,7 +303,7 @@ def train_finetune_cmd(
     cascade: Annotated[Path, typer.Argument(help="a cascade (or base module) file")],
     task: Annotated[Path | None, typer.Option(help="fine-tune on this task instead of the cascade's")] = None,
     config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
-    force: Annotated[bool, typer.Option(help="write into an existing run folder")] = False,
+    force: Annotated[bool, typer.Option(help="start an existing run folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Fine-tune the last module of a cascade on its task, the earlier modules frozen."""
@@ -325,10 +333,10 @@ def assemble(
 ) -> None:
     """Chain a base and compensate modules into a cascade file; one module may serve several instances."""
     from calnet_core.cascade import assemble as build
+    from calnet_core.files import refuse_existing
     from calnet_core.module import PolicyModule
     from calnet_core.task import TaskSpec
-    if out.exists() and not force:
-        _fail(f"{out} exists; expected a new file (pass --force to overwrite)")
+    refuse_existing(out, force, "cascade file")
     loaded: dict[Path, PolicyModule] = {}
     for path in [base, *(modules or [])]:
         key = path.resolve()
@@ -347,13 +355,14 @@ def assemble(
 def eval_cmd(
     file: Annotated[Path, typer.Argument(help="a cascade or base module file")],
     task: Annotated[Path | None, typer.Option(help="evaluate on this task (default: the file's own)")] = None,
-    episodes: Annotated[int, typer.Option(help="number of episodes")] = 200,
-    num_envs: Annotated[int, typer.Option(help="environments run together")] = 50,
+    episodes: Annotated[int, typer.Option(min=1, max=10_000_000, help="number of episodes")] = 200,
+    num_envs: Annotated[int, typer.Option(min=1, max=65_536, help="environments run together (at most one per episode)")] = 50,
     seed: Annotated[int, typer.Option(help="seed of the initial states")] = 1000,
     random_level: Annotated[float | None, typer.Option(help="random level of the initial state (default: the task's)")] = None,
     stochastic: Annotated[bool, typer.Option(help="sample actions instead of taking the mean")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
     video: Annotated[Path | None, typer.Option(help="also record a few episodes to this .mp4 or .gif")] = None,
+    force: Annotated[bool, typer.Option(help="overwrite --video")] = False,
 ) -> None:
     """Evaluate a cascade: clean success (reached, no violation), success, each attribute's violation
     rate, return and length, with 95% intervals."""
@@ -361,9 +370,12 @@ def eval_cmd(
 
     from calnet_core.cascade import load_policy
     from calnet_core.evaluate import evaluate, evaluate_gym, record_video
+    from calnet_core.files import refuse_existing
     from calnet_core.module import PolicyModule
     from calnet_core.task import TaskSpec
     torch.set_num_threads(1)  # small MLPs: one thread is never slower
+    if video is not None:
+        refuse_existing(video, force, "video file")
     cascade = load_policy(file)
     if isinstance(cascade, PolicyModule):  # a plain PPO policy on a Gymnasium id
         result = evaluate_gym(cascade, episodes=episodes, seed=seed, deterministic=not stochastic)
@@ -395,9 +407,12 @@ def plot(
     out: Annotated[Path, typer.Option("--out", "-o", help="the PNG to write")] = Path("training.png"),
     label: Annotated[list[str] | None, typer.Option(help="a legend label per run")] = None,
     steps: Annotated[bool, typer.Option(help="environment steps on the x axis instead of iterations")] = False,
+    force: Annotated[bool, typer.Option(help="overwrite --out")] = False,
 ) -> None:
     """Plot episode return, success and random level against iterations (the paper's Fig. 7 axes)."""
+    from calnet_core.files import refuse_existing
     from calnet_core.plot import plot_runs
+    refuse_existing(out, force, "plot file")
     if label and len(label) != len(runs):
         _fail(f"expected one --label per run ({len(runs)}), found {len(label)}")
     plot_runs(list(runs), out, labels=label, x_axis="steps" if steps else "iteration")
@@ -411,12 +426,13 @@ def demo(
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
     quick: Annotated[bool, typer.Option(help="tiny budgets: a smoke run of the pipeline")] = False,
     video: Annotated[bool, typer.Option(help="record a video of the zero-shot cascade")] = True,
-    force: Annotated[bool, typer.Option(help="write into an existing folder")] = False,
+    force: Annotated[bool, typer.Option(help="start an existing demo folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Train a base and an obstacle module on ball2d, assemble two obstacles zero-shot, evaluate, report."""
     from calnet_core.demo import run_demo
-    _refuse_existing(out, force)
+    from calnet_core.files import DEMO_ENTRIES, prepare_folder
+    prepare_folder(out, force, DEMO_ENTRIES, "demo folder")
     result = run_demo(out, quick=quick, seed=seed, progress=not quiet, video=video,
                       log=lambda m: console.print(f"[bold]{m}[/]"))
     for name, report in result.reports.items():

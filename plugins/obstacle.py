@@ -23,6 +23,9 @@ class ObstacleParams(AttributeParams):
     radius: float = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
+    proximity_penalty: float = Field(0.0, ge=0, le=100, description="training aid: penalty per step within "
+                                     "proximity_margin of the surface, rising linearly to this at contact (0: off)")
+    proximity_margin: float = Field(0.1, gt=0, le=5, description="distance from the surface where the proximity penalty starts (m)")
     placement: Literal["between", "uniform", "fixed"] = Field(
         "between", description="'between': on the way from the start to the target, with jitter; "
         "'uniform': anywhere in the workspace; 'fixed': at `position`")
@@ -44,7 +47,7 @@ class ObstacleParams(AttributeParams):
 class Obstacle(Attribute):
     name = "obstacle"
     Params = ObstacleParams
-    reward_terms = ("collision",)
+    reward_terms = ("collision", "proximity")
     has_violation = True
     violation_label = "collision"
     description = "a rigid ball to avoid (position phase)"
@@ -99,9 +102,14 @@ class Obstacle(Attribute):
         self.pos[ids] = placed
 
     def after_step(self, sim: Sim) -> AttributeStep:
+        p = self.params
         touching = self.contact[:, 0] > 0
+        rewards = {"collision": -p.collision_penalty * touching}
+        if p.proximity_penalty > 0:
+            gap = np.linalg.norm(self.robot.ee_pos - self.pos, axis=1) - p.radius - self.robot.ee_radius
+            rewards["proximity"] = -p.proximity_penalty * np.clip(1.0 - gap / p.proximity_margin, 0.0, 1.0)
         return AttributeStep(
-            rewards={"collision": -self.params.collision_penalty * touching},
+            rewards=rewards,
             terminated=touching if self.params.terminate_on_collision else None,
             violation=touching)
 

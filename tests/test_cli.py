@@ -44,3 +44,54 @@ def test_bad_input_is_one_line_and_exit_2(args, message):
     assert message in proc.stderr
     assert "Traceback" not in proc.stderr + proc.stdout
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def _fails(args, message):
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert message in result.output, result.output
+    assert "Traceback" not in result.output
+    return result
+
+
+def test_outputs_are_never_overwritten_without_force(tmp_path):
+    task = tmp_path / "task.toml"
+    task.write_text("keep me")
+    _fails(["show", "--save-task", str(task), "--steps", "1"], "exists; expected a new file")
+    assert task.read_text() == "keep me"
+    assert runner.invoke(app, ["show", "--save-task", str(task), "--steps", "1", "--force"]).exit_code == 0
+    assert "ball2d" in task.read_text()
+    _fails(["assemble", "examples/modules/ball2d_base.safetensors", "--out", str(tmp_path), "--force"],
+           "is a directory; expected a cascade file path")
+    assert [p.name for p in tmp_path.iterdir()] == ["task.toml"]  # no .partial left behind
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--random-level", "nan"], "finite"), (["--random-level", "2"], "less than or equal to 1"),
+    (["--num-envs", "0"], "greater than or equal to 1"), (["--num-envs", "100000000"], "less than or equal to 65536"),
+    (["--episodes", "-3"], "greater than or equal to 1"),
+])
+def test_eval_options_are_checked_not_clamped(args, message):
+    _fails(["eval", "examples/modules/ball2d_base.safetensors", *args], message)
+
+
+def test_show_refuses_a_negative_step_count():
+    _fails(["show", "--steps", "-5"], "greater than or equal to 0")
+
+
+def test_force_starts_a_run_folder_clean_and_never_deletes_foreign_files(tmp_path):
+    run = tmp_path / "run"
+    args = ["train", "base", "--out", str(run), "--steps", "2048", "-q", "-s", "ppo.num_envs=16",
+            "-s", "ppo.minibatch_size=256", "-s", "checkpoint_every=1", "-s", "curriculum.enabled=false"]
+    assert runner.invoke(app, args).exit_code == 0
+    old = sorted(p.name for p in (run / "checkpoints").iterdir())
+    assert old == ["iter_00001.safetensors", "iter_00002.safetensors"]
+    _fails(args, "exists and is not empty")
+    shorter = [a if a != "2048" else "1024" for a in args]
+    assert runner.invoke(app, [*shorter, "--force"]).exit_code == 0
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["iter_00001.safetensors"]
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 1 and "NaN" not in (run / "metrics.jsonl").read_text()
+    (run / "notes.txt").write_text("mine")
+    _fails([*args, "--force"], "holds files calnet did not write (notes.txt)")
+    assert (run / "notes.txt").read_text() == "mine" and (run / "module.safetensors").exists()

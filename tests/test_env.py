@@ -51,7 +51,8 @@ def _collision_task(robot):
     """Obstacles at the home position, so that contacts certainly happen."""
     return TaskSpec(robot=robot, random_level=0.0, max_episode_steps=30, attributes=[
         AttributeSpec(name="reaching", params={"shaping": 1.0}),
-        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.0, 0.0, 0.0)}),  # moved below
+        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.0, 0.0, 0.0),
+                                                  "proximity_penalty": 0.5}),  # moved below
         AttributeSpec(name="door"), AttributeSpec(name="speed_limit", params={"base": 0.05, "amplitude": 0.0}),
         AttributeSpec(name="force_disturbance")])
 
@@ -72,9 +73,10 @@ def test_reward_is_the_sum_of_its_terms_for_every_attribute(robot):
         for name, value in terms.items():
             seen[name] |= bool(np.any(value != 0))
     # every term that can be non-zero was, so the check above is not vacuous
-    assert seen["obstacle/collision"] and seen["speed_limit/over_limit"] and seen["reaching/shaping"]
+    assert seen["obstacle/collision"] and seen["obstacle/proximity"] and seen["speed_limit/over_limit"]
+    assert seen["reaching/shaping"]
     assert set(env.reward_term_names) == {"reaching/success", "reaching/shaping", "obstacle/collision",
-                                          "door/hit", "speed_limit/over_limit"}
+                                          "obstacle/proximity", "door/hit", "speed_limit/over_limit"}
 
 
 def test_obstacle_is_rigid_and_collisions_are_flagged():

@@ -1,11 +1,13 @@
 """Bad input from users and files is refused with a one-line CalnetError; physics that blows up is
 detected, ends the episode and is never a success."""
 
+import json
 import logging
 import math
 
 import numpy as np
 import pytest
+import safetensors.torch
 
 from calnet_core import BatchEnv, CalnetEnv
 from calnet_core.cascade import Cascade
@@ -13,7 +15,7 @@ from calnet_core.compose import compose
 from calnet_core.config import TrainConfig
 from calnet_core.errors import ActionError, CalnetError, ConfigError, InvalidParamsError, ModuleFileError, TaskFileError
 from calnet_core.evaluate import evaluate
-from calnet_core.module import PolicyModule, read_file, write_file
+from calnet_core.module import PolicyModule, read_file
 from calnet_core.task import TaskSpec
 
 BASE = "examples/modules/ball2d_base.safetensors"
@@ -70,7 +72,9 @@ def _edited(tmp_path, edit_meta=None, edit_tensors=None, source=OBSTACLE):
         edit_meta(meta)
     if edit_tensors:
         edit_tensors(tensors)
-    return write_file(tmp_path / "edited.safetensors", tensors, meta)
+    path = tmp_path / "edited.safetensors"  # written by hand: calnet itself never writes NaN into metadata
+    safetensors.torch.save_file(tensors, str(path), metadata={"calnet": json.dumps(meta)})
+    return path
 
 
 @pytest.mark.parametrize("weight", [math.nan, math.inf, -50.0, 3.0])
