@@ -15,11 +15,13 @@ import torch
 from calnet_core.cascade import Cascade
 from calnet_core.config import TrainConfig
 from calnet_core.episodes import Episodes
+from calnet_core.errors import ConfigError
 from calnet_core.module import PolicyModule
 from calnet_core.nets import gaussian_log_prob
 from calnet_core.perturbation import PrevActionPerturbation
 from calnet_core.ppo import Rollout, compute_gae
 from calnet_core.robot import InitMode
+from calnet_core.state import TrainState, generator_state, rng_state, set_generator_state, set_rng_state
 
 Obs = dict[str, np.ndarray]
 
@@ -56,6 +58,38 @@ class Collector:
         perturb = PrevActionPerturbation(comp, source.num_envs, module.meta.action_size, config.seed)
         self.perturb = perturb if prefix is not None and perturb.enabled else None
         self.chain = comp.prev_noise_mode == "chain"
+
+    # --- resumable state ------------------------------------------------------------------
+    def save_state(self, state: TrainState) -> None:
+        """The source, the current observation, the episodes in progress, the generators."""
+        get_state = getattr(self.source, "get_state", None)
+        if get_state is None:
+            raise ConfigError(f"{type(self.source).__name__} cannot save its state, so this run cannot be resumed")
+        arrays, facts = get_state()
+        state.put("source.", arrays)
+        state.facts["source"] = facts
+        state.put("obs.", self.obs)
+        e = self.episodes
+        state.put("episodes.", {"returns": e.returns, "lengths": e.lengths, "success": e.success, "diverged": e.diverged,
+                                **{f"violated.{k}": v for k, v in e.violated.items()}})
+        state.put("generator.", {"actions": generator_state(self.generator)})
+        if self.perturb is not None:
+            p = self.perturb
+            state.put("perturb.", {"offset": p.offset, "scale": p.scale, "active": p.active})
+            state.facts["perturb_rng"] = rng_state(p.rng)
+
+    def load_state(self, state: TrainState) -> None:
+        self.source.set_state(state.take("source."), state.facts["source"])  # type: ignore[attr-defined]
+        self.obs = {k: v.copy() for k, v in state.take("obs.").items()}
+        e, saved = self.episodes, state.take("episodes.")
+        e.returns[...], e.lengths[...], e.success[...], e.diverged[...] = (
+            saved["returns"], saved["lengths"], saved["success"], saved["diverged"])
+        e.violated = {k[len("violated."):]: v.copy() for k, v in saved.items() if k.startswith("violated.")}
+        set_generator_state(self.generator, state.take("generator.")["actions"])
+        if self.perturb is not None:
+            p, saved = self.perturb, state.take("perturb.")
+            p.offset, p.scale, p.active = saved["offset"].copy(), saved["scale"].copy(), saved["active"].copy()
+            set_rng_state(p.rng, state.facts["perturb_rng"])
 
     def previous(self, obs: Obs, rows: np.ndarray | None = None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """a_{i-1} as the module sees it, and as the robot gets it (they differ in 'input' mode)."""

@@ -9,7 +9,7 @@ initial states sampled around the target instead of the home position.
 from __future__ import annotations
 
 from collections import deque
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, Field, model_validator
@@ -57,6 +57,15 @@ class Curriculum:
     @property
     def finished(self) -> bool:
         return self.at_terminal and self.iterations_at_terminal >= self.config.hold_iterations
+
+    def get_state(self) -> dict[str, Any]:
+        return {"level": self.level, "queue": list(self.queue), "iterations_at_terminal": self.iterations_at_terminal}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        self.level = float(state["level"])
+        self.queue.clear()
+        self.queue.extend(float(v) for v in state["queue"])
+        self.iterations_at_terminal = int(state["iterations_at_terminal"])
 
     def queue_average(self) -> float:
         return float(np.mean(self.queue)) if self.queue else float("nan")

@@ -51,6 +51,21 @@ def route_mujoco_log() -> None:
         config.set()
 
 
+def _physics_fields(batch: mjbatch.Batch) -> list[str]:
+    """MuJoCo's state fields (mj_getState's mjSTATE_FULLPHYSICS and the rest), those this model has."""
+    fields = getattr(mjbatch, "_STATE_FIELDS", None) or [
+        "time", "qpos", "qvel", "act", "history", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied",
+        "eq_active", "mocap_pos", "mocap_quat", "userdata", "plugin_state", "plastic"]
+    out = []
+    for name in fields:
+        try:
+            if batch.bind(name).size:
+                out.append(name)
+        except (KeyError, ValueError, AttributeError):
+            continue
+    return out
+
+
 def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     """``action`` as a float64 array of ``shape``, or an ActionError saying what was wrong."""
     if action is None:
@@ -226,6 +241,43 @@ class BatchEnv:
             out[attribute.instance] = (np.concatenate([agent, own], axis=1) if own.shape[1]
                                        else agent).astype(np.float32)
         return out
+
+    # --- saving and restoring (resumable training) -------------------------------------
+    def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Everything that decides what the next steps return: the physics state of every
+        simulation, the episode clocks and facts, the robot's and attributes' per-episode arrays,
+        and the random generator. ``set_state`` puts it back, bit for bit."""
+        from calnet_core.state import object_arrays, rng_state
+        n, sim = self.num_envs, self.sim
+        arrays: dict[str, np.ndarray] = {f"physics.{f}": self.batch.bind(f).copy() for f in _physics_fields(self.batch)}
+        arrays.update({"sim.steps": sim.steps.copy(), "sim.goal": sim.goal.copy(), "sim.start": sim.start.copy()})
+        arrays.update({f"robot.{k}": v for k, v in object_arrays(self.robot, n).items()})
+        for attribute in self.attributes:
+            arrays.update({f"attribute.{attribute.instance}.{k}": v for k, v in object_arrays(attribute, n).items()})
+        facts = {"rng": rng_state(sim.rng), "random_level": sim.random_level, "init_mode": sim.init_mode,
+                 "num_envs": n, "instances": self.ids}
+        return arrays, facts
+
+    def set_state(self, arrays: dict[str, np.ndarray], facts: dict[str, Any]) -> None:
+        from calnet_core.errors import ModuleFileError
+        from calnet_core.state import set_object_arrays, set_rng_state
+        if facts.get("num_envs") != self.num_envs or facts.get("instances") != self.ids:
+            raise ModuleFileError(f"the saved environments do not fit: expected {self.num_envs} environments of "
+                                  f"{self.ids}, found {facts.get('num_envs')} of {facts.get('instances')}")
+        sim = self.sim
+        for key, value in arrays.items():
+            kind, _, name = key.partition(".")
+            if kind == "physics":
+                self.batch.bind(name)[...] = value
+        sim.steps[...], sim.goal[...], sim.start[...] = arrays["sim.steps"], arrays["sim.goal"], arrays["sim.start"]
+        set_object_arrays(self.robot, {k[6:]: v for k, v in arrays.items() if k.startswith("robot.")}, "robot")
+        for attribute in self.attributes:
+            prefix = f"attribute.{attribute.instance}."
+            set_object_arrays(attribute, {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)},
+                              attribute.instance)
+        set_rng_state(sim.rng, facts["rng"])
+        sim.random_level, sim.init_mode = float(facts["random_level"]), facts["init_mode"]
+        self.batch.forward(np.arange(self.num_envs))  # derived quantities (positions, sensors) of that state
 
     # --- rendering --------------------------------------------------------------------------
     def render(self, env_index: int = 0, width: int = 480, height: int = 480,

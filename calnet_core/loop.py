@@ -28,10 +28,12 @@ from calnet_core.collector import Collector, Source
 from calnet_core.config import TrainConfig
 from calnet_core.curriculum import Curriculum
 from calnet_core.episodes import summarize
+from calnet_core.errors import ConfigError
 from calnet_core.lean import LeanUpdater
 from calnet_core.module import ModuleMeta, PolicyModule
 from calnet_core.ppo import ReferenceUpdater, learning_rate_at, ramp
 from calnet_core.runlog import ProgressHook, RunLog
+from calnet_core.state import TrainState, load_optimizer_state, optimizer_state
 
 __all__ = ["run_ppo", "seed_everything"]
 
@@ -68,13 +70,22 @@ def sync_normalizers(target: PolicyModule, source: PolicyModule) -> None:
     target.value_norm.load_state_dict(source.value_norm.state_dict())
 
 
+Checkpoint = Callable[[int, Callable[[], TrainState] | None], None]
+
+
 def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             prefix: Cascade | None = None, weight_fixed: float | None = None,
             log: RunLog | None = None, progress: ProgressHook | None = None,
-            checkpoint: Callable[[int], None] | None = None) -> Curriculum:
+            checkpoint: Checkpoint | None = None, resume: TrainState | None = None,
+            stop: Callable[[], bool] | None = None) -> bool:
     """Train ``module`` (bound to ``module.meta.instance``) on ``source`` until the curriculum is
     done or the step budget is spent. ``prefix`` (frozen) gives a_{i-1}; the module's weight
-    ramps unless ``weight_fixed`` is given."""
+    ramps unless ``weight_fixed`` is given.
+
+    ``checkpoint(iteration, snapshot)`` is called every ``config.checkpoint_every`` iterations,
+    where ``snapshot()`` gives the training state (``None`` when it cannot be saved); ``resume``
+    continues from such a state, which ``module`` must match. ``stop()`` is asked after each
+    iteration: if true, training ends there with a checkpoint. Returns False if it was stopped."""
     ppo, comp, meta = config.ppo, config.compensate, module.meta
     compensate = meta.kind == "compensate"
     curriculum = Curriculum(config.curriculum)
@@ -94,16 +105,50 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
     steps, iteration, start = 0, 0, time.perf_counter()
     weight = weight_fixed if weight_fixed is not None else 1.0
+    if resume is not None:
+        if ppo.overlap:
+            raise ConfigError("resuming a run with ppo.overlap = true is not supported (the rollout under way "
+                              "is not saved); expected a synchronous run")
+        collector.load_state(resume)
+        curriculum.set_state(resume.facts["curriculum"])
+        load_optimizer_state(updater.optimizer, resume.take("optimizer."), resume.facts["optimizer"])
+        steps, iteration, weight = int(resume.facts["steps"]), int(resume.facts["iteration"]), float(resume.facts["weight"])
+        start -= float(resume.facts["elapsed"])
+
+    resumable = not ppo.overlap and hasattr(source, "get_state")
+
+    def snapshot() -> TrainState:
+        state = TrainState(facts={"steps": steps, "iteration": iteration, "weight": weight, "seed": config.seed,
+                                  "elapsed": time.perf_counter() - start, "curriculum": curriculum.get_state()})
+        collector.save_state(state)
+        arrays, facts = optimizer_state(updater.optimizer)
+        state.put("optimizer.", arrays)
+        state.facts["optimizer"] = facts
+        return state
+
+    def take_checkpoint() -> None:
+        assert checkpoint is not None
+        if behaviour is not module:
+            sync_normalizers(module, behaviour)
+        record_progress(meta, steps, iteration, curriculum, weight)
+        checkpoint(iteration, snapshot if resumable else None)
 
     def schedules(at: int) -> tuple[float, float]:
         w = ramp(comp.weight_init, at, comp.weight_ramp_steps) if compensate and weight_fixed is None else weight
         return w, penalty_at(config, at)
 
+    def done() -> bool:
+        """Without a curriculum the budget is the only end; with one, its terminal level and hold
+        (and the compensate weight's ramp, and ``min_steps``)."""
+        weight_done = not compensate or weight_fixed is not None or weight >= 1.0
+        return config.curriculum.enabled and curriculum.finished and weight_done and steps >= config.min_steps
+
+    completed = True
     pending: Future | None = None
     if executor is not None:
         pending = executor.submit(collector.collect, *schedules(0))
     try:
-        while steps < config.total_steps:
+        while steps < config.total_steps and not (iteration > 0 and done()):
             lr = learning_rate_at(ppo, steps, config.total_steps)
             updater.set_learning_rate(lr)
             weight, penalty = schedules(steps)
@@ -140,13 +185,11 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             if progress is not None:
                 progress(row)
             if checkpoint is not None and config.checkpoint_every and iteration % config.checkpoint_every == 0:
-                if behaviour is not module:
-                    sync_normalizers(module, behaviour)
-                record_progress(meta, steps, iteration, curriculum, weight)
-                checkpoint(iteration)
-            weight_done = not compensate or weight_fixed is not None or weight >= 1.0
-            # without a curriculum the budget is the only end; with one, its terminal level (and hold)
-            if config.curriculum.enabled and curriculum.finished and weight_done and steps >= config.min_steps:
+                take_checkpoint()
+            if stop is not None and stop():
+                if checkpoint is not None and not (config.checkpoint_every and iteration % config.checkpoint_every == 0):
+                    take_checkpoint()
+                completed = False
                 break
     finally:
         if executor is not None:
@@ -163,4 +206,4 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     module.requires_grad_(False)
     record_progress(meta, steps, iteration, curriculum, weight)
     meta.init_mode, meta.seed = config.curriculum.init_mode, config.seed
-    return curriculum
+    return completed

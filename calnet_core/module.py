@@ -93,6 +93,8 @@ class ModuleMeta(BaseModel):
     robot_provider: ProviderInfo | None = None
     versions: dict[str, str] = Field(default_factory=versions)
     created: str = Field(default_factory=now)
+    status: Literal["complete", "checkpoint", "interrupted"] = Field(
+        "complete", description="'interrupted': training was stopped before its end (calnet train --resume continues it)")
 
     @model_validator(mode="after")
     def _finite_and_bounded(self) -> ModuleMeta:

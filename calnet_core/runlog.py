@@ -19,13 +19,26 @@ def finite_or_null(row: dict[str, Any]) -> dict[str, Any]:
 class RunLog:
     """metrics.jsonl as the run goes (so a crash keeps what was done), metrics.csv at the end."""
 
-    def __init__(self, run_dir: Path | None):
+    def __init__(self, run_dir: Path | None, resume_after: int | None = None):
+        """``resume_after``: keep the rows of the iterations up to this one (a resumed run)."""
         self.run_dir = run_dir
         self.rows: list[dict[str, Any]] = []
         self._file = None
         if run_dir is not None:
             run_dir.mkdir(parents=True, exist_ok=True)
-            self._file = (run_dir / "metrics.jsonl").open("w")
+            path = run_dir / "metrics.jsonl"
+            if resume_after is not None and path.is_file():
+                for line in path.read_text().splitlines():
+                    try:
+                        row = json.loads(line)
+                    except json.JSONDecodeError:
+                        break  # a line cut by a kill: the rows before it are whole
+                    if isinstance(row, dict) and row.get("iteration", 0) <= resume_after:
+                        self.rows.append(row)
+            self._file = path.open("w")
+            for row in self.rows:
+                self._file.write(json.dumps(row, allow_nan=False) + "\n")
+            self._file.flush()
 
     def write(self, row: dict[str, Any]) -> None:
         self.rows.append(row)

@@ -84,6 +84,12 @@ class FlatSource:
     def set_random_level(self, level: float, init_mode: str | None = None) -> None:
         self.env.set_random_level(level, init_mode)  # type: ignore[arg-type]
 
+    def get_state(self) -> tuple[dict[str, np.ndarray], dict]:
+        return self.env.get_state()
+
+    def set_state(self, arrays: dict[str, np.ndarray], facts: dict) -> None:
+        self.env.set_state(arrays, facts)
+
     def close(self) -> None:
         self.env.close()
 

@@ -4,12 +4,21 @@ plain PPO baselines (on a whole calnet task, or on any Gymnasium id).
 Each writes a run folder when given one: ``config.toml``, ``metrics.jsonl`` and ``metrics.csv``
 (one row per iteration), ``checkpoints/`` and the final ``module.safetensors`` (plus
 ``cascade.safetensors`` for attribute modules). The loop itself is in ``calnet_core.loop``.
+
+A run survives interruption: the first Ctrl-C (or SIGTERM) ends training after the iteration
+under way with a checkpoint and a ``module.safetensors`` marked ``status = "interrupted"``; a
+second one stops at once. ``resume(run_dir)`` continues from the last checkpoint and ends where
+the uninterrupted run with the same seed ends, bit for bit (``tests/test_resume.py``).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,13 +28,14 @@ from calnet_core.collector import Source
 from calnet_core.compose import ComposedTask, compose
 from calnet_core.config import TrainConfig, default_base_task
 from calnet_core.env import BatchEnv
-from calnet_core.errors import ConfigError, IncompatibleError
+from calnet_core.errors import CalnetError, ConfigError, IncompatibleError, ModuleFileError
 from calnet_core.files import atomic_write_text
 from calnet_core.loop import run_ppo, seed_everything
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
 from calnet_core.registry import Registry, get_registry
 from calnet_core.runlog import RunLog, rich_progress
 from calnet_core.sources import FlatSource, GymSource
+from calnet_core.state import TrainState, latest_checkpoint, module_path, state_path
 from calnet_core.task import AttributeSpec, TaskSpec
 
 
@@ -90,25 +100,85 @@ def _write_config(run_dir: Path | None, config: TrainConfig, kind: str, extra: d
     atomic_write_text(run_dir / "run.json", json.dumps({"kind": kind, **(extra or {})}, indent=2) + "\n")
 
 
-def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Callable[[int], None] | None:
+class TrainingInterrupted(CalnetError):
+    """Training was stopped by Ctrl-C or SIGTERM; the run folder holds a checkpoint to resume from."""
+
+
+@dataclass
+class Resume:
+    """Where a resumed run starts: the checkpoint's module and training state."""
+
+    module: PolicyModule
+    state: TrainState
+    iteration: int
+
+
+def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Callable[[int, Callable[[], TrainState] | None], None] | None:
     if run_dir is None:
         return None
-    return lambda iteration: module.save(run_dir / "checkpoints" / f"iter_{iteration:05d}.safetensors")
+
+    def save(iteration: int, snapshot: Callable[[], TrainState] | None) -> None:
+        module.meta.status = "checkpoint"
+        try:
+            module.save(module_path(run_dir, iteration))
+        finally:
+            module.meta.status = "complete"
+        if snapshot is not None:  # after the module: a kill between the two leaves the previous pair the last whole one
+            snapshot().save(state_path(run_dir, iteration))
+    return save
+
+
+@contextmanager
+def interruptible() -> Iterator[Callable[[], bool]]:
+    """``stop()`` turns true at the first Ctrl-C or SIGTERM, so training ends after the iteration
+    under way, with a checkpoint; a second one raises KeyboardInterrupt at once."""
+    hit = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield hit.is_set
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if hit.is_set():
+            raise KeyboardInterrupt
+        hit.set()
+        sys.stderr.write("\ncalnet: stopping after this iteration, with a checkpoint (Ctrl-C again to stop now)\n")
+
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield hit.is_set
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None, label: str, progress: bool,
          prefix: Cascade | None = None, weight_fixed: float | None = None,
-         registry: Registry | None = None) -> list[dict[str, Any]]:
+         registry: Registry | None = None, resume: Resume | None = None) -> list[dict[str, Any]]:
     """Train with a progress bar and a run log, close the source, save the final module (a
     compensate module with its activity and fragility, measured once training is over)."""
-    log = RunLog(run_dir)
+    log = RunLog(run_dir, resume_after=resume.iteration if resume is not None else None)
+    completed = False
     try:
-        with rich_progress(config.total_steps, label, progress) as hook:
-            run_ppo(source, module, config, prefix=prefix, weight_fixed=weight_fixed, log=log, progress=hook,
-                    checkpoint=_checkpointer(run_dir, module))
+        with interruptible() as stop, rich_progress(config.total_steps, label, progress) as hook:
+            completed = run_ppo(source, module, config, prefix=prefix, weight_fixed=weight_fixed, log=log,
+                                progress=hook, checkpoint=_checkpointer(run_dir, module),
+                                resume=resume.state if resume is not None else None, stop=stop)
+    except KeyboardInterrupt:  # stopped at once: the module as it is, no new checkpoint
+        if run_dir is not None:
+            module.meta.status = "interrupted"
+            module.save(run_dir / "module.safetensors")
+        raise
     finally:
         log.close()
         source.close()
+    if not completed:
+        module.meta.status = "interrupted"
+        where = ""
+        if run_dir is not None:
+            module.save(run_dir / "module.safetensors")
+            where = f"; module.safetensors is marked interrupted; continue with: calnet train --resume {run_dir}"
+        raise TrainingInterrupted(f"training stopped at step {module.meta.steps:,} "
+                                  f"(iteration {module.meta.iterations}){where}")
     if prefix is not None:
         from calnet_core.ordering import activity, fragility
         base = prefix.modules[prefix.bindings[0].module]
@@ -121,16 +191,19 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
 
 def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig, run_dir: Path | None,
                    progress: bool, prefix: Cascade | None, registry: Registry | None,
-                   module: PolicyModule | None = None, weight_fixed: float | None = None) -> TrainResult:
+                   module: PolicyModule | None = None, weight_fixed: float | None = None,
+                   resume: Resume | None = None) -> TrainResult:
     registry = registry or get_registry()
     seed_everything(config.seed, config.torch_threads)
     env = BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry)
+    if resume is not None:
+        module = resume.module
     module = module or new_module(env, instance, kind, config, registry)
     module.meta.train_config = config.model_dump(mode="json", exclude_none=True)
     if prefix is not None:
         module.meta.activity = module.meta.fragility = None  # measured again at the end, for the module as it ends
     rows = _run(env, module, config, run_dir, f"train {kind} {module.meta.attribute} on {task.robot}", progress,
-                prefix, weight_fixed, registry)
+                prefix, weight_fixed, registry, resume)
     cascade = None
     if prefix is not None:
         cascade = Cascade(task, [*prefix.modules, module],
@@ -141,17 +214,20 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
 
 
 def train_base(config: TrainConfig, run_dir: str | Path | None = None, progress: bool = True,
-               registry: Registry | None = None) -> TrainResult:
+               registry: Registry | None = None, resume: Resume | None = None) -> TrainResult:
     """Train a base module (reaching) on ``config.task`` (default: ball2d, shaped reaching)."""
     task = config.task or default_base_task()
     config = config.model_copy(update={"task": task})
     run_dir = Path(run_dir) if run_dir is not None else None
-    _write_config(run_dir, config, "base")
-    return _train_on_task(task, task.attributes[0].id or "", "base", config, run_dir, progress, None, registry)
+    if resume is None:
+        _write_config(run_dir, config, "base")
+    return _train_on_task(task, task.attributes[0].id or "", "base", config, run_dir, progress, None, registry,
+                          resume=resume)
 
 
 def train_attribute(config: TrainConfig, on: str | Path | Cascade, run_dir: str | Path | None = None,
-                    progress: bool = True, registry: Registry | None = None) -> TrainResult:
+                    progress: bool = True, registry: Registry | None = None,
+                    resume: Resume | None = None) -> TrainResult:
     """Train a compensate module for ``config.attribute`` on top of a base or cascade file.
 
     The training task is the cascade's task with the attribute appended, or ``config.task`` when
@@ -178,12 +254,13 @@ def train_attribute(config: TrainConfig, on: str | Path | Cascade, run_dir: str 
     instance = task.attributes[-1].id or ""
     config = config.model_copy(update={"task": task})
     run_dir = Path(run_dir) if run_dir is not None else None
-    _write_config(run_dir, config, "attribute", {"on": str(on) if not isinstance(on, Cascade) else None})
-    return _train_on_task(task, instance, "compensate", config, run_dir, progress, prefix, registry)
+    if resume is None:
+        _write_config(run_dir, config, "attribute", {"on": str(Path(on).resolve()) if not isinstance(on, Cascade) else None})
+    return _train_on_task(task, instance, "compensate", config, run_dir, progress, prefix, registry, resume=resume)
 
 
 def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path | None = None,
-             progress: bool = True, registry: Registry | None = None) -> TrainResult:
+             progress: bool = True, registry: Registry | None = None, resume: Resume | None = None) -> TrainResult:
     """Continue training the last module of a cascade on its task (or ``config.task``), the
     earlier ones frozen. The module's weight stays at the value it reached."""
     full = load_cascade(cascade_path, registry)
@@ -192,23 +269,27 @@ def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path 
         raise IncompatibleError("the last module of this cascade is bound to several instances; fine-tuning "
                                 "trains a module bound once (train an attribute on the cascade instead)")
     module = full.modules[last.module]
+    if resume is not None:  # the checkpoint's module takes the place of the cascade's last
+        full.modules[last.module] = module = resume.module
     task = config.task or full.task
     composed = compose(task, registry)
     validate(full, composed)  # the cascade must fit the task it is tuned on
     rebind(module, composed, last.instance, config)
     config = config.model_copy(update={"task": task})
     run_dir = Path(run_dir) if run_dir is not None else None
-    _write_config(run_dir, config, "finetune", {"cascade": str(cascade_path)})
+    if resume is None:
+        _write_config(run_dir, config, "finetune", {"cascade": str(Path(cascade_path).resolve())})
     if len(full.bindings) == 1:
-        return _train_on_task(task, last.instance, "base", config, run_dir, progress, None, registry, module)
+        return _train_on_task(task, last.instance, "base", config, run_dir, progress, None, registry, module,
+                              resume=resume)
     prefix = Cascade(task, [m for k, m in enumerate(full.modules) if k != last.module],
                      [Binding(b.module - (b.module > last.module), b.instance) for b in full.bindings[:-1]])
     return _train_on_task(task, last.instance, "compensate", config, run_dir, progress, prefix, registry,
-                          module, weight_fixed=module.meta.weight)
+                          module, weight_fixed=module.meta.weight, resume=resume)
 
 
 def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress: bool = True,
-               registry: Registry | None = None) -> TrainResult:
+               registry: Registry | None = None, resume: Resume | None = None) -> TrainResult:
     """The paper's baseline: plain PPO on a whole calnet task (``config.task``), one network seeing
     every instance's state, with the curriculum (or reverse curriculum) of ``config.curriculum``."""
     if config.task is None:
@@ -222,10 +303,12 @@ def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress:
                       action_size=source.env.robot.nu, net=config.net, value_inputs=["all"], value_input_size=size,
                       task=task.to_dict(), train_config=config.model_dump(mode="json", exclude_none=True),
                       robot_provider=_provider(registry, "robot", task.robot))
-    module = PolicyModule(meta)
+    module = PolicyModule(meta) if resume is None else resume.module
     run_dir = Path(run_dir) if run_dir is not None else None
-    _write_config(run_dir, config, "ppo")
-    rows = _run(source, module, config, run_dir, f"train ppo on {task.robot} + {' + '.join(source.env.ids)}", progress)
+    if resume is None:
+        _write_config(run_dir, config, "ppo", {"source": "task"})
+    rows = _run(source, module, config, run_dir, f"train ppo on {task.robot} + {' + '.join(source.env.ids)}", progress,
+                resume=resume)
     return TrainResult(module, None, rows, run_dir)
 
 
@@ -244,6 +327,40 @@ def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: 
                       action_high=source.high.tolist(), train_config=config.model_dump(mode="json", exclude_none=True))
     module = PolicyModule(meta)
     run_dir = Path(run_dir) if run_dir is not None else None
-    _write_config(run_dir, config, "ppo")
+    _write_config(run_dir, config, "ppo", {"source": "gym"})
     rows = _run(source, module, config, run_dir, f"train ppo {config.env_id}", progress)
     return TrainResult(module, None, rows, run_dir)
+
+
+def resume(run_dir: str | Path, progress: bool = True, registry: Registry | None = None) -> TrainResult:
+    """Continue the run in ``run_dir`` from its last checkpoint, with its own config."""
+    run_dir = Path(run_dir)
+    try:
+        info = json.loads((run_dir / "run.json").read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{run_dir}: expected a calnet run folder with a readable run.json, found "
+                          f"{type(exc).__name__}: {getattr(exc, 'strerror', None) or exc}") from exc
+    config = TrainConfig.load(run_dir / "config.toml")
+    iteration = latest_checkpoint(run_dir)
+    if iteration is None:
+        raise ModuleFileError(f"{run_dir}: no checkpoint to resume from (expected checkpoints/iter_N.safetensors "
+                              "with its state_N.safetensors; set checkpoint_every > 0)")
+    at = Resume(PolicyModule.load(module_path(run_dir, iteration)), TrainState.load(state_path(run_dir, iteration)),
+                iteration)
+    if at.state.facts.get("seed") != config.seed:
+        raise ModuleFileError(f"{run_dir}: the checkpoint was made with seed {at.state.facts.get('seed')}, the "
+                              f"config says {config.seed}; expected the run's own config.toml")
+    kind = info.get("kind")
+    if kind == "base":
+        return train_base(config, run_dir, progress, registry, resume=at)
+    if kind == "attribute":
+        if not info.get("on"):
+            raise ConfigError(f"{run_dir}: the run was trained on a cascade given in Python, not a file; "
+                              "resume it with train_attribute(..., resume=...)")
+        return train_attribute(config, info["on"], run_dir, progress, registry, resume=at)
+    if kind == "finetune":
+        return finetune(config, info["cascade"], run_dir, progress, registry, resume=at)
+    if kind == "ppo" and info.get("source") == "task":
+        return train_flat(config, run_dir, progress, registry, resume=at)
+    raise ConfigError(f"{run_dir}: expected a run of kind base, attribute, finetune or ppo on a calnet task, found "
+                      f"{kind!r}{' on a Gymnasium id (its environments cannot be saved)' if kind == 'ppo' else ''}")

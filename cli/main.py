@@ -43,6 +43,10 @@ def one_line_errors(command: Callable[P, R]) -> Callable[P, R]:
         try:
             return command(*args, **kwargs)
         except CalnetError as exc:
+            from calnet_core.train import TrainingInterrupted
+            if isinstance(exc, TrainingInterrupted):
+                err_console.print(f"[bold yellow]interrupted:[/] {exc}", highlight=False, soft_wrap=True)
+                raise typer.Exit(code=130) from None
             _fail(str(exc))
         except (typer.Exit, typer.Abort, KeyboardInterrupt):
             raise
@@ -148,8 +152,31 @@ def show(
 
 
 # --- learning -----------------------------------------------------------------------------------
-train_app = typer.Typer(no_args_is_help=True, help="Train a base module, an attribute module, or plain PPO.")
+train_app = typer.Typer(help="Train a base module, an attribute module, or plain PPO; --resume RUN_DIR continues a run.")
 app.add_typer(train_app, name="train")
+
+
+@train_app.callback(invoke_without_command=True)
+def train_group(
+    ctx: typer.Context,
+    resume: Annotated[Path | None, typer.Option("--resume", help="continue the run in this folder from its last checkpoint")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar (with --resume)")] = False,
+) -> None:
+    if resume is not None:
+        if ctx.invoked_subcommand is not None:
+            _fail(f"--resume continues a run with its own config; expected no subcommand, found {ctx.invoked_subcommand!r}")
+        _resume(resume, quiet)
+        raise typer.Exit()
+    if ctx.invoked_subcommand is None:
+        console.print(ctx.get_help())
+        raise typer.Exit()
+
+
+@one_line_errors
+def _resume(run_dir: Path, quiet: bool) -> None:
+    from calnet_core.train import resume
+    result = resume(run_dir, progress=not quiet)
+    _summary(result, run_dir)
 
 ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="a TOML training config (calnet_core.config.TrainConfig)")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", "-s", help="override a config field: KEY=VALUE, e.g. ppo.learning_rate=1e-3")]

@@ -84,12 +84,12 @@ def test_force_starts_a_run_folder_clean_and_never_deletes_foreign_files(tmp_pat
     args = ["train", "base", "--out", str(run), "--steps", "2048", "-q", "-s", "ppo.num_envs=16",
             "-s", "ppo.minibatch_size=256", "-s", "checkpoint_every=1", "-s", "curriculum.enabled=false"]
     assert runner.invoke(app, args).exit_code == 0
-    old = sorted(p.name for p in (run / "checkpoints").iterdir())
+    old = sorted(p.name for p in (run / "checkpoints").glob("iter_*"))
     assert old == ["iter_00001.safetensors", "iter_00002.safetensors"]
     _fails(args, "exists and is not empty")
     shorter = [a if a != "2048" else "1024" for a in args]
     assert runner.invoke(app, [*shorter, "--force"]).exit_code == 0
-    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["iter_00001.safetensors"]
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["iter_00001.safetensors", "state_00001.safetensors"]
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 1 and "NaN" not in (run / "metrics.jsonl").read_text()
     (run / "notes.txt").write_text("mine")
