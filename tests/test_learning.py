@@ -47,7 +47,8 @@ def test_run_folder_has_config_metrics_checkpoints_and_module(trained):
     run = trained["root"] / "obstacle"
     for name in ("config.toml", "metrics.jsonl", "metrics.csv", "module.safetensors", "cascade.safetensors"):
         assert (run / name).is_file(), name
-    assert len(list((run / "checkpoints").glob("*.safetensors"))) == 2
+    assert sorted(p.name for p in (run / "checkpoints").glob("*.safetensors")) == [
+        "iter_00001.safetensors", "iter_00002.safetensors", "state_00001.safetensors", "state_00002.safetensors"]
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2]
     for key in ("random_level", "weight", "episode_return" if rows[-1]["episodes"] else "episodes", "approx_kl"):
@@ -160,7 +161,7 @@ def test_bad_module_files_give_one_line_errors(trained, tmp_path):
     with safetensors.safe_open(str(trained["base_file"]), "pt") as f:
         safetensors.torch.save_file(tensors, str(edited), metadata=f.metadata())
     for path, message in [(cut, "truncated"), (text, "expected a safetensors file"),
-                          (bare, "without calnet metadata"), (edited, "do not match its metadata"),
+                          (bare, "without calnet metadata"), (edited, "has shape \\[5\\], its metadata declares \\[2\\]"),
                           (tmp_path / "missing.safetensors", "no such module file")]:
         with pytest.raises(ModuleFileError, match=message):
             load_cascade(path)
