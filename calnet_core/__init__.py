@@ -1,16 +1,18 @@
 """calnet: the Cascade Attribute Learning Network."""
 
 from calnet_core.attribute import Attribute, AttributeParams, AttributeStep
+from calnet_core.checks import Coordinate, Position
 from calnet_core.compose import ComposedTask, compose
 from calnet_core.env import BatchEnv
 from calnet_core.errors import (
-                                CalnetError,
-                                DuplicateNameError,
-                                IncompatibleError,
-                                InvalidParamsError,
-                                PluginError,
-                                TaskFileError,
-                                UnknownNameError,
+    ActionError,
+    CalnetError,
+    DuplicateNameError,
+    IncompatibleError,
+    InvalidParamsError,
+    PluginError,
+    TaskFileError,
+    UnknownNameError,
 )
 from calnet_core.gym_env import CalnetEnv, CalnetVectorEnv, make_env, register_envs
 from calnet_core.hookspecs import hookimpl
@@ -41,6 +43,7 @@ def __getattr__(name: str):
 register_envs()
 
 __all__ = [
+                                "ActionError",
                                 "Attribute",
                                 "AttributeParams",
                                 "AttributeSpec",
@@ -50,10 +53,12 @@ __all__ = [
                                 "CalnetError",
                                 "CalnetVectorEnv",
                                 "ComposedTask",
+                                "Coordinate",
                                 "DuplicateNameError",
                                 "IncompatibleError",
                                 "InvalidParamsError",
                                 "PluginError",
+                                "Position",
                                 "Robot",
                                 "RobotParams",
                                 "Sim",

@@ -8,9 +8,9 @@ and defaults are validated like given values, so a Python user gets the same ref
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import ConfigDict
+from pydantic import ConfigDict, Field
 
 STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
 
@@ -22,6 +22,10 @@ MAX_SUBSTEPS = 10_000
 MAX_WIDTH = 4_096          # a hidden layer, an observation or an action
 MAX_LAYERS = 16
 MAX_STEPS = 10**12         # an environment-step budget
+
+# A point in a task's world (m): plugins type positions with it, so that a target at 1e300 is refused.
+Coordinate = Annotated[float, Field(ge=-100.0, le=100.0)]
+Position = tuple[Coordinate, Coordinate, Coordinate]
 
 
 def non_finite(value: Any, where: str = "") -> str | None:

@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
+from calnet_core.checks import Position
 from calnet_core.sim import Sim
 
 Fraction = Annotated[float, Field(ge=0, le=1)]
@@ -29,7 +30,7 @@ class ObstacleParams(AttributeParams):
     placement: Literal["between", "uniform", "fixed"] = Field(
         "between", description="'between': on the way from the start to the target, with jitter; "
         "'uniform': anywhere in the workspace; 'fixed': at `position`")
-    position: tuple[float, float, float] | None = Field(None, description="the position for placement='fixed'")
+    position: Position | None = Field(None, description="the position for placement='fixed'")
     between_range: tuple[Fraction, Fraction] = Field((0.3, 0.7), description="fraction of the way from start to target")
     jitter: float = Field(0.1, ge=0, le=5, description="sideways jitter for 'between' placement (m)")
     clearance: float = Field(0.05, ge=0, le=5, description="free margin kept around the start and the target (m)")

@@ -7,11 +7,12 @@ import numpy as np
 from pydantic import Field
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
+from calnet_core.checks import Position
 from calnet_core.sim import Sim
 
 
 class ReachingParams(AttributeParams):
-    target: tuple[float, float, float] | None = Field(None, description="target position; default: the robot's default goal")
+    target: Position | None = Field(None, description="target position; default: the robot's default goal")
     randomize_target: bool = Field(False, description="draw the target anywhere in the workspace each episode")
     target_radius: float = Field(0.08, gt=0, le=5, description="radius of the target ball (m)")
     success_reward: float = Field(10.0, description="reward on touching the target (the paper's sparse reward)")

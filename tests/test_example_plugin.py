@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import site
 import subprocess
 import sys
@@ -62,8 +63,15 @@ print("ok")
     assert refused.returncode == 2 and "needs a planar robot" in refused.stderr
 
 
-@pytest.mark.slow
-def test_plugin_is_not_visible_outside_its_venv():
+def test_an_importable_but_uninstalled_plugin_is_not_discovered(tmp_path):
+    """Entry points are the only door: with the package importable (on PYTHONPATH) but not
+    installed (no metadata beside it), its attribute is not listed, while an installed one is
+    (the test above)."""
+    shutil.copytree(EXAMPLE / "calnet_keepout", tmp_path / "calnet_keepout")  # the code alone, no *.egg-info
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    importable = subprocess.run([sys.executable, "-c", "import calnet_keepout; print(calnet_keepout.KeepOut.name)"],
+                                capture_output=True, text=True, env=env)
+    assert importable.returncode == 0 and importable.stdout.strip() == "keep_out", importable.stderr
     listing = subprocess.run([sys.executable, "-m", "calnet_cli.main", "plugins", "--json"],
-                             capture_output=True, text=True, check=True)
+                             capture_output=True, text=True, check=True, env=env)
     assert "keep_out" not in {p["name"] for p in json.loads(listing.stdout)["plugins"]}

@@ -106,7 +106,12 @@ def test_zero_shot_assembly_binds_one_module_twice_and_evaluates(trained, tmp_pa
     report = evaluate(loaded, episodes=12, num_envs=4)
     assert report.episodes == 12
     assert set(report.violations) == {"obstacle_0", "obstacle_1"} and set(report.violations_by_attribute) == {"obstacle"}
-    assert 0.0 <= report.success.low <= report.success.rate <= report.success.high <= 1.0
+    # an episode that touched either obstacle collided: the attribute's rate is their union
+    each = [v.rate for v in report.violations.values()]
+    assert max(each) <= report.violations_by_attribute["obstacle"].rate <= sum(each) + 1e-12
+    assert report.clean_success.rate <= report.success.rate
+    assert report.success.count == round(report.success.rate * report.episodes)
+    assert evaluate(loaded, episodes=12, num_envs=4) == report  # deterministic actions, one seed: the same episodes
 
 
 def test_assembly_without_a_task_appends_one_instance_per_module(trained):
@@ -184,9 +189,15 @@ def test_state_only_compensate_network_has_no_action_input(trained):
     assert result.module.policy.mean[0].in_features == meta.obs_size
 
 
-def test_reverse_curriculum_is_recorded(tmp_path):
-    result = train_base(tiny("base", 'curriculum.init_mode="reverse"'), tmp_path, progress=False)
-    assert result.module.meta.init_mode == "reverse"
+def test_reverse_curriculum_starts_episodes_around_the_target(tmp_path):
+    """Not only recorded: at random level 0.05 around the target nearly every first episode
+    reaches it at once, while from around home none does within the same steps."""
+    quick = ["ppo.rollout_steps=32", "total_steps=512", "curriculum.initial_level=0.05"]
+    reverse = train_base(tiny("base", 'curriculum.init_mode="reverse"', *quick), tmp_path, progress=False)
+    forward = train_base(tiny("base", *quick), progress=False)
+    assert reverse.module.meta.init_mode == "reverse"
+    assert reverse.metrics[0]["success_rate"] > 0.8 and reverse.metrics[0]["episode_length"] < 10
+    assert all(r.get("success_rate", 0.0) < 0.2 for r in forward.metrics)
 
 
 def test_finetune_changes_only_the_last_module(trained, tmp_path):

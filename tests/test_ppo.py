@@ -144,7 +144,14 @@ def test_ppo_update_moves_the_mean_toward_advantaged_actions():
     with torch.no_grad():
         after = policy(obs.reshape(-1, 3)).mean().item()
     assert after > before + 0.05
-    assert 0.0 <= stats["clip_fraction"] <= 1.0 and stats["approx_kl"] >= 0.0
+    # the policy moved, so the statistics of the update say so; an update that cannot move it reports none
+    assert stats["approx_kl"] > 1e-4 and 0.0 < stats["clip_fraction"] < 1.0
+    with torch.no_grad():
+        logp = policy.log_prob(obs.reshape(-1, 3), actions.reshape(-1, 1))[0].reshape(64, 4)
+    frozen = Rollout(obs, obs, actions, logp, torch.zeros(64, 4), torch.zeros(64, 4), torch.zeros(64, 4))
+    still = ppo_update(policy, value, torch.optim.SGD([*policy.parameters(), *value.parameters()], lr=0.0),
+                       frozen, advantages, advantages, cfg, torch.Generator().manual_seed(0))
+    assert still["approx_kl"] == pytest.approx(0.0, abs=1e-7) and still["clip_fraction"] == 0.0
 
 
 def test_gaussian_log_prob_matches_torch_distributions():

@@ -8,7 +8,7 @@ import pytest
 
 from calnet_core import Attribute, AttributeParams, hookimpl, hookspecs
 from calnet_core.errors import UnknownNameError
-from calnet_core.registry import load_registry
+from calnet_core.registry import get_registry, load_registry
 
 BUILTIN_ROBOTS = {"ball2d", "arm2d", "arm3d"}
 BUILTIN_ATTRIBUTES = {"reaching", "obstacle", "door", "speed_limit", "force_disturbance"}
@@ -156,7 +156,8 @@ def test_every_hook_is_documented_and_tested():
     hooks = [n for n in dir(hookspecs) if n.startswith("calnet_")]
     assert hooks == ["calnet_register_attributes", "calnet_register_robots"]
     guide = (Path(__file__).parents[1] / "docs" / "plugins.md").read_text()
-    here = Path(__file__).read_text()
+    registry = get_registry()
     for hook in hooks:
         assert hook in guide, f"{hook} is not documented in docs/plugins.md"
-        assert f"def {hook}(self" in here, f"{hook} has no test plugin here"
+        implementers = {impl.plugin_name for impl in getattr(registry.plugin_manager.hook, hook).get_hookimpls()}
+        assert implementers, f"no installed plugin implements {hook}"
