@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import gymnasium as gym
@@ -16,9 +18,10 @@ import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
+from calnet_core.attribute import AttributeStep
 from calnet_core.checks import MAX_ENVS
 from calnet_core.compose import ComposedTask, compose
-from calnet_core.errors import ActionError, ConfigError
+from calnet_core.errors import ActionError, CalnetError, ConfigError, PluginError
 from calnet_core.registry import Registry
 from calnet_core.robot import InitMode, StateField
 from calnet_core.sim import Sim
@@ -49,6 +52,13 @@ def route_mujoco_log() -> None:
         config.logto_file = False
         config.logto_console = False
         config.set()
+
+
+def _describe_instance(attribute: Any, registry: Registry | None) -> str:
+    from calnet_core.registry import get_registry
+    provider = (registry or get_registry()).provider_of(type(attribute))
+    by = f", plugin {provider.plugin!r} from {provider.distribution}" if provider is not None else ""
+    return f"attribute instance {attribute.instance!r} ({attribute.name}{by})"
 
 
 def _physics_fields(batch: mjbatch.Batch) -> list[str]:
@@ -112,9 +122,12 @@ class BatchEnv:
         self.sim = Sim(self.model, self.batch, self.robot, np.random.default_rng(seed),
                        dt=self.spec.control_dt, substeps=self.spec.substeps,
                        random_level=self.spec.random_level, init_mode=self.spec.init_mode)
+        self._who = {a.instance: _describe_instance(a, registry) for a in self.attributes}
+        self._checked_observe = self._checked_step = False
         self.robot.bind(self.sim)
         for attribute in self.attributes:
-            attribute.bind(self.sim)
+            with self._blame(attribute, "bind"):
+                attribute.bind(self.sim)
         self.ids = [a.instance for a in self.attributes]
         self.state_fields: dict[str, list[StateField]] = {
             a.instance: self.robot.state_fields() + a.state_fields() for a in self.attributes}
@@ -152,7 +165,8 @@ class BatchEnv:
         self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
         sim.steps[ids] = 0
         base, *others = self.attributes
-        base.initialize_episode(sim, ids)  # sets sim.goal, which reverse curriculum centers on
+        with self._blame(base, "initialize_episode"):
+            base.initialize_episode(sim, ids)  # sets sim.goal, which reverse curriculum centers on
         centers = (sim.goal[ids] if sim.init_mode == "reverse"
                    else np.broadcast_to(robot.home_ee(), (len(ids), 3)))
         robot.qpos[ids] = robot.initial_qpos(sim.rng, sim.random_level, centers)
@@ -160,9 +174,11 @@ class BatchEnv:
         self.batch.forward(ids)
         sim.start[ids] = robot.ee_pos[ids]
         for attribute in others:
-            attribute.initialize_episode(sim, ids)
+            with self._blame(attribute, "initialize_episode"):
+                attribute.initialize_episode(sim, ids)
         for attribute in self.attributes:
-            attribute.before_step(sim)  # time-dependent parts (a door, a force) at t = 0
+            with self._blame(attribute, "before_step"):
+                attribute.before_step(sim)  # time-dependent parts (a door, a force) at t = 0
         self.batch.forward(ids)
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray,
@@ -171,7 +187,8 @@ class BatchEnv:
         sim = self.sim
         self.robot.apply_action(action)
         for attribute in self.attributes:
-            attribute.before_step(sim)
+            with self._blame(attribute, "before_step"):
+                attribute.before_step(sim)
         failed = np.zeros(self.num_envs, dtype=bool)
         try:
             self.batch.step(nstep=sim.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
@@ -187,7 +204,10 @@ class BatchEnv:
         attr_info: dict[str, np.ndarray] = {}
         success = np.zeros(self.num_envs, dtype=bool)
         for attribute in self.attributes:
-            out = attribute.after_step(sim)
+            with self._blame(attribute, "after_step"):
+                out = attribute.after_step(sim)
+            if not self._checked_step:
+                self._check_step(attribute, out)
             for name, value in out.rewards.items():
                 terms[f"{attribute.instance}/{name}"] = value
                 reward += value
@@ -205,6 +225,7 @@ class BatchEnv:
             reward[diverged] = 0.0
             for value in terms.values():
                 value[diverged] = 0.0
+        self._checked_step = True
         truncated = (sim.steps >= self.max_episode_steps) & ~terminated
         obs = self._observe()
         info: dict[str, Any] = {"reward_terms": terms, "success": success, "violation": violation,
@@ -237,10 +258,53 @@ class BatchEnv:
         agent = self.robot.agent_state()
         out = {}
         for attribute in self.attributes:
-            own = attribute.observe(self.sim)
+            with self._blame(attribute, "observe"):
+                own = attribute.observe(self.sim)
+            if not self._checked_observe:
+                self._check_observe(attribute, own)
             out[attribute.instance] = (np.concatenate([agent, own], axis=1) if own.shape[1]
                                        else agent).astype(np.float32)
+        self._checked_observe = True
         return out
+
+    # --- plugin contracts -----------------------------------------------------------------
+    @contextmanager
+    def _blame(self, attribute: Any, hook: str) -> Iterator[None]:
+        """An exception inside a plugin's hook names the instance, the plugin and its distribution."""
+        try:
+            yield
+        except CalnetError:
+            raise
+        except Exception as exc:
+            raise PluginError(f"{self._who[attribute.instance]}: {hook} raised "
+                              f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
+
+    def _check_observe(self, attribute: Any, own: Any) -> None:
+        width = sum(f.size for f in attribute.state_fields())
+        shape = getattr(own, "shape", None)
+        if not isinstance(own, np.ndarray) or shape != (self.num_envs, width):
+            raise PluginError(f"{self._who[attribute.instance]}: observe must return an array of shape "
+                              f"({self.num_envs}, {width}) as its state_fields() declare, found "
+                              f"{shape if shape is not None else type(own).__name__}")
+
+    def _check_step(self, attribute: Any, out: Any) -> None:
+        who, n = self._who[attribute.instance], self.num_envs
+        if not isinstance(out, AttributeStep):
+            raise PluginError(f"{who}: after_step must return an AttributeStep, found {type(out).__name__}")
+        undeclared = sorted(set(out.rewards) - set(attribute.reward_terms))
+        if undeclared:
+            raise PluginError(f"{who}: after_step returned reward terms {undeclared} that reward_terms does not "
+                              f"declare (declared: {list(attribute.reward_terms)})")
+        if (out.violation is not None) != bool(attribute.has_violation):
+            found = "a violation" if out.violation is not None else "none"
+            raise PluginError(f"{who}: has_violation is {attribute.has_violation} but after_step returned {found}; "
+                              "declare has_violation = True for an attribute whose requirement can be broken")
+        arrays = {f"rewards[{k!r}]": v for k, v in out.rewards.items()}
+        arrays.update({k: getattr(out, k) for k in ("terminated", "success", "violation") if getattr(out, k) is not None})
+        for name, value in arrays.items():
+            if getattr(value, "shape", None) != (n,):
+                raise PluginError(f"{who}: after_step's {name} must have shape ({n},), found "
+                                  f"{getattr(value, 'shape', type(value).__name__)}")
 
     # --- saving and restoring (resumable training) -------------------------------------
     def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:

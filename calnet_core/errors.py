@@ -21,12 +21,12 @@ class DuplicateNameError(PluginError):
 class UnknownNameError(CalnetError):
     """A robot or attribute name that no plugin provides."""
 
-    def __init__(self, kind: str, name: str, known: Iterable[str]):
+    def __init__(self, kind: str, name: str, known: Iterable[str], note: str = ""):
         known = sorted(known)
         close = difflib.get_close_matches(name, known, n=1)
         hint = f" Did you mean {close[0]!r}?" if close else ""
         super().__init__(
-            f"unknown {kind} {name!r}; expected one of: {', '.join(known) or '(none)'}.{hint}"
+            f"unknown {kind} {name!r}; expected one of: {', '.join(known) or '(none)'}.{hint}{note}"
         )
         self.kind, self.name, self.known, self.suggestion = kind, name, known, close[:1]
 

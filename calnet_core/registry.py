@@ -16,10 +16,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import pluggy
+from pydantic import ValidationError
 
 from calnet_core import hookspecs
 from calnet_core.attribute import Attribute, AttributeParams
-from calnet_core.errors import DuplicateNameError, PluginError, UnknownNameError
+from calnet_core.errors import DuplicateNameError, PluginError, UnknownNameError, one_line_validation
 from calnet_core.robot import Robot, RobotParams
 
 ENTRY_POINT_GROUP = "calnet"
@@ -62,13 +63,28 @@ class Registry:
 
     def robot(self, name: str) -> type[Robot]:
         if name not in self.robots:
-            raise UnknownNameError("robot", name, self.robots)
+            raise UnknownNameError("robot", name, self.robots, self._broken_note())
         return self.robots[name].cls
 
     def attribute(self, name: str) -> type[Attribute]:
         if name not in self.attributes:
-            raise UnknownNameError("attribute", name, self.attributes)
+            raise UnknownNameError("attribute", name, self.attributes, self._broken_note())
         return self.attributes[name].cls
+
+    def _broken_note(self) -> str:
+        """Plugins that failed to load: the name asked for may be one of theirs."""
+        if not self.broken:
+            return ""
+        listed = "; ".join(f"{b.plugin} ({b.distribution}): {b.error}" for b in self.broken[:3])
+        more = f" and {len(self.broken) - 3} more" if len(self.broken) > 3 else ""
+        return f" Plugins that failed to load (calnet plugins lists them): {listed}{more}."
+
+    def provider_of(self, cls: type) -> Provider | None:
+        """Who registered ``cls`` (a robot or attribute class), if the registry has it."""
+        for entry in self.entries():
+            if entry.cls is cls:
+                return entry.provider
+        return None
 
     def entries(self) -> list[Entry]:
         return [*self.robots.values(), *self.attributes.values()]
@@ -92,9 +108,16 @@ class Registry:
                               f"subclass of {params_base.__name__}, found {params!r}")
         try:
             params()
-        except Exception as exc:  # a Params model without defaults cannot make a default task
-            raise PluginError(f"plugin {provider.plugin!r}: {kind} {name!r}: every field of "
-                              f"Params needs a default ({exc.__class__.__name__})") from exc
+        except ValidationError as exc:  # a Params model without defaults cannot make a default task
+            missing = [".".join(map(str, e["loc"])) for e in exc.errors() if e["type"] == "missing"]
+            if missing:
+                raise PluginError(f"plugin {provider.plugin!r} ({provider.distribution}): {kind} {name!r}: every field "
+                                  f"of Params needs a default, found none for {', '.join(missing)}") from exc
+            raise PluginError(one_line_validation(f"plugin {provider.plugin!r} ({provider.distribution}): {kind} "
+                                                  f"{name!r}: a default of Params breaks its own constraint", exc)) from exc
+        except Exception as exc:
+            raise PluginError(f"plugin {provider.plugin!r} ({provider.distribution}): {kind} {name!r}: Params() "
+                              f"failed ({_describe(exc)})") from exc
         if name in table:
             other = table[name].provider
             raise DuplicateNameError(

@@ -71,6 +71,15 @@ def _task(task_file: Path | None, robot: str | None, attributes: list[str], cont
     return spec
 
 
+def _description(cls: type) -> str:
+    """A plugin's one-line description: its ``description``, else its docstring's first line, else ''."""
+    text = getattr(cls, "description", "")
+    if not isinstance(text, str) or not text.strip():
+        doc = cls.__doc__ if isinstance(cls.__doc__, str) else ""
+        text = next((line.strip() for line in doc.splitlines() if line.strip()), "")
+    return text.strip().splitlines()[0] if text.strip() else ""
+
+
 @app.command()
 @one_line_errors
 def plugins(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False) -> None:
@@ -79,8 +88,7 @@ def plugins(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] 
     registry = get_registry()
     rows = [{"kind": e.kind, "name": e.name, "plugin": e.provider.plugin,
              "distribution": e.provider.distribution, "version": e.provider.version,
-             "description": getattr(e.cls, "description", "") or (e.cls.__doc__ or "").strip().splitlines()[0]}
-            for e in registry.entries()]
+             "description": _description(e.cls)} for e in registry.entries()]
     broken = [{"plugin": b.plugin, "distribution": b.distribution, "error": b.error}
               for b in registry.broken]
     if as_json:
