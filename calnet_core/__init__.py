@@ -15,7 +15,7 @@ from calnet_core.errors import (
     UnknownNameError,
 )
 from calnet_core.gym_env import CalnetEnv, CalnetVectorEnv, make_env, register_envs
-from calnet_core.hookspecs import hookimpl
+from calnet_core.hookspecs import PLUGIN_API, hookimpl
 from calnet_core.registry import get_registry, load_registry
 from calnet_core.robot import Robot, RobotParams, StateField
 from calnet_core.sim import Sim
@@ -57,6 +57,7 @@ __all__ = [
                                 "DuplicateNameError",
                                 "IncompatibleError",
                                 "InvalidParamsError",
+                                "PLUGIN_API",
                                 "PluginError",
                                 "Position",
                                 "Robot",

@@ -118,9 +118,11 @@ def load_policy(path: str | Path, registry: Registry | None = None) -> Cascade |
     """What ``calnet eval`` runs, from one read of the file: a cascade (or a base module as one), a
     monolithic baseline policy, or a plain Gymnasium policy (a PolicyModule with ``env_id``)."""
     tensors, meta = read_file(path)
-    if meta.get("format") == "calnet.module" and (meta.get("instance") == "all" or meta.get("env_id")):
-        module = PolicyModule.from_tensors(parse_meta(meta, str(path)), tensors, str(path))
-        return module if module.meta.env_id else FlatPolicy(module)
+    if meta.get("format") == "calnet.module":
+        parsed = parse_meta(meta, str(path))
+        if parsed.scope != "instance":
+            module = PolicyModule.from_tensors(parsed, tensors, str(path))
+            return module if parsed.scope == "gym" else FlatPolicy(module)
     return _cascade_from(tensors, meta, str(path), registry)
 
 
@@ -134,7 +136,7 @@ def _cascade_from(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where:
                   registry: Registry | None) -> Cascade:
     if meta.get("format") == "calnet.module":
         module = PolicyModule.from_tensors(parse_meta(meta, where), tensors, where)
-        if module.meta.instance == "all":
+        if module.meta.scope == "task":
             raise ModuleFileError(f"{where} is a monolithic PPO policy (the paper's baseline, one network on every "
                                   "instance's state); it is not a cascade and cannot be assembled (load_policy evaluates it)")
         if module.meta.kind != "base":

@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 from calnet_core.env import BatchEnv, as_actions
 from calnet_core.task import AttributeSpec, TaskSpec
 
-ROBOT_IDS = {"Ball2D": "ball2d", "Arm2D": "arm2d", "Arm3D": "arm3d"}
+BUILTIN_ROBOTS = ("ball2d", "arm2d", "arm3d")  # registered at import, before any plugin loads
 TASK_IDS: dict[str, tuple[str, ...]] = {
     "Reaching": ("reaching",),
     "Obstacle": ("reaching", "obstacle"),
@@ -144,15 +144,29 @@ def make_env(task: TaskSpec | dict | str | Path, num_envs: int | None = None, **
     return CalnetVectorEnv(task, num_envs=num_envs, **kwargs)
 
 
-def env_ids() -> list[str]:
-    return [f"calnet/{r}-{t}-v0" for r in ROBOT_IDS for t in TASK_IDS] + ["calnet/Task-v0"]
+def robot_id(name: str) -> str:
+    """The Gymnasium spelling of a robot name: ``ball2d`` -> ``Ball2D``, ``my_arm`` -> ``MyArm``."""
+    out = []
+    for part in name.split("_"):
+        chars = list(part[:1].upper() + part[1:])
+        for k in range(1, len(chars)):
+            if chars[k - 1].isdigit():
+                chars[k] = chars[k].upper()
+        out.append("".join(chars))
+    return "".join(out)
 
 
-def register_envs() -> None:
-    """Register every built-in robot x task id with Gymnasium (idempotent)."""
-    for robot_id, robot in ROBOT_IDS.items():
+def env_ids(robots: tuple[str, ...] | list[str] = BUILTIN_ROBOTS) -> list[str]:
+    return [f"calnet/{robot_id(r)}-{t}-v0" for r in robots for t in TASK_IDS] + ["calnet/Task-v0"]
+
+
+def register_envs(robots: tuple[str, ...] | list[str] | None = None) -> None:
+    """Register ``calnet/<Robot>-<Task>-v0`` for every robot x task family (idempotent). At import,
+    the built-in robots (no plugin loads then); when the registry loads, every installed robot,
+    a third-party one included (``register_envs(list(get_registry().robots))`` does it at once)."""
+    for robot in BUILTIN_ROBOTS if robots is None else robots:
         for task_id, attributes in TASK_IDS.items():
-            env_id = f"calnet/{robot_id}-{task_id}-v0"
+            env_id = f"calnet/{robot_id(robot)}-{task_id}-v0"
             if env_id not in gym.registry:
                 gym.register(env_id, entry_point=CalnetEnv, vector_entry_point=CalnetVectorEnv,
                              kwargs={"robot": robot, "attributes": list(attributes)},

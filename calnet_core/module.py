@@ -32,6 +32,7 @@ FORMAT_VERSION = 1
 METADATA_KEY = "calnet"
 MAX_VALUE_INPUT = 16 * MAX_WIDTH  # the value network may see every instance of a task
 ModuleKind = Literal["base", "compensate"]
+ModuleScope = Literal["instance", "task", "gym"]
 
 
 def versions() -> dict[str, str]:
@@ -63,6 +64,9 @@ class ModuleMeta(BaseModel):
     format: Literal["calnet.module"] = "calnet.module"
     format_version: int = FORMAT_VERSION
     kind: ModuleKind
+    scope: ModuleScope = Field("instance", description="what the policy sees: 'instance', one attribute instance's "
+                               "state (a cascade module); 'task', every instance's (the monolithic baseline); "
+                               "'gym', a Gymnasium id's observation")
     robot: str | None = Field(None, description="robot plugin name; None for a plain Gymnasium policy")
     control: str | None = None
     env_id: str | None = Field(None, description="the Gymnasium id of a plain PPO policy")
@@ -95,6 +99,17 @@ class ModuleMeta(BaseModel):
     created: str = Field(default_factory=now)
     status: Literal["complete", "checkpoint", "interrupted"] = Field(
         "complete", description="'interrupted': training was stopped before its end (calnet train --resume continues it)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _scope_of_old_files(cls, data: Any) -> Any:
+        """Files written before ``scope`` existed said it with a magic instance id."""
+        if isinstance(data, dict) and "scope" not in data:
+            if data.get("env_id"):
+                data = {**data, "scope": "gym"}
+            elif data.get("instance") == "all":
+                data = {**data, "scope": "task"}
+        return data
 
     @model_validator(mode="after")
     def _finite_and_bounded(self) -> ModuleMeta:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.metadata as md
 import os
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -135,6 +136,7 @@ class Registry:
         def collect(kind: str) -> Callable[[Any], None]:
             return lambda cls: staged.append((kind, cls))
 
+        check_api(plugin, provider)
         pm.register(plugin, name=provider.plugin)
         try:
             pm.check_pending()  # a hook name this plugin misspelled fails this plugin alone
@@ -154,6 +156,32 @@ class Registry:
         except Exception:
             pm.unregister(name=provider.plugin)
             raise
+
+
+def check_api(plugin: object, provider: Provider) -> None:
+    """Refuse a plugin written for another major version of the plugin API; warn for a newer minor."""
+    declared = getattr(plugin, "CALNET_PLUGIN_API", None)
+    if declared is None:
+        return
+    ours = tuple(int(p) for p in hookspecs.PLUGIN_API.split("."))
+    try:
+        theirs = tuple(int(p) for p in str(declared).split("."))[:2]
+        major, minor = theirs[0], (theirs[1] if len(theirs) > 1 else 0)
+    except (ValueError, IndexError):
+        raise PluginError(f"plugin {provider.plugin!r} ({provider.distribution}): CALNET_PLUGIN_API must be a version "
+                          f"like '1.0', found {declared!r}") from None
+    if major != ours[0]:
+        raise PluginError(f"plugin {provider.plugin!r} ({provider.distribution} {provider.version}) was written for calnet "
+                          f"plugin API {major}.x; this calnet implements {hookspecs.PLUGIN_API}: install a version of "
+                          f"{provider.distribution} for API {ours[0]}.x, or a calnet that implements {major}.x")
+    if minor > ours[1]:
+        warnings.warn(f"plugin {provider.plugin!r} ({provider.distribution}) was written for calnet plugin API "
+                      f"{major}.{minor}, newer than this calnet's {hookspecs.PLUGIN_API}; what it uses of the newer "
+                      "API may be missing", PluginAPIWarning, stacklevel=2)
+
+
+class PluginAPIWarning(UserWarning):
+    """A plugin written for a newer minor version of the plugin API, or using a deprecated part."""
 
 
 def _call_one(pm: pluggy.PluginManager, hook: str, plugin_name: str, register: Callable) -> None:
@@ -220,6 +248,8 @@ def get_registry() -> Registry:
     global _REGISTRY
     if _REGISTRY is None:
         _REGISTRY = load_registry()
+        from calnet_core.gym_env import register_envs
+        register_envs(list(_REGISTRY.robots))  # Gymnasium ids for every installed robot, third-party ones too
     return _REGISTRY
 
 

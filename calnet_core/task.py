@@ -19,6 +19,8 @@ from calnet_core.errors import TaskFileError, one_line_validation
 from calnet_core.files import atomic_write_text
 from calnet_core.robot import ControlMode, InitMode
 
+RESERVED_IDS = frozenset({"all", "obs"})
+
 
 class AttributeSpec(BaseModel):
     """One attribute instance of a task."""
@@ -61,6 +63,9 @@ class TaskSpec(BaseModel):
         for i in ids:
             if not i.replace("_", "").isalnum():
                 raise ValueError(f"attribute id {i!r} must be letters, digits and underscores")
+            if i in RESERVED_IDS:
+                raise ValueError(f"attribute id {i!r} is reserved (the observation key of a whole-task or Gymnasium "
+                                 f"policy); expected another id, e.g. {i}_0")
         ratio = self.control_dt / self.timestep
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
             raise ValueError(f"control_dt must be a whole multiple of timestep, found "

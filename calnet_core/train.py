@@ -299,7 +299,8 @@ def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress:
     seed_everything(config.seed, config.torch_threads)
     source = FlatSource(BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry))
     size = sum(n for _, n in source.state_fields)
-    meta = ModuleMeta(kind="base", robot=task.robot, control=task.control, instance="all", state_fields=source.state_fields,
+    meta = ModuleMeta(kind="base", scope="task", robot=task.robot, control=task.control, instance="all",
+                      state_fields=source.state_fields,
                       action_size=source.env.robot.nu, net=config.net, value_inputs=["all"], value_input_size=size,
                       task=task.to_dict(), train_config=config.model_dump(mode="json", exclude_none=True),
                       robot_provider=_provider(registry, "robot", task.robot))
@@ -321,7 +322,8 @@ def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: 
                           "widen: expected curriculum.enabled = false, found true")
     seed_everything(config.seed, config.torch_threads)
     source = GymSource(config.env_id, config.ppo.num_envs)
-    meta = ModuleMeta(kind="base", env_id=config.env_id, instance="obs", state_fields=[("obs", source.obs_size)],
+    meta = ModuleMeta(kind="base", scope="gym", env_id=config.env_id, instance="obs",
+                      state_fields=[("obs", source.obs_size)],
                       action_size=source.action_size, net=config.net, value_inputs=["obs"],
                       value_input_size=source.obs_size, action_low=source.low.tolist(),
                       action_high=source.high.tolist(), train_config=config.model_dump(mode="json", exclude_none=True))

@@ -17,6 +17,8 @@ from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, h
 from calnet_core.sim import Sim
 from calnet_plugins.schedule import cycle_position, random_phase
 
+CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+
 OPEN_LIFT = 5.0  # an open door is moved this far up, out of every robot's reach
 
 

@@ -16,6 +16,8 @@ from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, h
 from calnet_core.sim import Sim
 from calnet_plugins.schedule import random_phase
 
+CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+
 
 class ForceDisturbanceParams(AttributeParams):
     amplitude: float = Field(0.4, ge=0, le=10, description="peak force as a fraction of each joint's motor gear")

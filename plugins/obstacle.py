@@ -17,6 +17,8 @@ from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, h
 from calnet_core.checks import Position
 from calnet_core.sim import Sim
 
+CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+
 Fraction = Annotated[float, Field(ge=0, le=1)]
 
 

@@ -14,6 +14,8 @@ from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, h
 from calnet_core.sim import Sim
 from calnet_plugins.schedule import random_phase
 
+CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+
 
 class SpeedLimitParams(AttributeParams):
     base: float = Field(0.6, gt=0, le=100, description="mean speed limit (m/s)")

@@ -9,6 +9,8 @@ import numpy as np
 
 from calnet_core import Robot, RobotParams, hookimpl
 
+CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+
 LINKS = (0.45, 0.4)
 SHOULDER_HEIGHT = 0.2
 MIN_HEIGHT = 0.05

@@ -6,6 +6,8 @@ import mujoco
 
 from calnet_core import Robot, RobotParams, hookimpl
 
+CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+
 HALF_EXTENT = 1.0
 
 

@@ -5,10 +5,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import pytest
 
-from calnet_core.gym_env import ROBOT_IDS, TASK_IDS
+from calnet_core.gym_env import BUILTIN_ROBOTS, TASK_IDS
 from calnet_core.registry import load_registry
 
-ROBOTS = tuple(ROBOT_IDS.values())
+ROBOTS = BUILTIN_ROBOTS
 TASKS = TASK_IDS  # every attribute alone on the base, and two obstacles
 
 

@@ -133,3 +133,83 @@ def test_unknown_attribute_errors_name_the_plugins_that_failed_to_load():
     text = str(info.value)
     assert "Plugins that failed to load" in text and "typo_wall ((in process)): ImportError" in text
     assert "shapely" in text and "\n" not in text
+
+
+@pytest.mark.parametrize("reserved", ["all", "obs"])
+def test_reserved_instance_ids_are_refused_in_tasks(reserved):
+    from calnet_core.errors import TaskFileError
+    with pytest.raises(TaskFileError, match=f"attribute id '{reserved}' is reserved"):
+        TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching", "id": reserved}]})
+
+
+def test_module_scope_is_explicit_and_old_files_still_load(tmp_path):
+    """A module says what it sees (``scope``); files from before say it with a magic instance id."""
+    import json
+
+    import safetensors.torch
+
+    from calnet_core.cascade import FlatPolicy, load_policy
+    from calnet_core.module import PolicyModule, read_file
+    tensors, meta = read_file("examples/modules/ball2d_base.safetensors")
+    assert PolicyModule.load("examples/modules/ball2d_base.safetensors").meta.scope == "instance"
+    old = {k: v for k, v in meta.items() if k != "scope"}
+    old_flat = {**old, "instance": "all"}
+    path = tmp_path / "old_flat.safetensors"
+    safetensors.torch.save_file(tensors, str(path), metadata={"calnet": json.dumps(old_flat)})
+    assert PolicyModule.load(path).meta.scope == "task"
+    assert isinstance(load_policy(path), FlatPolicy)  # the baseline kind, recognised from the old file
+
+
+class Wind(Attribute):
+    name = "wind_api"
+
+
+def _versioned(api):
+    plugin = _plugin(Wind)
+    type(plugin).CALNET_PLUGIN_API = api
+    return plugin
+
+
+def test_a_plugin_for_another_major_api_version_is_refused_and_a_newer_minor_warns():
+    from calnet_core import PLUGIN_API
+    from calnet_core.registry import PluginAPIWarning
+    assert PLUGIN_API.split(".")[0] == "1"
+    registry = load_registry(extra_plugins=[("future", _versioned("2.0"))])
+    (broken,) = [b for b in registry.broken if b.plugin == "future"]
+    assert "written for calnet plugin API 2.x; this calnet implements 1.0" in broken.error
+    assert "wind_api" not in registry.attributes and "obstacle" in registry.attributes
+    with pytest.warns(PluginAPIWarning, match="plugin API 1.9, newer than this calnet's 1.0"):
+        registry = load_registry(extra_plugins=[("newer", _versioned("1.9"))])
+    assert "wind_api" in registry.attributes
+    registry = load_registry(extra_plugins=[("junk", _versioned("one"))])
+    assert any("CALNET_PLUGIN_API must be a version like '1.0', found 'one'" in b.error for b in registry.broken)
+
+
+def test_the_built_in_plugins_state_the_api_they_are_written_for():
+    import importlib
+    import importlib.metadata as md
+    for ep in md.entry_points(group="calnet"):
+        if ep.dist is not None and ep.dist.name == "calnet":
+            assert importlib.import_module(ep.value).CALNET_PLUGIN_API == "1.0", ep.value
+
+
+def test_gymnasium_ids_come_from_the_registry_for_any_robot():
+    import gymnasium as gym
+
+    from calnet_core import Robot, RobotParams
+    from calnet_core.gym_env import register_envs, robot_id
+    from calnet_robots.ball2d import Ball2D
+    assert [robot_id(n) for n in ("ball2d", "arm3d", "my_arm", "x")] == ["Ball2D", "Arm3D", "MyArm", "X"]
+
+    class Puck(Ball2D):
+        name = "puck_2d"
+
+    class Plugin:
+        @hookimpl
+        def calnet_register_robots(self, register):
+            register(Puck)
+    registry = load_registry(extra_plugins=[("puck", Plugin())])
+    assert issubclass(registry.robot("puck_2d"), Robot) and RobotParams
+    register_envs(list(registry.robots))
+    assert "calnet/Puck2D-Obstacle-v0" in gym.registry and "calnet/Ball2D-Obstacle-v0" in gym.registry
+    assert gym.spec("calnet/Puck2D-Obstacle-v0").kwargs == {"robot": "puck_2d", "attributes": ["reaching", "obstacle"]}

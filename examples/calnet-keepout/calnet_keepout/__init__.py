@@ -13,6 +13,8 @@ from pydantic import Field
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, IncompatibleError, StateField, hookimpl
 
+CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+
 
 class KeepOutParams(AttributeParams):
     half_size: tuple[float, float] = Field((0.15, 0.3), description="half extents of the zone in x and y (m)")
