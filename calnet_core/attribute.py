@@ -8,8 +8,12 @@ environments. The environment calls the lifecycle in this order, every hook a no
 - ``mjcf()`` then ``connect(spec)`` at build time: the attribute's own bodies (attached with the
   instance's prefix), then sensors that link them to the robot;
 - ``bind(sim)`` once after compiling: keep views of the batch's arrays;
-- ``initialize_episode(sim, ids)`` at each reset of the environments ``ids``;
-- ``before_step(sim)`` before physics; ``after_step(sim)`` after, returning an :class:`AttributeStep`;
+- ``initialize_episode(sim, ids)`` at each reset of the environments ``ids``, the reset-time hook:
+  draw the episode's randomness and leave the state of ``ids`` as it is at t = 0 (where a moving
+  body starts, the force at t = 0);
+- ``before_step(sim)`` once per step, before physics, for all environments (it need not be
+  idempotent; forces added with ``sim.add_joint_force`` last one step); ``after_step(sim)`` after
+  physics, returning an :class:`AttributeStep`;
 - ``observe(sim)``: the attribute's own part of its state s_i, laid out as ``state_fields()``.
 """
 
@@ -23,6 +27,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from calnet_core.checks import STRICT
+from calnet_core.errors import IncompatibleError
 from calnet_core.robot import Robot, StateField
 
 if TYPE_CHECKING:
@@ -110,9 +115,33 @@ class Attribute:
         return self.prefix + local
 
     def mocap_pos(self, sim: Sim, body: str) -> np.ndarray:
-        """A live (n, 3) view of the position of this attribute's mocap ``body``."""
+        """A live (n, 3) view of the position of this attribute's mocap ``body`` (write to move it)."""
+        return sim.batch.bind("mocap_pos")[:, self._mocap_id(sim, body)]
+
+    def mocap_quat(self, sim: Sim, body: str) -> np.ndarray:
+        """A live (n, 4) view of the orientation (w, x, y, z) of this attribute's mocap ``body``."""
+        return sim.batch.bind("mocap_quat")[:, self._mocap_id(sim, body)]
+
+    def _mocap_id(self, sim: Sim, body: str) -> int:
         mocap_id = int(sim.model.body(self.name_of(body)).mocapid[0])
-        return sim.batch.bind("mocap_pos")[:, mocap_id]
+        if mocap_id < 0:
+            raise IncompatibleError(f"attribute {self.instance!r}: body {body!r} is not a mocap body; expected "
+                                    "spec.worldbody.add_body(name=..., mocap=True) in mjcf()")
+        return mocap_id
+
+    def touching(self, sim: Sim, sensor: str) -> np.ndarray:
+        """(n,) bool: does the robot touch what the contact sensor ``sensor`` (made with
+        ``contact_sensor`` in ``connect``) watches, after the step just taken."""
+        cache = self.__dict__.setdefault("_contact_views", {})
+        if sensor not in cache:
+            cache[sensor] = sim.batch.sensor(self.name_of(sensor)).data
+        return cache[sensor][:, 0] > 0
+
+    @staticmethod
+    def yaw_quat(angle: np.ndarray) -> np.ndarray:
+        """(n, 4) quaternions (w, x, y, z) of rotations by ``angle`` (n,) radians about the z axis."""
+        half = 0.5 * np.asarray(angle, dtype=float)
+        return np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)], axis=-1)
 
     def contact_sensor(self, spec: mujoco.MjSpec, local_name: str, geom: str) -> None:
         """Add a sensor that reports whether any robot geom touches this attribute's ``geom``."""

@@ -175,10 +175,7 @@ class BatchEnv:
         sim.start[ids] = robot.ee_pos[ids]
         for attribute in others:
             with self._blame(attribute, "initialize_episode"):
-                attribute.initialize_episode(sim, ids)
-        for attribute in self.attributes:
-            with self._blame(attribute, "before_step"):
-                attribute.before_step(sim)  # time-dependent parts (a door, a force) at t = 0
+                attribute.initialize_episode(sim, ids)  # the reset-time hook: ids as at t = 0
         self.batch.forward(ids)
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray,
@@ -186,6 +183,7 @@ class BatchEnv:
         action = as_actions(action, (self.num_envs, self.robot.nu))
         sim = self.sim
         self.robot.apply_action(action)
+        sim.clear_applied()  # forces last one step: attributes add this step's in before_step
         for attribute in self.attributes:
             with self._blame(attribute, "before_step"):
                 attribute.before_step(sim)

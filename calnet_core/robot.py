@@ -147,6 +147,15 @@ class Robot(ABC):
     def ee_vel(self) -> np.ndarray:
         return self._ee_vel
 
+    @property
+    def ee_in_plane(self) -> np.ndarray:
+        """(n, dim) end-effector positions in the task's coordinates: x, y for a planar robot, x, y, z otherwise."""
+        return self._ee_pos[:, :self.dim]
+
+    @property
+    def ee_vel_in_plane(self) -> np.ndarray:
+        return self._ee_vel[:, :self.dim]
+
     def agent_state(self) -> np.ndarray:
         d = self.dim
         return np.concatenate([self.qpos, self.qvel, self._ee_pos[:, :d], self._ee_vel[:, :d]], axis=1)

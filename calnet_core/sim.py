@@ -46,6 +46,26 @@ class Sim:
         """(n,) seconds since each environment's episode started."""
         return self.steps * self.dt
 
+    # --- effects attributes add to (the environment clears them before each before_step pass) ---
+    def add_joint_force(self, force: np.ndarray) -> None:
+        """Add an (n, nu) generalized force on the robot's joints for this step. Several
+        attributes may add; none overwrites another's."""
+        self.batch.bind("qfrc_applied")[:] += force
+
+    def add_body_force(self, body: str, force: np.ndarray, torque: np.ndarray | None = None) -> None:
+        """Add an (n, 3) world-frame force (and torque) at the center of mass of ``body`` (a full
+        model name, e.g. the robot's ``robot/base`` or an attribute's ``name_of(...)``)."""
+        index = self.model.body(body).id
+        wrench = self.batch.bind("xfrc_applied")
+        wrench[:, index, :3] += force
+        if torque is not None:
+            wrench[:, index, 3:] += torque
+
+    def clear_applied(self) -> None:
+        """Zero the forces of the last step (called by the environment before ``before_step``)."""
+        self.batch.bind("qfrc_applied")[:] = 0.0
+        self.batch.bind("xfrc_applied")[:] = 0.0
+
     def plane(self, points: np.ndarray) -> np.ndarray:
         """Put points on the plane of a planar robot; leave them alone for a spatial one."""
         if self.robot.planar:

@@ -63,7 +63,6 @@ class Door(Attribute):
 
     def bind(self, sim: Sim) -> None:
         self.mocap = self.mocap_pos(sim, "door")
-        self.contact = sim.batch.sensor(self.name_of("contact")).data
         self.home = np.zeros((sim.n, 3))
         self.phase = np.zeros(sim.n)
         self.lift = np.array([0.0, 0.0, OPEN_LIFT])
@@ -71,6 +70,7 @@ class Door(Attribute):
     def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
         self.home[ids] = sim.goal[ids]
         self.phase[ids] = random_phase(sim.rng, len(ids), self.params.randomize_phase)
+        self.mocap[ids] = self.home[ids] + self.is_open(sim)[ids, None] * self.lift  # where it is at t = 0
 
     def seconds_into_period(self, sim: Sim) -> np.ndarray:
         return cycle_position(sim.time, self.params.period, self.phase) * self.params.period
@@ -82,7 +82,7 @@ class Door(Attribute):
         self.mocap[:] = self.home + self.is_open(sim)[:, None] * self.lift
 
     def after_step(self, sim: Sim) -> AttributeStep:
-        hit = self.contact[:, 0] > 0
+        hit = self.touching(sim, "contact")
         return AttributeStep(rewards={"hit": -self.params.hit_penalty * hit}, violation=hit)
 
     def observe(self, sim: Sim) -> np.ndarray:
@@ -91,7 +91,7 @@ class Door(Attribute):
         is_open = cycle < p.open_duration
         to_toggle = np.where(is_open, p.open_duration - cycle, p.period - cycle)
         home = self.home[:, :d]
-        return np.concatenate([home, home - self.robot.ee_pos[:, :d], is_open[:, None],
+        return np.concatenate([home, home - self.robot.ee_in_plane, is_open[:, None],
                                to_toggle[:, None]], axis=1)
 
 

@@ -47,12 +47,16 @@ class ForceDisturbance(Attribute):
         p = self.params
         self.phase[ids] = random_phase(sim.rng, len(ids), p.randomize_phase, (self.robot.nu,))
         self.scale[ids] = sim.rng.uniform(0.5, 1.0, (len(ids), 1)) if p.randomize_scale else 1.0
+        self.current[ids] = self.force_at(sim)[ids]  # the force at t = 0, which s_i shows
+
+    def force_at(self, sim: Sim) -> np.ndarray:
+        """The disturbance of every environment at its episode's time, as a fraction of each gear."""
+        p = self.params
+        return p.amplitude * self.scale * np.sin(2 * np.pi * (sim.time[:, None] / p.period + self.phase))
 
     def before_step(self, sim: Sim) -> None:
-        p = self.params
-        angle = 2 * np.pi * (sim.time[:, None] / p.period + self.phase)
-        self.current = p.amplitude * self.scale * np.sin(angle)
-        self.robot.qfrc_applied[:] = self.current * self.gear
+        self.current[:] = self.force_at(sim)
+        sim.add_joint_force(self.current * self.gear)  # added: a second instance adds its own
 
     def after_step(self, sim: Sim) -> AttributeStep:
         return AttributeStep(rewards={}, info={"magnitude": np.linalg.norm(self.current, axis=1)})

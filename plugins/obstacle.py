@@ -72,7 +72,6 @@ class Obstacle(Attribute):
 
     def bind(self, sim: Sim) -> None:
         self.pos = self.mocap_pos(sim, "obstacle")
-        self.contact = sim.batch.sensor(self.name_of("contact")).data
         self.radius_column = np.full((sim.n, 1), self.params.radius)
 
     def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
@@ -106,7 +105,7 @@ class Obstacle(Attribute):
 
     def after_step(self, sim: Sim) -> AttributeStep:
         p = self.params
-        touching = self.contact[:, 0] > 0
+        touching = self.touching(sim, "contact")
         rewards = {"collision": -p.collision_penalty * touching}
         if p.proximity_penalty > 0:
             gap = np.linalg.norm(self.robot.ee_pos - self.pos, axis=1) - p.radius - self.robot.ee_radius
@@ -119,7 +118,7 @@ class Obstacle(Attribute):
     def observe(self, sim: Sim) -> np.ndarray:
         d = self.robot.dim
         pos = self.pos[:, :d]
-        return np.concatenate([pos, pos - self.robot.ee_pos[:, :d], self.radius_column], axis=1)
+        return np.concatenate([pos, pos - self.robot.ee_in_plane, self.radius_column], axis=1)
 
 
 @hookimpl

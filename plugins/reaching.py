@@ -79,7 +79,7 @@ class Reaching(Attribute):
     def observe(self, sim: Sim) -> np.ndarray:
         d = self.robot.dim
         target = self.target_pos[:, :d]
-        return np.concatenate([target, target - self.robot.ee_pos[:, :d]], axis=1)
+        return np.concatenate([target, target - self.robot.ee_in_plane], axis=1)
 
 
 @hookimpl

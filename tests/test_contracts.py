@@ -213,3 +213,54 @@ def test_gymnasium_ids_come_from_the_registry_for_any_robot():
     register_envs(list(registry.robots))
     assert "calnet/Puck2D-Obstacle-v0" in gym.registry and "calnet/Ball2D-Obstacle-v0" in gym.registry
     assert gym.spec("calnet/Puck2D-Obstacle-v0").kwargs == {"robot": "puck_2d", "attributes": ["reaching", "obstacle"]}
+
+
+def test_two_force_disturbances_add_their_forces():
+    spec = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
+        {"name": "reaching"}, {"name": "force_disturbance"}, {"name": "force_disturbance", "params": {"period": 1.7}}]})
+    env = BatchEnv(spec, num_envs=4, seed=0)
+    env.reset()
+    for _ in range(5):
+        obs, *_ = env.step(np.zeros((4, 2)))
+    a, b = env.attributes[1], env.attributes[2]
+    applied = env.batch.bind("qfrc_applied")
+    np.testing.assert_allclose(applied, (a.current + b.current) * a.gear)  # both act, neither overwrites
+    assert not np.allclose(a.current, b.current)
+
+
+class Counter(Attribute):
+    """Counts before_step calls per environment; the env must call it once per step."""
+    name = "counter"
+
+    def bind(self, sim):
+        self.calls = np.zeros(sim.n, dtype=int)
+
+    def before_step(self, sim):
+        self.calls += 1
+
+
+def test_before_step_runs_once_per_step_even_when_environments_reset():
+    registry = load_registry(extra_plugins=[("counter", _plugin(Counter))])
+    spec = TaskSpec.from_dict({"robot": "ball2d", "max_episode_steps": 3,
+                               "attributes": [{"name": "reaching"}, {"name": "counter"}]})
+    env = BatchEnv(spec, num_envs=4, seed=0, registry=registry)
+    env.reset()
+    for _ in range(10):  # every third step resets every environment
+        env.step(np.zeros((4, 2)))
+    assert env.attributes[1].calls.tolist() == [10, 10, 10, 10]
+
+
+def test_mocap_and_contact_helpers():
+    spec = TaskSpec.from_dict({"robot": "ball2d", "random_level": 0.0, "attributes": [
+        {"name": "reaching"}, {"name": "obstacle", "params": {"placement": "fixed", "position": [0.0, 0.0, 0.0]}}]})
+    env = BatchEnv(spec, num_envs=2, seed=0)
+    env.reset()
+    obstacle = env.attributes[1]
+    quat = obstacle.mocap_quat(env.sim, "obstacle")
+    quat[:] = Attribute.yaw_quat(np.array([0.0, np.pi / 2]))
+    index = int(env.model.body("obstacle/obstacle").mocapid[0])
+    np.testing.assert_allclose(env.batch.bind("mocap_quat")[1, index], [np.cos(np.pi / 4), 0, 0, np.sin(np.pi / 4)])
+    obstacle.pos[:] = env.robot.ee_pos  # put the ball on the end effector: they touch
+    env.step(np.zeros((2, 2)))
+    assert obstacle.touching(env.sim, "contact").all()
+    np.testing.assert_array_equal(env.robot.ee_in_plane, env.robot.ee_pos[:, :2])

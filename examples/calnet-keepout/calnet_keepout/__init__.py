@@ -53,7 +53,7 @@ class KeepOut(Attribute):
         self.center[ids] = sim.plane(0.5 * (sim.start[ids] + sim.goal[ids]))
 
     def inside(self):
-        offset = np.abs(self.robot.ee_pos[:, :2] - self.center[:, :2])
+        offset = np.abs(self.robot.ee_in_plane - self.center[:, :2])
         return np.all(offset <= self.half, axis=1)
 
     def after_step(self, sim):
@@ -62,7 +62,7 @@ class KeepOut(Attribute):
 
     def observe(self, sim):
         center = self.center[:, :2]
-        return np.concatenate([center, center - self.robot.ee_pos[:, :2]], axis=1)
+        return np.concatenate([center, center - self.robot.ee_in_plane], axis=1)
 
 
 @hookimpl
