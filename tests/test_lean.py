@@ -10,7 +10,7 @@ from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
 from calnet_core.ppo import PPOConfig, Rollout, ppo_update
 
 
-def setup(net: NetConfig, seed: int = 0, steps: int = 32, envs: int = 16, obs: int = 9, act: int = 3, value_in: int = 11):
+def make_case(net: NetConfig, seed: int = 0, steps: int = 32, envs: int = 16, obs: int = 9, act: int = 3, value_in: int = 11):
     torch.manual_seed(seed)
     policy = GaussianPolicy(obs + act, act, net, gate_inputs=obs)
     value = ValueNet(value_in, net)
@@ -35,7 +35,7 @@ def setup(net: NetConfig, seed: int = 0, steps: int = 32, envs: int = 16, obs: i
 def test_lean_update_matches_the_reference(case):
     net = NetConfig(**case["net"])
     cfg = PPOConfig(num_envs=16, rollout_steps=32, minibatch_size=128, epochs=3, learning_rate=3e-3, **case["ppo"])
-    policy, value, rollout, adv, ret = setup(net)
+    policy, value, rollout, adv, ret = make_case(net)
     ref_policy, ref_value = copy.deepcopy(policy), copy.deepcopy(value)
     extra = {k: case[k] for k in ("gate_sparsity", "output_l2") if k in case}
 
@@ -46,7 +46,7 @@ def test_lean_update_matches_the_reference(case):
     lean = LeanUpdater(policy, value, cfg.learning_rate)
     stats = lean.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(1), **extra)
 
-    initial = setup(net)
+    initial = make_case(net)
     start = [*initial[0].parameters(), *initial[1].parameters()]
     for (name, p), (_, q), p0 in zip([*policy.named_parameters(), *value.named_parameters()],
                                      [*ref_policy.named_parameters(), *ref_value.named_parameters()], start, strict=True):
@@ -59,7 +59,7 @@ def test_lean_update_matches_the_reference(case):
 
 
 def test_lean_update_moves_the_parameters_and_keeps_them_views_of_one_buffer():
-    policy, value, rollout, adv, ret = setup(NetConfig())
+    policy, value, rollout, adv, ret = make_case(NetConfig())
     before = [p.detach().clone() for p in policy.parameters()]
     lean = LeanUpdater(policy, value, 1e-3)
     for p in [*policy.parameters(), *value.parameters()]:
@@ -73,6 +73,6 @@ def test_lean_update_moves_the_parameters_and_keeps_them_views_of_one_buffer():
 
 def test_lean_update_refuses_an_activation_it_does_not_know():
     from calnet_core.errors import ConfigError
-    policy, value, *_ = setup(NetConfig(activation="elu"))
+    policy, value, *_ = make_case(NetConfig(activation="elu"))
     with pytest.raises(ConfigError, match="set ppo.update = 'reference'"):
         LeanUpdater(policy, value, 1e-3)
