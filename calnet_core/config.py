@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import copy
+import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-import tomllib
 from pydantic import BaseModel, Field, ValidationError
 
 from calnet_core.checks import MAX_STEPS, STRICT

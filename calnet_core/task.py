@@ -7,11 +7,11 @@ dictionaries here and are validated against each plugin's own model when the tas
 from __future__ import annotations
 
 import json
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import tomli_w
-import tomllib
 from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from calnet_core.checks import MAX_EPISODE_STEPS, MAX_SUBSTEPS, STRICT
