@@ -150,6 +150,7 @@ class Registry:
             try:
                 for kind, cls in staged:
                     self._add(kind, cls, provider)
+                    _warn_changed_semantics(plugin, kind, cls, provider)
             except Exception:
                 self.robots, self.attributes = before
                 raise
@@ -178,6 +179,17 @@ def check_api(plugin: object, provider: Provider) -> None:
         warnings.warn(f"plugin {provider.plugin!r} ({provider.distribution}) was written for calnet plugin API "
                       f"{major}.{minor}, newer than this calnet's {hookspecs.PLUGIN_API}; what it uses of the newer "
                       "API may be missing", PluginAPIWarning, stacklevel=2)
+
+
+def _warn_changed_semantics(plugin: object, kind: str, cls: type, provider: Provider) -> None:
+    """A plugin that states no API version and relies on what changed in 1.0 loads, with a warning."""
+    if getattr(plugin, "CALNET_PLUGIN_API", None) is not None or kind != "attribute":
+        return
+    if cls.before_step is not Attribute.before_step and cls.initialize_episode is Attribute.initialize_episode:
+        warnings.warn(f"plugin {provider.plugin!r} ({provider.distribution}): attribute {cls.name!r} overrides "
+                      "before_step but not initialize_episode; since plugin API 1.0 before_step is no longer called "
+                      "at reset, so set what holds at t = 0 in initialize_episode, then state CALNET_PLUGIN_API = "
+                      "'1.0' to silence this", PluginAPIWarning, stacklevel=2)
 
 
 class PluginAPIWarning(UserWarning):

@@ -240,7 +240,9 @@ class Counter(Attribute):
 
 
 def test_before_step_runs_once_per_step_even_when_environments_reset():
-    registry = load_registry(extra_plugins=[("counter", _plugin(Counter))])
+    plugin = _plugin(Counter)
+    type(plugin).CALNET_PLUGIN_API = "1.0"  # written for the API where before_step runs once per step
+    registry = load_registry(extra_plugins=[("counter", plugin)])
     spec = TaskSpec.from_dict({"robot": "ball2d", "max_episode_steps": 3,
                                "attributes": [{"name": "reaching"}, {"name": "counter"}]})
     env = BatchEnv(spec, num_envs=4, seed=0, registry=registry)
@@ -264,3 +266,22 @@ def test_mocap_and_contact_helpers():
     env.step(np.zeros((2, 2)))
     assert obstacle.touching(env.sim, "contact").all()
     np.testing.assert_array_equal(env.robot.ee_in_plane, env.robot.ee_pos[:, :2])
+
+
+class OldStyle(Attribute):
+    """Written before API 1.0: relies on before_step running at reset."""
+    name = "old_style"
+
+    def before_step(self, sim):
+        pass
+
+
+def test_a_plugin_relying_on_changed_semantics_loads_with_a_warning():
+    from calnet_core.registry import PluginAPIWarning
+    with pytest.warns(PluginAPIWarning, match="before_step is no longer called at reset"):
+        registry = load_registry(extra_plugins=[("old", _plugin(OldStyle))])
+    assert "old_style" in registry.attributes  # deprecated, not broken
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PluginAPIWarning)
+        load_registry(extra_plugins=[("new", _versioned("1.0"))])  # a plugin that states its API: no warning
