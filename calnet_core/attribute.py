@@ -129,6 +129,13 @@ class Attribute:
                                     "spec.worldbody.add_body(name=..., mocap=True) in mjcf()")
         return mocap_id
 
+    def body_pose(self, sim: Sim, body: str) -> tuple[np.ndarray, np.ndarray]:
+        """(n, 3) world position and (n, 4) orientation of any body of the model, by full name
+        (``self.name_of("local")`` for yours, ``self.robot.prefix + "base"`` for the robot's),
+        as of the step just taken (read-only)."""
+        index = sim.model.body(body).id
+        return sim.batch.bind("xpos")[:, index], sim.batch.bind("xquat")[:, index]
+
     def touching(self, sim: Sim, sensor: str) -> np.ndarray:
         """(n,) bool: does the robot touch what the contact sensor ``sensor`` (made with
         ``contact_sensor`` in ``connect``) watches, after the step just taken."""

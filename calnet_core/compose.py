@@ -76,7 +76,7 @@ def compose(spec: TaskSpec, registry: Registry | None = None) -> ComposedTask:
         attributes.append(attribute)
 
     root = _world(spec, robot)
-    root.attach(robot.mjcf(), prefix=robot.prefix, frame=root.worldbody.add_frame())
+    root.attach(robot.build(), prefix=robot.prefix, frame=root.worldbody.add_frame())
     for attribute in attributes:
         fragment = attribute.mjcf()
         if fragment is not None:

@@ -17,6 +17,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from calnet_core.checks import STRICT
+from calnet_core.errors import IncompatibleError
 
 if TYPE_CHECKING:
     from calnet_core.sim import Sim
@@ -80,7 +81,25 @@ class Robot(ABC):
     # --- build time -----------------------------------------------------------------------
     @abstractmethod
     def mjcf(self) -> mujoco.MjSpec:
-        """The robot's own model, with local names; the composer attaches it with ``prefix``."""
+        """The robot's own model, with local names: a body ``base`` (the root, whose subtree
+        contact sensors watch), a site ``ee`` (the end effector) and one joint per entry of
+        ``joints``. Actuators and the state sensors are added by ``build``."""
+
+    def build(self) -> mujoco.MjSpec:
+        """``mjcf()``, checked, with one actuator per joint for the control mode and the end
+        effector's sensors (unless the robot added its own); the composer attaches it with ``prefix``."""
+        spec = self.mjcf()
+        missing = ([] if spec.body("base") is not None else ["a body 'base'"]) + \
+                  ([] if spec.site("ee") is not None else ["a site 'ee'"]) + \
+                  [f"a joint {j!r}" for j in self.joints if spec.joint(j) is None]
+        if missing:
+            raise IncompatibleError(f"robot {self.name!r}: mjcf() must define {', '.join(missing)}; "
+                                    f"found bodies {[b.name for b in spec.bodies]}")
+        if not list(spec.actuators):
+            self.add_actuators(spec)
+        if spec.sensor("ee_pos") is None:
+            self.add_state_sensors(spec)
+        return spec
 
     @property
     def dim(self) -> int:

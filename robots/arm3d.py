@@ -70,9 +70,7 @@ class Arm3D(Robot):
         fore.add_geom(name="fingertip", type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=[LINKS[1], 0, 0],
                       size=[self.ee_radius, 0, 0], mass=0.05, rgba=[0.95, 0.4, 0.7, 1])
         fore.add_site(name="ee", pos=[LINKS[1], 0, 0])
-        self.add_actuators(spec)
-        self.add_state_sensors(spec)
-        return spec
+        return spec  # actuators and state sensors: Robot.build adds them
 
 
 @hookimpl

@@ -37,9 +37,7 @@ class Ball2D(Robot):
         base.add_geom(name="ball", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.ee_radius, 0, 0],
                       mass=1.0, rgba=[0.95, 0.4, 0.7, 1])
         base.add_site(name="ee")
-        self.add_actuators(spec)
-        self.add_state_sensors(spec)
-        return spec
+        return spec  # actuators and state sensors: Robot.build adds them
 
 
 @hookimpl

@@ -285,3 +285,36 @@ def test_a_plugin_relying_on_changed_semantics_loads_with_a_warning():
     with warnings.catch_warnings():
         warnings.simplefilter("error", PluginAPIWarning)
         load_registry(extra_plugins=[("new", _versioned("1.0"))])  # a plugin that states its API: no warning
+
+
+def test_a_robot_needs_no_actuator_or_sensor_code_and_is_checked_for_base_and_ee():
+    import mujoco
+
+    from calnet_core.errors import IncompatibleError
+    from calnet_robots.ball2d import Ball2D
+
+    class NoSite(Ball2D):
+        name = "no_site"
+
+        def mjcf(self):
+            spec = mujoco.MjSpec()
+            base = spec.worldbody.add_body(name="base")
+            for joint, axis in zip(self.joints, ([1, 0, 0], [0, 1, 0]), strict=True):
+                base.add_joint(name=joint, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis)
+            base.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.05, 0, 0])
+            return spec
+
+    class Plugin:
+        @hookimpl
+        def calnet_register_robots(self, register):
+            register(NoSite)
+    registry = load_registry(extra_plugins=[("no_site", Plugin())])
+    spec = TaskSpec.from_dict({"robot": "no_site", "attributes": [{"name": "reaching"}]})
+    with pytest.raises(IncompatibleError, match="robot 'no_site': mjcf\\(\\) must define a site 'ee'"):
+        BatchEnv(spec, num_envs=1, registry=registry)
+    env = BatchEnv(TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}]}), num_envs=2)
+    assert env.model.nu == 2 and env.model.nsensor >= 2  # added by Robot.build, not by ball2d's mjcf
+    env.reset()
+    pos, quat = env.attributes[0].body_pose(env.sim, env.robot.prefix + "base")
+    np.testing.assert_allclose(pos[:, :2], env.robot.ee_pos[:, :2], atol=1e-9)
+    assert quat.shape == (2, 4)
