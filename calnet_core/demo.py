@@ -48,7 +48,9 @@ class DemoResult:
 
 
 def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
-    overrides = [f"total_steps={budget}", f"seed={seed}"]
+    overrides = [f"total_steps={budget}", f"seed={seed}", "nthread=2"]  # physics threads: faster, same result
+    if kind == "base" and not quick:  # examples/configs/base_fast.toml: the same base, in two thirds of the steps
+        overrides += ["curriculum.initial_level=0.3", "curriculum.rate=0.5", "curriculum.hold_iterations=80"]
     if quick:
         overrides += ["ppo.num_envs=16", "ppo.rollout_steps=64", "ppo.minibatch_size=256",
                       "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=8192"]
