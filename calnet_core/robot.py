@@ -156,6 +156,7 @@ class Robot(ABC):
         self.jnt_limited = np.array([bool(model.joint(self.prefix + j).limited) for j in self.joints])
         self.root_body_name = self.prefix + "base"
         self._configs, self._config_ee = self._reachable_table(model, sim.rng)
+        self._home_distance = np.linalg.norm(self._config_ee - self._config_ee[0], axis=1)
 
     @property
     def ee_pos(self) -> np.ndarray:
@@ -232,8 +233,14 @@ class Robot(ABC):
         target.
         """
         radius = max(level, 0.0) * self.reach_radius()
+        keys = rng.random((len(centers), len(self._config_ee)))
+        if np.all(centers == self._config_ee[0]):  # around home (the curriculum): distances computed once
+            inside = np.flatnonzero(self._home_distance <= radius)
+            if len(inside):  # the same pick as below, over the rows inside only (the others' keys are -1 there)
+                return self._configs[inside[keys[:, inside].argmax(axis=1)]].copy()
+            return self._configs[np.full(len(centers), self._home_distance.argmin())].copy()
         d = np.linalg.norm(self._config_ee[None, :, :] - centers[:, None, :], axis=2)
         # a uniform pick among the rows inside the radius: the largest random key among them
-        keys = np.where(d <= radius, rng.random(d.shape), -1.0)
+        keys = np.where(d <= radius, keys, -1.0)
         pick = np.where(keys.max(axis=1) >= 0, keys.argmax(axis=1), d.argmin(axis=1))
         return self._configs[pick].copy()

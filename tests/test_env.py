@@ -222,3 +222,15 @@ def test_render_shows_the_task():
     assert ((g - r > 60) & (g - b > 60)).sum() > 5   # the green target
     assert ((r - g > 80) & (r - b > 80)).sum() > 5   # the red obstacle
     env.close()
+
+
+@pytest.mark.parametrize("level", [0.0, 0.01, 0.3, 1.0])
+def test_initial_states_around_home_take_the_same_pick_as_the_general_rule(level):
+    """Around home the distances are computed once; the pick is the general rule's, draw for draw."""
+    env = BatchEnv(simple_task("arm2d", "reaching"), num_envs=5, seed=0)
+    robot = env.robot
+    home = np.broadcast_to(robot.home_ee(), (5, 3))
+    fast = robot.initial_qpos(np.random.default_rng(7), level, home)
+    nudged = home + np.array([1e-12, 0.0, 0.0])  # not exactly home: the general rule, same distances to 1e-12
+    general = robot.initial_qpos(np.random.default_rng(7), level, nudged)
+    np.testing.assert_array_equal(fast, general)
