@@ -10,7 +10,7 @@ from calnet_core.errors import CalnetError
 
 # What calnet writes into a run folder (train) or a demo folder; --force removes exactly these.
 RUN_ENTRIES = frozenset({"checkpoints", "metrics.jsonl", "metrics.csv", "module.safetensors", "cascade.safetensors",
-                         "config.toml", "run.json", "state.safetensors"})
+                         "config.toml", "run.json", "state.safetensors", "result.json"})
 DEMO_ENTRIES = frozenset({"base", "obstacle", "two_obstacles.safetensors", "two_obstacles.toml", "training.png",
                           "two_obstacles.mp4", "two_obstacles.gif", "report.md", "report.json"})
 

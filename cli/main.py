@@ -456,6 +456,26 @@ def plot(
 
 @app.command()
 @one_line_errors
+def sweep(
+    file: Annotated[Path, typer.Argument(help="a sweep file (TOML): robots, controls, attributes, seeds, variants")],
+    out: Annotated[Path | None, typer.Option("--out", "-o", help="folder of the runs and the results (default: runs/sweeps/NAME)")] = None,
+    ray: Annotated[bool, typer.Option("--ray", help='run each training as a Ray task (pip install "calnet[ray]")')] = False,
+    address: Annotated[str | None, typer.Option(help="the Ray cluster to use (with --ray; default: a local instance)")] = None,
+) -> None:
+    """Train and evaluate a grid of modules (bases first), skipping runs already done; one results table."""
+    from calnet_core.sweep import SweepConfig, run_sweep
+    config = SweepConfig.load(file)
+    folder = out or Path("runs") / "sweeps" / config.name
+    rows = run_sweep(config, folder, root=file.parent, ray_address=address, use_ray=ray or address is not None,
+                     log=lambda m: console.print(m, highlight=False, soft_wrap=True))
+    done = sum(r["status"] == "done" for r in rows)
+    console.print(f"{done} of {len(rows)} runs done; results in {folder / 'results.md'} (.csv, .json)")
+    if done < len(rows):
+        raise typer.Exit(code=1)
+
+
+@app.command()
+@one_line_errors
 def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="folder for the runs and the report")] = Path("calnet-demo"),
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
