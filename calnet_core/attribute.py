@@ -109,6 +109,11 @@ class Attribute:
         """(n, sum of state_fields sizes) float array."""
         return np.zeros((sim.n, 0))
 
+    def goal_clearance(self) -> float:
+        """For a base attribute: the distance from the goal within which an episode starts already
+        solved. The reverse curriculum starts beyond it (a start on the target is no start)."""
+        return 0.0
+
     # --- helpers for subclasses ------------------------------------------------------------
     def name_of(self, local: str) -> str:
         """The compiled model's name of one of this attribute's elements."""

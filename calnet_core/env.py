@@ -167,9 +167,10 @@ class BatchEnv:
         base, *others = self.attributes
         with self._blame(base, "initialize_episode"):
             base.initialize_episode(sim, ids)  # sets sim.goal, which reverse curriculum centers on
-        centers = (sim.goal[ids] if sim.init_mode == "reverse"
-                   else np.broadcast_to(robot.home_ee(), (len(ids), 3)))
-        robot.qpos[ids] = robot.initial_qpos(sim.rng, sim.random_level, centers)
+        reverse = sim.init_mode == "reverse"
+        centers = sim.goal[ids] if reverse else np.broadcast_to(robot.home_ee(), (len(ids), 3))
+        clear = 1.05 * base.goal_clearance() if reverse else 0.0  # a reverse start does not touch the target
+        robot.qpos[ids] = robot.initial_qpos(sim.rng, sim.random_level, centers, clear)
         robot.qvel[ids] = 0.0
         self.batch.forward(ids)
         sim.start[ids] = robot.ee_pos[ids]

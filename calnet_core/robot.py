@@ -225,22 +225,26 @@ class Robot(ABC):
         """n reachable end-effector positions, (n, 3): where attributes may place objects."""
         return self._config_ee[rng.integers(0, len(self._config_ee), size=n)].copy()
 
-    def initial_qpos(self, rng: np.random.Generator, level: float, centers: np.ndarray) -> np.ndarray:
-        """One configuration per center whose end effector lies within level * reach_radius of it.
+    def initial_qpos(self, rng: np.random.Generator, level: float, centers: np.ndarray,
+                     min_distance: float = 0.0) -> np.ndarray:
+        """One configuration per center whose end effector lies within level * reach_radius of it,
+        and farther than ``min_distance`` (the reverse curriculum keeps clear of the target).
 
         level 0 gives the configuration nearest the center (almost fixed); level 1 covers the
         workspace. Curriculum learning centers on the home position, reverse curriculum on the
-        target.
+        target. When no configuration lies in that ring, the nearest one beyond ``min_distance``.
         """
         radius = max(level, 0.0) * self.reach_radius()
         keys = rng.random((len(centers), len(self._config_ee)))
-        if np.all(centers == self._config_ee[0]):  # around home (the curriculum): distances computed once
+        if min_distance <= 0 and np.all(centers == self._config_ee[0]):  # around home: distances computed once
             inside = np.flatnonzero(self._home_distance <= radius)
             if len(inside):  # the same pick as below, over the rows inside only (the others' keys are -1 there)
                 return self._configs[inside[keys[:, inside].argmax(axis=1)]].copy()
             return self._configs[np.full(len(centers), self._home_distance.argmin())].copy()
         d = np.linalg.norm(self._config_ee[None, :, :] - centers[:, None, :], axis=2)
         # a uniform pick among the rows inside the radius: the largest random key among them
-        keys = np.where(d <= radius, keys, -1.0)
-        pick = np.where(keys.max(axis=1) >= 0, keys.argmax(axis=1), d.argmin(axis=1))
+        allowed = d > min_distance if min_distance > 0 else np.ones_like(d, dtype=bool)
+        keys = np.where((d <= radius) & allowed, keys, -1.0)
+        nearest = np.where(allowed, d, np.inf).argmin(axis=1)
+        pick = np.where(keys.max(axis=1) >= 0, keys.argmax(axis=1), nearest)
         return self._configs[pick].copy()

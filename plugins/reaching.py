@@ -60,6 +60,9 @@ class Reaching(Attribute):
         self.target_pos[ids] = goal
         self.last_distance[ids] = np.inf  # set from the first observation's distance below
 
+    def goal_clearance(self) -> float:
+        return self.params.target_radius + self.robot.ee_radius
+
     def distance(self) -> np.ndarray:
         return np.linalg.norm(self.robot.ee_pos - self.target_pos, axis=1)
 

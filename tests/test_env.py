@@ -157,10 +157,18 @@ def test_random_level_controls_the_spread_of_initial_states(robot):
     env.set_random_level(1.0)
     env.reset()
     assert np.linalg.norm(env.sim.start - home, axis=1).max() > 3 * spread_small.max()
-    env.set_random_level(0.05, init_mode="reverse")  # reverse curriculum: around the target
+    env.set_random_level(0.05, init_mode="reverse")  # reverse curriculum: around the target, not on it
     env.reset()
     to_goal = np.linalg.norm(env.sim.start - env.sim.goal, axis=1)
+    clearance = env.attributes[0].goal_clearance()
+    assert to_goal.min() > clearance  # no start already touches the target (a 1-step "success")
     assert to_goal.max() <= max(0.05 * env.robot.reach_radius(), to_goal.min()) + 1e-9
+    _, _, terminated, _, info = env.step(np.zeros((64, env.robot.nu)))
+    assert not info["success"].any()  # standing still, nothing is reached
+    env.set_random_level(0.5, init_mode="reverse")
+    env.reset()
+    to_goal = np.linalg.norm(env.sim.start - env.sim.goal, axis=1)
+    assert to_goal.min() > clearance and to_goal.max() <= 0.5 * env.robot.reach_radius() + 1e-9
     with pytest.raises(ValueError):
         env.set_random_level(1.5)
 
