@@ -45,6 +45,9 @@ class Variant(BaseModel):
     model_config = STRICT
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     set: list[str] = Field(default_factory=list, description="overrides applied to every run of this variant")
+    attribute_set: list[str] = Field(default_factory=list, description="overrides for its attribute runs only")
+    eval_params: dict[str, Any] = Field(default_factory=dict, description="attribute parameters of the evaluation "
+                                        "task (default: the attribute's defaults, whatever it trained on)")
 
 
 class SweepConfig(BaseModel):
@@ -96,6 +99,7 @@ class Run(BaseModel):
     overrides: list[str] = Field(default_factory=list)
     episodes: int
     eval_seed: int
+    eval_params: dict[str, Any] = Field(default_factory=dict)
 
     @property
     def key(self) -> str:
@@ -124,7 +128,8 @@ def plan(sweep: SweepConfig, root: Path) -> list[Run]:
                     for name in sweep.attributes:
                         a_config, a_sets = ref(sweep.attribute.get(name, sweep.attribute.get("default", ConfigRef())))
                         runs.append(Run(kind="attribute", attribute=name, config=a_config,
-                                        overrides=[*a_sets, *variant.set], **common))
+                                        overrides=[*a_sets, *variant.set, *variant.attribute_set],
+                                        eval_params=variant.eval_params, **common))
     return runs
 
 
@@ -145,7 +150,8 @@ def execute(run_data: dict[str, Any], out: str, base_row: dict[str, Any] | None 
     """Train and evaluate one run (a Ray task, or a local call); never raises: a failure is a row."""
     run = Run.model_validate(run_data)
     out_dir = Path(out)
-    row: dict[str, Any] = {"run": run.key, **run.model_dump(exclude={"overrides", "config", "episodes", "eval_seed"})}
+    row: dict[str, Any] = {"run": run.key, **run.model_dump(exclude={"overrides", "config", "episodes", "eval_seed",
+                                                                      "eval_params"})}
     done = finished(out_dir, run)
     if done is not None:
         return {**done, "reused": True}
@@ -171,7 +177,7 @@ def _train_and_evaluate(run: Run, run_dir: Path, base_row: dict[str, Any] | None
     from calnet_core.config import TrainConfig, default_base_task, defaults_for
     from calnet_core.evaluate import evaluate
     from calnet_core.files import prepare_folder
-    from calnet_core.task import AttributeSpec
+    from calnet_core.task import AttributeSpec, TaskSpec
     from calnet_core.train import train_attribute, train_base
 
     torch.set_num_threads(1)
@@ -187,11 +193,15 @@ def _train_and_evaluate(run: Run, run_dir: Path, base_row: dict[str, Any] | None
         return {"steps": result.module.meta.steps, "clean_success": report.clean_success.rate,
                 "success": report.success.rate, "violation": None, "module": str(run_dir / "module.safetensors")}
     assert base_row is not None and run.attribute is not None
-    config = TrainConfig.load(run.config, sets, defaults_for("attribute"))
+    config = TrainConfig.load(run.config, sets, {**defaults_for("attribute"), "attribute": {"name": run.attribute}})
     params = dict(config.attribute.params) if config.attribute is not None and config.attribute.name == run.attribute else {}
     config = config.model_copy(update={"attribute": AttributeSpec(name=run.attribute, params=params)})
     result = train_attribute(config, base_row["module"], run_dir, progress=False)
     task = composition_task((run.attribute,), run.robot, run.control)  # the attribute as evaluated: its defaults
+    if run.eval_params:  # ... or the variant's
+        data = task.to_dict()
+        data["attributes"][1]["params"] = {**data["attributes"][1].get("params", {}), **run.eval_params}
+        task = TaskSpec.from_dict(data, where=f"evaluation task of {run.key}")
     cascade = result.cascade
     assert cascade is not None
     report = evaluate(cascade, task, episodes=run.episodes, seed=run.eval_seed)

@@ -90,3 +90,18 @@ def test_a_sweep_on_ray_gives_the_same_table(tmp_path):
     for key in a:  # a seed fixes a run wherever it runs
         assert (a[key]["status"], a[key].get("clean_success"), a[key].get("steps")) == \
             (b[key]["status"], b[key].get("clean_success"), b[key].get("steps")), key
+
+
+def test_a_variant_can_evaluate_on_its_own_attribute_parameters(tmp_path):
+    text = TINY.replace('attributes = ["obstacle", "door"]', 'attributes = ["obstacle"]') + '''
+[[variants]]
+name = "far"
+attribute_set = ['attribute.params.between_range=[0.6, 0.8]']
+eval_params = { between_range = [0.6, 0.8] }
+'''
+    sweep = SweepConfig.load(_sweep(tmp_path, text))
+    (base, obstacle) = plan(sweep, tmp_path)
+    assert obstacle.eval_params == {"between_range": [0.6, 0.8]} and obstacle.key.endswith("-far")
+    out = tmp_path / "out"
+    assert CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path, text)), "--out", str(out)]).exit_code == 0
+    assert _rows(out)["ball2d-position-obstacle-s0-far"]["status"] == "done"
