@@ -77,13 +77,7 @@ class TrainConfig(BaseModel):
         if path is not None:
             path = Path(path)
             where = f"config {path}"
-            try:
-                loaded = tomllib.loads(path.read_text())
-            except OSError as exc:
-                raise ConfigError(f"cannot read config file {path}: {exc.strerror or exc}") from exc
-            except tomllib.TOMLDecodeError as exc:
-                raise ConfigError(f"config file {path} is not valid TOML: {exc}") from exc
-            deep_update(data, loaded)
+            deep_update(data, read_toml(path, "config file"))
         for item in overrides or []:
             key, sep, raw = item.partition("=")
             if not sep or not key.strip():
@@ -93,6 +87,16 @@ class TrainConfig(BaseModel):
             return cls.model_validate(data)
         except ValidationError as exc:
             raise ConfigError(one_line_validation(where, exc)) from exc
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """A TOML file's table, or a one-line ConfigError saying why it cannot be read."""
+    try:
+        return tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise ConfigError(f"cannot read {what} {path}: {exc.strerror or exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{what} {path} is not valid TOML: {exc}") from exc
 
 
 def deep_update(target: dict[str, Any], source: dict[str, Any]) -> None:

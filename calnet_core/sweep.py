@@ -19,7 +19,6 @@ import csv
 import io
 import json
 import time
-import tomllib
 import traceback
 from pathlib import Path
 from typing import Any, Literal
@@ -73,13 +72,9 @@ class SweepConfig(BaseModel):
 
     @classmethod
     def load(cls, path: str | Path) -> SweepConfig:
+        from calnet_core.config import read_toml
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text())
-        except OSError as exc:
-            raise ConfigError(f"cannot read sweep file {path}: {exc.strerror or exc}") from exc
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"sweep file {path} is not valid TOML: {exc}") from exc
+        data = read_toml(path, "sweep file")
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
