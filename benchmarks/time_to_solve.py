@@ -35,10 +35,10 @@ HERE = Path(__file__).parent.parent
 EPISODES, EVAL_SEED, TARGET = 200, 1000, 0.95
 
 
-def calnet_base(seed: int, update: str, episodes: int) -> tuple[float, float, int]:
+def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml") -> tuple[float, float, int]:
     start = time.perf_counter()
-    cfg = TrainConfig.load(HERE / "examples" / "configs" / "base.toml", [f"seed={seed}", "checkpoint_every=0",
-                                                                           f"ppo.update={update}"], defaults_for("base"))
+    cfg = TrainConfig.load(HERE / "examples" / "configs" / config, [f"seed={seed}", "checkpoint_every=0",
+                                                                    f"ppo.update={update}"], defaults_for("base"))
     result = train_base(cfg, progress=False)
     report = evaluate(Cascade.of_base(result.module), episodes=episodes, seed=EVAL_SEED)
     return time.perf_counter() - start, report.success.rate, result.module.meta.steps
@@ -108,13 +108,15 @@ def main() -> None:
     parser.add_argument("--who", choices=["calnet", "sb3", "both"], default="both")
     parser.add_argument("--update", choices=["lean", "reference"], default="lean", help="calnet's PPO update")
     parser.add_argument("--episodes", type=int, default=EPISODES, help="evaluation episodes")
+    parser.add_argument("--base-config", default="base.toml", help="the base's config in examples/configs/ (base_fast.toml)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = range(args.seeds)
     if args.only in (None, "base"):
         print(f"ball2d reaching, >= {TARGET:.0%} success over {args.episodes} episodes (wall clock, training + evaluation):")
         if args.who != "sb3":
-            report("calnet train base", [calnet_base(s, args.update, args.episodes) for s in seeds])
+            report(f"calnet train base ({args.base_config})",
+                   [calnet_base(s, args.update, args.episodes, args.base_config) for s in seeds])
         if args.who != "calnet":
             report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
                                                          args.sb3_chunk, False, args.episodes) for s in seeds])
