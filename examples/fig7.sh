@@ -3,7 +3,8 @@
 # against PPO from scratch with the curriculum (CL) and with the reverse curriculum (RCL). All three
 # train on the same task and reward (by default the sparse one: +10 on the target, -1 a step in
 # contact), start at random level 0.05 and use the same PPO settings. Plots return, success and
-# random level per iteration.
+# random level per iteration. The reverse curriculum's starts keep clear of the target (no 1-step
+# successes), and the obstacle is placed on the way from home, the same at every random level.
 # Usage: examples/fig7.sh BASE_MODULE [OUT_DIR] [SEED] [STEPS] [TASK_FILE]
 set -euo pipefail
 base=$1
@@ -11,7 +12,7 @@ out=${2:-runs/fig7}
 seed=${3:-0}
 steps=${4:-3000000}
 here=$(dirname "$0")
-task=${5:-$here/tasks/ball2d_obstacle.toml}
+task=${5:-$here/tasks/ball2d_obstacle_way.toml}  # the same obstacles at every random level
 common=(--seed "$seed" --steps "$steps" --set curriculum.initial_level=0.05 --force --quiet)
 
 calnet train attribute obstacle --on "$base" --task "$task" --out "$out/calnet" "${common[@]}"

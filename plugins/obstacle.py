@@ -29,9 +29,10 @@ class ObstacleParams(AttributeParams):
     proximity_penalty: float = Field(0.0, ge=0, le=100, description="training aid: penalty per step within "
                                      "proximity_margin of the surface, rising linearly to this at contact (0: off)")
     proximity_margin: float = Field(0.1, gt=0, le=5, description="distance from the surface where the proximity penalty starts (m)")
-    placement: Literal["between", "uniform", "fixed"] = Field(
-        "between", description="'between': on the way from the start to the target, with jitter; "
-        "'uniform': anywhere in the workspace; 'fixed': at `position`")
+    placement: Literal["between", "way", "uniform", "fixed"] = Field(
+        "between", description="'between': on the way from the start to the target, with jitter; 'way': on the "
+        "way from the robot's home to the target, the same at every random level (never moved aside: a start "
+        "may fall in it); 'uniform': anywhere in the workspace; 'fixed': at `position`")
     position: Position | None = Field(None, description="the position for placement='fixed'")
     between_range: tuple[Fraction, Fraction] = Field((0.3, 0.7), description="fraction of the way from start to target")
     jitter: float = Field(0.1, ge=0, le=5, description="sideways jitter for 'between' placement (m)")
@@ -81,6 +82,11 @@ class Obstacle(Attribute):
             self.pos[ids] = sim.plane(np.broadcast_to(np.asarray(where, float), (k, 3)))
             return
         start, goal = sim.start[ids], sim.goal[ids]
+        if p.placement == "way":  # independent of the episode's start (and so of the random level)
+            home = np.broadcast_to(self.robot.home_ee(), goal.shape)
+            frac = sim.rng.uniform(*p.between_range, size=(k, 1))
+            self.pos[ids] = sim.plane(home + frac * (goal - home) + sim.rng.normal(0.0, p.jitter, size=(k, 3)))
+            return
         keep_out = p.radius + self.robot.ee_radius + p.clearance
         placed = np.zeros((k, 3))
         todo = np.arange(k)

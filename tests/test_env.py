@@ -242,3 +242,16 @@ def test_initial_states_around_home_take_the_same_pick_as_the_general_rule(level
     nudged = home + np.array([1e-12, 0.0, 0.0])  # not exactly home: the general rule, same distances to 1e-12
     general = robot.initial_qpos(np.random.default_rng(7), level, nudged)
     np.testing.assert_array_equal(fast, general)
+
+
+def test_way_placement_is_the_same_at_every_random_level():
+    """Fig. 7's obstacle: placed on the way from home to the target whatever the start, never aside."""
+    spec = {"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle", "params": {"placement": "way"}}]}
+    placed = []
+    for level in (0.05, 0.5, 1.0):
+        env = BatchEnv(TaskSpec.from_dict({**spec, "random_level": level}), num_envs=32, seed=4)
+        env.reset(seed=4)
+        placed.append(env.attributes[1].pos.copy())
+        assert (env.attributes[1].pos[:, 2] < 1.0).all()  # never moved aside (z + 10)
+    np.testing.assert_array_equal(placed[0], placed[1])
+    np.testing.assert_array_equal(placed[0], placed[2])
