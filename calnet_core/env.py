@@ -222,8 +222,7 @@ class BatchEnv:
             terminated |= diverged
             success &= ~diverged
             reward[diverged] = 0.0
-            for value in terms.values():
-                value[diverged] = 0.0
+            terms = {k: np.where(diverged, 0.0, v) for k, v in terms.items()}  # new arrays: a plugin's stay as they are
         self._checked_step = True
         truncated = (sim.steps >= self.max_episode_steps) & ~terminated
         obs = self._observe()
