@@ -133,12 +133,13 @@ def _result_path(out: Path, run: Run) -> Path:
 
 
 def finished(out: Path, run: Run) -> dict[str, Any] | None:
+    """The row of a run done before with the same spec (config, overrides, budgets), else None."""
     path = _result_path(out, run)
     try:
         row = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    return row if row.get("status") == DONE else None
+    return row if row.get("status") == DONE and row.get("spec") == run.model_dump(mode="json") else None
 
 
 def execute(run_data: dict[str, Any], out: str, base_row: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -146,7 +147,8 @@ def execute(run_data: dict[str, Any], out: str, base_row: dict[str, Any] | None 
     run = Run.model_validate(run_data)
     out_dir = Path(out)
     row: dict[str, Any] = {"run": run.key, **run.model_dump(exclude={"overrides", "config", "episodes", "eval_seed",
-                                                                      "eval_params"})}
+                                                                      "eval_params"}),
+                           "spec": run.model_dump(mode="json")}
     done = finished(out_dir, run)
     if done is not None:
         return {**done, "reused": True}

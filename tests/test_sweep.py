@@ -62,6 +62,9 @@ def test_a_local_sweep_reports_failures_goes_on_and_skips_what_is_done(tmp_path)
     again = CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path)), "--out", str(out)])
     assert "reused" in again.output and again.output.count("reused") == 2  # the two done runs
     assert _rows(out)["ball2d-position-obstacle-s0-default"]["clean_success"] == obstacle["clean_success"]
+    changed = _sweep(tmp_path, TINY.replace("episodes = 4", "episodes = 6"))  # another spec: not reused
+    third = CliRunner().invoke(app, ["sweep", str(changed), "--out", str(out)])
+    assert "reused" not in third.output
 
 
 def test_an_attribute_whose_base_failed_is_skipped(tmp_path):
