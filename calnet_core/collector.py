@@ -15,7 +15,6 @@ import torch
 from calnet_core.cascade import Cascade
 from calnet_core.config import TrainConfig
 from calnet_core.episodes import Episodes
-from calnet_core.errors import ConfigError
 from calnet_core.module import PolicyModule
 from calnet_core.nets import gaussian_log_prob
 from calnet_core.perturbation import PrevActionPerturbation
@@ -62,10 +61,7 @@ class Collector:
     # --- resumable state ------------------------------------------------------------------
     def save_state(self, state: TrainState) -> None:
         """The source, the current observation, the episodes in progress, the generators."""
-        get_state = getattr(self.source, "get_state", None)
-        if get_state is None:
-            raise ConfigError(f"{type(self.source).__name__} cannot save its state, so this run cannot be resumed")
-        arrays, facts = get_state()
+        arrays, facts = self.source.get_state()  # type: ignore[attr-defined]  # the loop asks only sources that can
         state.put("source.", arrays)
         state.facts["source"] = facts
         state.put("obs.", self.obs)

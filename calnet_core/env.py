@@ -322,21 +322,17 @@ class BatchEnv:
 
     def set_state(self, arrays: dict[str, np.ndarray], facts: dict[str, Any]) -> None:
         from calnet_core.errors import ModuleFileError
-        from calnet_core.state import set_object_arrays, set_rng_state
+        from calnet_core.state import set_object_arrays, set_rng_state, with_prefix
         if facts.get("num_envs") != self.num_envs or facts.get("instances") != self.ids:
             raise ModuleFileError(f"the saved environments do not fit: expected {self.num_envs} environments of "
                                   f"{self.ids}, found {facts.get('num_envs')} of {facts.get('instances')}")
         sim = self.sim
-        for key, value in arrays.items():
-            kind, _, name = key.partition(".")
-            if kind == "physics":
-                self.batch.bind(name)[...] = value
+        for name, value in with_prefix(arrays, "physics.").items():
+            self.batch.bind(name)[...] = value
         sim.steps[...], sim.goal[...], sim.start[...] = arrays["sim.steps"], arrays["sim.goal"], arrays["sim.start"]
-        set_object_arrays(self.robot, {k[6:]: v for k, v in arrays.items() if k.startswith("robot.")}, "robot")
+        set_object_arrays(self.robot, with_prefix(arrays, "robot."), "robot")
         for attribute in self.attributes:
-            prefix = f"attribute.{attribute.instance}."
-            set_object_arrays(attribute, {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)},
-                              attribute.instance)
+            set_object_arrays(attribute, with_prefix(arrays, f"attribute.{attribute.instance}."), attribute.instance)
         set_rng_state(sim.rng, facts["rng"])
         sim.random_level, sim.init_mode = float(facts["random_level"]), facts["init_mode"]
         self.batch.forward(np.arange(self.num_envs))  # derived quantities (positions, sensors) of that state

@@ -184,11 +184,11 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
                 log.write(row)
             if progress is not None:
                 progress(row)
-            if checkpoint is not None and config.checkpoint_every and iteration % config.checkpoint_every == 0:
+            due = bool(config.checkpoint_every) and iteration % config.checkpoint_every == 0
+            stopping = stop is not None and stop()
+            if checkpoint is not None and (due or stopping):  # a stop always leaves a checkpoint to resume from
                 take_checkpoint()
-            if stop is not None and stop():
-                if checkpoint is not None and not (config.checkpoint_every and iteration % config.checkpoint_every == 0):
-                    take_checkpoint()
+            if stopping:
                 completed = False
                 break
     finally:

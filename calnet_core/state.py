@@ -50,6 +50,11 @@ def set_object_arrays(obj: Any, arrays: Arrays, where: str) -> None:
         current[...] = value
 
 
+def with_prefix(arrays: Arrays, prefix: str) -> Arrays:
+    """The arrays whose names start with ``prefix``, under the rest of their names."""
+    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+
 def rng_state(rng: np.random.Generator) -> dict[str, Any]:
     return rng.bit_generator.state
 
@@ -70,7 +75,7 @@ class TrainState:
             self.arrays[f"{prefix}{k}"] = np.ascontiguousarray(v)
 
     def take(self, prefix: str) -> Arrays:
-        return {k[len(prefix):]: v for k, v in self.arrays.items() if k.startswith(prefix)}
+        return with_prefix(self.arrays, prefix)
 
     def save(self, path: str | Path) -> Path:
         tensors = {k: torch.from_numpy(np.array(v, copy=True)) for k, v in self.arrays.items()}

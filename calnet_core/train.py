@@ -30,7 +30,7 @@ from calnet_core.config import TrainConfig, default_base_task
 from calnet_core.env import BatchEnv
 from calnet_core.errors import CalnetError, ConfigError, IncompatibleError, ModuleFileError
 from calnet_core.files import atomic_write_text
-from calnet_core.loop import run_ppo, seed_everything
+from calnet_core.loop import Checkpoint, run_ppo, seed_everything
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
 from calnet_core.registry import Registry, get_registry
 from calnet_core.runlog import RunLog, rich_progress
@@ -113,7 +113,7 @@ class Resume:
     iteration: int
 
 
-def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Callable[[int, Callable[[], TrainState] | None], None] | None:
+def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Checkpoint | None:
     if run_dir is None:
         return None
 
