@@ -7,6 +7,8 @@ random level 1 (400 episodes, seed 1000; clean success first). Writes a JSON and
 random level against steps with every seed.
 
     python examples/fig7_seeds.py runs/fig7/seed0 runs/fig7/seed1 runs/fig7/seed2 --out docs/results/fig7
+
+``--methods calnet`` summarizes folders that hold a CALNet run only (a variant of its config).
 """
 
 from __future__ import annotations
@@ -50,12 +52,14 @@ def main() -> None:
     parser.add_argument("seeds", nargs="+", type=Path, help="fig7.sh output folders, one per seed")
     parser.add_argument("--out", type=Path, default=Path("docs/results/fig7"))
     parser.add_argument("--episodes", type=int, default=400)
+    parser.add_argument("--methods", nargs="+", choices=list(METHODS), default=list(METHODS))
     args = parser.parse_args()
+    methods = {m: METHODS[m] for m in args.methods}
     torch.set_num_threads(1)
     task = TaskSpec.load(TASK)
-    results: dict[str, list[dict]] = {m: [] for m in METHODS}
+    results: dict[str, list[dict]] = {m: [] for m in methods}
     for folder in args.seeds:
-        for method, (_, policy_file) in METHODS.items():
+        for method, (_, policy_file) in methods.items():
             rows = read_metrics(folder / method)
             iterations, steps = to_terminal(rows)
             policy = load_policy(folder / method / policy_file)
@@ -68,7 +72,7 @@ def main() -> None:
     print(f"{len(args.seeds)} seeds; the base CALNet builds on cost {base.iterations} iterations, {base.steps:,} steps")
     print("| method | iterations to level 1 | steps to level 1 | clean success at level 1 | collisions |")
     print("|---|---|---|---|---|")
-    for method, (label, _) in METHODS.items():
+    for method, (label, _) in methods.items():
         rs = results[method]
         clean = ", ".join(f"{r['clean_success']:.1%}" for r in rs)
         coll = ", ".join(f"{r['collisions']:.1%}" for r in rs)
@@ -81,7 +85,7 @@ def main() -> None:
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(7, 4))
     colors = {"calnet": "tab:blue", "ppo_cl": "tab:orange", "ppo_rcl": "tab:green"}
-    for method, (label, _) in METHODS.items():
+    for method, (label, _) in methods.items():
         for k, folder in enumerate(args.seeds):
             rows = read_metrics(folder / method)
             ax.plot([r["steps"] for r in rows], [r["random_level"] for r in rows], color=colors[method],
