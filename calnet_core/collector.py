@@ -56,7 +56,7 @@ class Collector:
         comp = config.compensate
         perturb = PrevActionPerturbation(comp, source.num_envs, module.meta.action_size, config.seed)
         self.perturb = perturb if prefix is not None and perturb.enabled else None
-        self.chain = comp.prev_noise_mode == "chain"
+        self.mode = comp.prev_noise_mode
 
     # --- resumable state ------------------------------------------------------------------
     def save_state(self, state: TrainState) -> None:
@@ -88,14 +88,17 @@ class Collector:
             set_rng_state(p.rng, state.facts["perturb_rng"])
 
     def previous(self, obs: Obs, rows: np.ndarray | None = None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
-        """a_{i-1} as the module sees it, and as the robot gets it (they differ in 'input' mode)."""
+        """a_{i-1} as the module sees it, and as the robot gets it ('input' perturbs the first,
+        'hidden' the second, 'chain' both)."""
         if self.prefix is None:
             return None, None
         prev = self.prefix.act(obs)
         if self.perturb is None:
             return prev, prev
-        seen = self.perturb.apply(prev, rows)
-        return seen, seen if self.chain else prev
+        changed = self.perturb.apply(prev, rows)
+        if self.mode == "chain":
+            return changed, changed
+        return (changed, prev) if self.mode == "input" else (prev, changed)
 
     def inputs(self, obs: Obs, update: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Policy input, value input and the a_{i-1} the robot gets; ``update`` feeds the normalizers."""

@@ -36,9 +36,10 @@ class CompensateConfig(BaseModel):
     prev_noise_corr: float = Field(0.9, ge=0, lt=1, description="per-step correlation of that offset (AR(1))")
     prev_scale_min: float = Field(1.0, ge=0, le=1, description="a_{i-1} is scaled by U(prev_scale_min, 1) per perturbed episode")
     prev_noise_prob: float = Field(0.0, ge=0, le=1, description="fraction of training episodes whose a_{i-1} is perturbed (0: none)")
-    prev_noise_mode: Literal["chain", "input"] = Field(
+    prev_noise_mode: Literal["chain", "input", "hidden"] = Field(
         "chain", description="'chain': the robot gets the perturbed a_{i-1} too, as from another module; "
-        "'input': only the module's input is perturbed, the robot gets the true a_{i-1}")
+        "'input': only the module's input is perturbed, the robot gets the true a_{i-1}; "
+        "'hidden': only the robot gets it, the module sees the true a_{i-1} (an unseen push, as from a later module)")
     gate_sparsity: float = Field(0.02, ge=0, description="loss coefficient of mean g(s_i) for a gated module (net.gate = true)")
     output_l2: float = Field(0.0, ge=0, description="loss coefficient of the mean ||mu(s_i, a_{i-1})||^2 of the policy's "
                              "(gated) mean: a direct pull to zero, unlike the reward penalty seen only through returns")

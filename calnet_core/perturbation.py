@@ -4,8 +4,11 @@ A module trained only on the base's a_{i-1} learns to correct the base; in a cas
 already carries other modules' corrections. During training, a fraction of episodes gets
 a_{i-1}' = clip(scale * a_{i-1} + d_t, -1, 1), with ``scale`` drawn per episode (another module
 slowing the robot down) and d_t a temporally correlated AR(1) offset (another module bending the
-path). The module sees a_{i-1}' and the robot gets a_{i-1}' + w a^c_i, so keeping its attribute
-under any incoming action is what the module is rewarded for.
+path). Who gets a_{i-1}' is ``compensate.prev_noise_mode``: in 'chain' the module sees it and the
+robot gets a_{i-1}' + w a^c_i, so keeping its attribute under any incoming action is what the
+module is rewarded for (and undoing the perturbation, which it sees); in 'input' only the module
+sees it (the robot gets the true a_{i-1}); in 'hidden' only the robot gets it, an unseen push
+like the one a module later in the chain gives, that the module can answer only from its state.
 """
 
 from __future__ import annotations

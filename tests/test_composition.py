@@ -85,6 +85,26 @@ def test_perturbation_is_seeded_and_leaves_unperturbed_episodes_alone():
     torch.testing.assert_close(a.apply(prev[rows], rows), out[rows])
 
 
+@pytest.mark.parametrize("mode", ["chain", "input", "hidden"])
+def test_perturbation_mode_decides_who_gets_the_perturbed_previous_action(mode):
+    from calnet_core.collector import Collector
+
+    class Prefix:
+        def act(self, obs):
+            return torch.full((16, 2), 0.4)
+
+    cfg = CompensateConfig(prev_noise=0.3, prev_noise_prob=1.0, prev_noise_mode=mode)
+    collector = Collector.__new__(Collector)  # previous() needs only the prefix and the perturbation
+    collector.prefix, collector.mode = Prefix(), mode
+    collector.perturb = PrevActionPerturbation(cfg, 16, 2, seed=0)
+    seen, robot = collector.previous({})
+    true, changed = torch.full((16, 2), 0.4), collector.perturb.apply(torch.full((16, 2), 0.4))
+    assert not torch.allclose(changed, true)
+    want = {"chain": (changed, changed), "input": (changed, true), "hidden": (true, changed)}[mode]
+    torch.testing.assert_close(seen, want[0])
+    torch.testing.assert_close(robot, want[1])
+
+
 def test_perturbation_offset_is_a_stationary_correlated_process():
     cfg = CompensateConfig(prev_noise=0.3, prev_noise_corr=0.9, prev_noise_prob=1.0)
     p = PrevActionPerturbation(cfg, 4000, 2, seed=0)
