@@ -24,12 +24,17 @@ class SpeedLimitParams(AttributeParams):
     randomize_phase: bool = True
     penalty: float = Field(0.1, ge=0, description="penalty for each step over the limit")
     excess_penalty: float = Field(1.0, ge=0, description="penalty per m/s over the limit, each step")
+    margin: float = Field(0.0, ge=0, le=100, description="the penalties start this far (m/s) below the limit, a "
+                          "safety margin learnt in training; a violation is still a speed over the limit itself")
 
     @model_validator(mode="after")
     def _positive(self) -> SpeedLimitParams:
         if self.amplitude >= self.base:
             raise ValueError(f"amplitude must be below base so the limit stays positive, found "
                              f"{self.amplitude} >= {self.base}")
+        if self.margin >= self.base - self.amplitude:
+            raise ValueError(f"margin must be below the lowest limit (base - amplitude = "
+                             f"{self.base - self.amplitude:g}), found {self.margin}")
         return self
 
 
@@ -60,12 +65,14 @@ class SpeedLimit(Attribute):
         return np.linalg.norm(self.robot.ee_vel, axis=1)
 
     def after_step(self, sim: Sim) -> AttributeStep:
+        p = self.params
         limit, _ = self.limit(sim)
-        excess = np.maximum(self.speed() - limit, 0.0)
-        over = excess > 0
+        speed = self.speed()
+        excess = np.maximum(speed - limit, 0.0)
+        penalized = np.maximum(speed - (limit - p.margin), 0.0)  # = excess without a margin
         return AttributeStep(
-            rewards={"over_limit": -(self.params.penalty * over + self.params.excess_penalty * excess)},
-            violation=over, info={"excess": excess})
+            rewards={"over_limit": -(p.penalty * (penalized > 0) + p.excess_penalty * penalized)},
+            violation=excess > 0, info={"excess": excess})
 
     def observe(self, sim: Sim) -> np.ndarray:
         limit, rate = self.limit(sim)

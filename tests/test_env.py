@@ -10,6 +10,8 @@ from conftest import ROBOTS, TASKS, random_actions
 from gymnasium.utils.env_checker import check_env
 
 from calnet_core import BatchEnv, CalnetEnv, simple_task
+from calnet_core.compose import compose
+from calnet_core.errors import InvalidParamsError
 from calnet_core.task import AttributeSpec, TaskSpec
 
 
@@ -127,6 +129,26 @@ def test_speed_limit_flags_fast_motion():
         _, _, _, _, info = env.step(np.tile([1.0, 1.0], (2, 1)))
     assert info["violation"]["speed_limit"].all()
     assert (info["reward_terms"]["speed_limit/over_limit"] < 0).all()
+
+
+def test_speed_limit_margin_penalizes_below_the_limit_without_a_violation():
+    spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching"),
+        AttributeSpec(name="speed_limit", params={"base": 0.5, "amplitude": 0.0, "margin": 0.3})])
+    env = BatchEnv(spec, num_envs=1, seed=0)
+    env.reset()
+    seen_inside_margin = False
+    for _ in range(40):
+        _, _, _, _, info = env.step(np.array([[0.3, 0.0]]))
+        speed = float(np.linalg.norm(env.robot.ee_vel[0]))
+        penalty = float(info["reward_terms"]["speed_limit/over_limit"][0])
+        assert bool(info["violation"]["speed_limit"][0]) == (speed > 0.5)
+        assert (penalty < 0) == (speed > 0.2)
+        seen_inside_margin |= 0.2 < speed <= 0.5
+    assert seen_inside_margin
+    with pytest.raises(InvalidParamsError, match="margin must be below the lowest limit"):
+        compose(TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"), AttributeSpec(
+            name="speed_limit", params={"base": 0.5, "amplitude": 0.2, "margin": 0.3})]))
 
 
 def test_force_disturbance_pushes_the_robot():
