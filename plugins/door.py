@@ -28,11 +28,16 @@ class DoorParams(AttributeParams):
     open_duration: float = Field(1.5, gt=0, le=1e4, description="seconds the door stays open each period")
     randomize_phase: bool = Field(True, description="draw the opening time each episode")
     hit_penalty: float = Field(1.0, ge=0, description="penalty for each step touching the closed door")
+    margin: float = Field(0.0, ge=0, le=1e4, description="training aid: the hit penalty also applies to each step "
+                          "inside the door's box in the last `margin` seconds before it closes, a safety margin "
+                          "in time; a violation is still touching the closed door")
 
     @model_validator(mode="after")
     def _fits(self) -> DoorParams:
         if self.open_duration >= self.period:
             raise ValueError(f"open_duration must be shorter than period, found {self.open_duration} >= {self.period}")
+        if self.margin >= self.open_duration:
+            raise ValueError(f"margin must be shorter than open_duration, found {self.margin} >= {self.open_duration}")
         return self
 
 
@@ -82,8 +87,16 @@ class Door(Attribute):
         self.mocap[:] = self.home + self.is_open(sim)[:, None] * self.lift
 
     def after_step(self, sim: Sim) -> AttributeStep:
+        p = self.params
         hit = self.touching(sim, "contact")
-        return AttributeStep(rewards={"hit": -self.params.hit_penalty * hit}, violation=hit)
+        penalized = hit
+        if p.margin > 0:  # inside the box while it is about to close
+            closing = self.seconds_into_period(sim) > p.open_duration - p.margin
+            closing &= self.seconds_into_period(sim) < p.open_duration
+            d = self.robot.dim
+            inside = np.abs(self.robot.ee_in_plane - self.home[:, :d]).max(axis=1) < p.half_size
+            penalized = hit | (closing & inside)
+        return AttributeStep(rewards={"hit": -p.hit_penalty * penalized}, violation=hit)
 
     def observe(self, sim: Sim) -> np.ndarray:
         d, p = self.robot.dim, self.params

@@ -118,6 +118,31 @@ def test_door_blocks_the_target_until_it_opens():
     assert terminated[0] and not reached_while_closed  # reached only once the door opened
 
 
+@pytest.mark.parametrize("margin", [0.0, 0.9])
+def test_door_margin_penalizes_being_inside_as_it_is_about_to_close(margin):
+    spec = TaskSpec(robot="ball2d", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
+        AttributeSpec(name="door", params={"randomize_phase": False, "period": 6.0, "open_duration": 1.0,
+                                           "margin": margin})])
+    env = BatchEnv(spec, num_envs=1, seed=0)
+    env.autoreset = False
+    env.reset()
+    inside_steps = 0
+    for _ in range(100):  # open for t < 1 s, the margin window from 0.1 s: drive straight in
+        _, _, terminated, _, info = env.step(np.array([[1.0, 0.0]]))
+        inside = abs(env.robot.ee_pos[0, 0] + 0.2) < 0.16
+        window = 1.0 - margin < env.sim.time[0] < 1.0
+        assert not info["violation"]["door"][0]  # open all the way: never a violation
+        assert bool(info["reward_terms"]["door/hit"][0] < 0) == (margin > 0 and inside and window)
+        inside_steps += inside and 0.1 < env.sim.time[0] < 1.0  # the window of margin 0.9
+        if terminated[0]:
+            break
+    assert terminated[0] and inside_steps > 0
+    with pytest.raises(InvalidParamsError, match="margin must be shorter than open_duration"):
+        compose(TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"), AttributeSpec(
+            name="door", params={"open_duration": 1.0, "margin": 1.0})]))
+
+
 def test_speed_limit_flags_fast_motion():
     spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
         AttributeSpec(name="reaching"), AttributeSpec(name="speed_limit", params={"base": 0.3, "amplitude": 0.1})])
