@@ -372,17 +372,21 @@ def test_shipped_modules_still_solve_their_tasks():
 
 def test_shipped_modules_compose_across_attributes():
     """Issue 7: different attributes keep their protection in one cascade. The modules shipped
-    before the gate failed both checks (obstacle > speed limit: 19% collisions; three obstacles:
-    60% clean success)."""
+    before the gate failed the first and last checks (obstacle > speed limit: 19% collisions; three
+    obstacles: 60% clean success), those before the speed limit's margin the second (the force
+    disturbance with the speed limit: 42.5% clean success, 57.5% over the limit)."""
     from pathlib import Path
 
     from calnet_core.composition import ModuleSet, composition_task
     modules = ModuleSet.from_pattern("shipped", str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{attr}.safetensors"),
-                                     ("obstacle", "speed_limit"))
+                                     ("obstacle", "speed_limit", "force_disturbance"))
     names = ("obstacle", "speed_limit")
     mixed = evaluate(modules.cascade(names, composition_task(names)), episodes=100)
     assert mixed.clean_success.rate >= 0.8
     assert mixed.violations["obstacle"].rate <= 0.12 and mixed.violations["speed_limit"].rate <= 0.12
+    names = ("speed_limit", "force_disturbance")
+    pushed = evaluate(modules.cascade(names, composition_task(names), order="auto"), episodes=100)
+    assert pushed.clean_success.rate >= 0.9 and pushed.violations["speed_limit"].rate <= 0.1
     names = ("obstacle",) * 3
     three = evaluate(modules.cascade(names, composition_task(names)), episodes=100)
     assert three.clean_success.rate >= 0.68
