@@ -459,7 +459,7 @@ def plot(
 def sweep(
     file: Annotated[Path, typer.Argument(help="a sweep file (TOML): robots, controls, attributes, seeds, variants")],
     out: Annotated[Path | None, typer.Option("--out", "-o", help="folder of the runs and the results (default: runs/sweeps/NAME)")] = None,
-    ray: Annotated[bool, typer.Option("--ray", help='run each training as a Ray task (pip install "calnet[ray]")')] = False,
+    ray: Annotated[bool, typer.Option("--ray", help='run each training as a Ray task (pip install "calnet\\[ray]")')] = False,
     address: Annotated[str | None, typer.Option(help="the Ray cluster to use (with --ray; default: a local instance)")] = None,
 ) -> None:
     """Train and evaluate a grid of modules (bases first), skipping runs already done; one results table."""
