@@ -16,6 +16,7 @@ attribute's task takes its base's result as an argument, so Ray starts it once t
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import time
@@ -91,6 +92,8 @@ class Run(BaseModel):
     variant: str
     attribute: str | None = None
     config: str | None = None
+    config_sha256: str | None = Field(None, description="the config file's content when planned: an edited "
+                                      "file is a new spec, never reused")
     overrides: list[str] = Field(default_factory=list)
     episodes: int
     eval_seed: int
@@ -108,8 +111,12 @@ class Run(BaseModel):
 
 def plan(sweep: SweepConfig, root: Path) -> list[Run]:
     """Every run of the sweep, bases before the attributes that need them."""
-    def ref(r: ConfigRef) -> tuple[str | None, list[str]]:
-        return (str((root / r.config).resolve()) if r.config else None), list(r.set)
+    def ref(r: ConfigRef) -> tuple[dict[str, str | None], list[str]]:
+        if not r.config:
+            return {"config": None}, list(r.set)
+        path = (root / r.config).resolve()
+        digest = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None  # missing: the run fails
+        return {"config": str(path), "config_sha256": digest}, list(r.set)
 
     runs: list[Run] = []
     for robot in sweep.robots:
@@ -119,10 +126,10 @@ def plan(sweep: SweepConfig, root: Path) -> list[Run]:
                     config, sets = ref(sweep.base)
                     common = {"robot": robot, "control": control, "seed": seed, "variant": variant.name,
                               "episodes": sweep.episodes, "eval_seed": sweep.eval_seed}
-                    runs.append(Run(kind="base", config=config, overrides=[*sets, *variant.set], **common))
+                    runs.append(Run(kind="base", **config, overrides=[*sets, *variant.set], **common))
                     for name in sweep.attributes:
                         a_config, a_sets = ref(sweep.attribute.get(name, sweep.attribute.get("default", ConfigRef())))
-                        runs.append(Run(kind="attribute", attribute=name, config=a_config,
+                        runs.append(Run(kind="attribute", attribute=name, **a_config,
                                         overrides=[*a_sets, *variant.set, *variant.attribute_set],
                                         eval_params=variant.eval_params, **common))
     return runs
@@ -132,14 +139,19 @@ def _result_path(out: Path, run: Run) -> Path:
     return out / run.key / "result.json"
 
 
-def finished(out: Path, run: Run) -> dict[str, Any] | None:
-    """The row of a run done before with the same spec (config, overrides, budgets), else None."""
+def finished(out: Path, run: Run, base_row: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """The row of a run done before with the same spec (config and its content, overrides,
+    budgets) and, for an attribute, on a base of the same spec, else None."""
     path = _result_path(out, run)
     try:
         row = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         return None
-    return row if row.get("status") == DONE and row.get("spec") == run.model_dump(mode="json") else None
+    if row.get("status") != DONE or row.get("spec") != run.model_dump(mode="json"):
+        return None
+    if run.kind == "attribute" and (base_row is None or row.get("base_spec") != base_row.get("spec")):
+        return None  # its base was trained again (or differently): so must it be
+    return row
 
 
 def execute(run_data: dict[str, Any], out: str, base_row: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -149,7 +161,9 @@ def execute(run_data: dict[str, Any], out: str, base_row: dict[str, Any] | None 
     row: dict[str, Any] = {"run": run.key, **run.model_dump(exclude={"overrides", "config", "episodes", "eval_seed",
                                                                       "eval_params"}),
                            "spec": run.model_dump(mode="json")}
-    done = finished(out_dir, run)
+    if run.kind == "attribute" and base_row is not None:
+        row["base_spec"] = base_row.get("spec")
+    done = finished(out_dir, run, base_row)
     if done is not None:
         return {**done, "reused": True}
     if run.kind == "attribute" and (base_row is None or base_row.get("status") != DONE):

@@ -67,6 +67,24 @@ def test_a_local_sweep_reports_failures_goes_on_and_skips_what_is_done(tmp_path)
     assert "reused" not in third.output
 
 
+def test_an_edited_config_file_is_trained_again_and_so_are_the_attributes_on_its_base(tmp_path):
+    base_toml = tmp_path / "base.toml"
+    base_toml.write_text("total_steps = 1024\n")
+    text = TINY.replace('attributes = ["obstacle", "door"]', 'attributes = ["obstacle"]').replace(
+        '[base]\n', '[base]\nconfig = "base.toml"\n')
+    out = tmp_path / "out"
+    first = CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path, text)), "--out", str(out)])
+    assert first.exit_code == 0, first.output
+    again = CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path, text)), "--out", str(out)])
+    assert again.output.count("reused") == 2
+    base_toml.write_text("total_steps = 1024\nseed = 3\n")  # same path, new content
+    edited = CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path, text)), "--out", str(out)])
+    assert edited.exit_code == 0, edited.output
+    assert "reused" not in edited.output  # the base, and the obstacle module trained on it
+    spec = json.loads((out / "ball2d-position-base-s0-default" / "result.json").read_text())["spec"]
+    assert spec["config_sha256"] is not None
+
+
 def test_an_attribute_whose_base_failed_is_skipped(tmp_path):
     text = TINY.replace('"curriculum.enabled=false", "checkpoint_every=0"]',
                         '"curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=0"]')
