@@ -370,6 +370,30 @@ def test_shipped_modules_still_solve_their_tasks():
     assert two.clean_success.rate >= 0.8
 
 
+SHIPPED_ATTRIBUTE_MODULES = [  # (base, module) in examples/modules; docs/results.md has their 400-episode numbers
+    *[("ball2d_base", f"ball2d_{a}") for a in ("obstacle", "door", "speed_limit", "force_disturbance")],
+    *[("ball2d_force_base", f"ball2d_force_{a}") for a in ("obstacle", "door", "speed_limit", "force_disturbance")],
+    *[("arm2d_force_base", f"arm2d_force_{a}") for a in ("speed_limit", "force_disturbance")],
+    *[("arm3d_force_base", f"arm3d_force_{a}") for a in ("door", "speed_limit", "force_disturbance")],
+]
+
+
+@pytest.mark.parametrize(("base_name", "module_name"), SHIPPED_ATTRIBUTE_MODULES)
+def test_each_shipped_attribute_module_solves_its_task(base_name, module_name):
+    """Issue 11: every shipped module, on its own task (its base's plus its attribute), clean at
+    least 80% over 60 episodes and far above the base alone where the attribute can be violated."""
+    from pathlib import Path
+    root = Path(__file__).parent.parent / "examples" / "modules"
+    base, module = (PolicyModule.load(root / f"{n}.safetensors") for n in (base_name, module_name))
+    assert (module.meta.robot, module.meta.control) == (base.meta.robot, base.meta.control)
+    cascade = assemble(base, [module])
+    with_module = evaluate(cascade, episodes=60, seed=1000, random_level=1.0)
+    base_alone = evaluate(Cascade.of_base(base), cascade.task, episodes=60, seed=1000, random_level=1.0)
+    assert with_module.clean_success.rate >= 0.8
+    if base_alone.violations_by_attribute:  # the force disturbance has no violation: the base already reaches
+        assert with_module.clean_success.rate >= base_alone.clean_success.rate + 0.3
+
+
 def test_shipped_modules_compose_across_attributes():
     """Issue 7: different attributes keep their protection in one cascade. The modules shipped
     before the gate failed the first and last checks (obstacle > speed limit: 19% collisions; three
