@@ -4,8 +4,9 @@
 # every attribute alone, every ordered pair, three obstacles, in the task's order and in the
 # order `--order auto` picks, plus fine-tuning where zero-shot misses the target.
 # About 50 minutes on 2 cores. Usage: examples/reproduce_results.sh [OUT_DIR]
-# The shipped modules were trained with the reference PPO update; to remake them exactly (not re-checked end to end), run
-# with CALNET_UPDATE=reference (the default lean update agrees to float32 rounding at each step).
+# The shipped base, obstacle and force-disturbance modules were trained with the reference PPO update, the door and
+# speed-limit modules (their margins) with the default lean update; to remake the first exactly (not re-checked end to
+# end), run with CALNET_UPDATE=reference (the lean update agrees to float32 rounding at each step).
 set -euo pipefail
 out=${1:-runs/results}
 update=(--set "ppo.update=${CALNET_UPDATE:-lean}")
