@@ -91,8 +91,8 @@ class Door(Attribute):
         hit = self.touching(sim, "contact")
         penalized = hit
         if p.margin > 0:  # inside the box while it is about to close
-            closing = self.seconds_into_period(sim) > p.open_duration - p.margin
-            closing &= self.seconds_into_period(sim) < p.open_duration
+            cycle = self.seconds_into_period(sim)
+            closing = (cycle > p.open_duration - p.margin) & (cycle < p.open_duration)
             d = self.robot.dim
             inside = np.abs(self.robot.ee_in_plane - self.home[:, :d]).max(axis=1) < p.half_size
             penalized = hit | (closing & inside)
