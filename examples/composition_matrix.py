@@ -66,8 +66,8 @@ def wide(results: dict[str, list[Cell]]) -> list[str]:
 
 
 def summary(results: dict[str, list[Cell]]) -> list[str]:
-    """Per set: composed tasks meeting the target, worst and mean clean success over them."""
-    lines = ["| set | composed tasks meeting the target | worst clean success | mean clean success |", "|---|---|---|---|"]
+    """Per set: mean and worst clean success over the composed tasks, and how many meet the target."""
+    lines = ["| set | mean clean success | worst clean success | composed tasks meeting the target |", "|---|---|---|---|"]
     for name, cells in results.items():
         alone = alone_rates(cells)
         composed = [c for c in cells if len(c.names) > 1]
@@ -76,7 +76,7 @@ def summary(results: dict[str, list[Cell]]) -> list[str]:
         worst = min(composed, key=lambda c: c.cascade.clean_success.rate)
         mean = sum(c.cascade.clean_success.rate for c in composed) / len(composed)
         met = sum(meets_targets(c, alone) for c in composed)
-        lines.append(f"| {name} | {met} / {len(composed)} | {worst.cascade.clean_success.rate:.1%} ({worst.label}) | {mean:.1%} |")
+        lines.append(f"| {name} | {mean:.1%} | {worst.cascade.clean_success.rate:.1%} ({worst.label}) | {met} / {len(composed)} |")
     return lines
 
 

@@ -404,7 +404,7 @@ def test_shipped_modules_compose_across_attributes():
 
     from calnet_core.composition import ModuleSet, composition_task
     modules = ModuleSet.from_pattern("shipped", str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{attr}.safetensors"),
-                                     ("obstacle", "speed_limit", "force_disturbance"))
+                                     ("obstacle", "door", "speed_limit", "force_disturbance"))
     names = ("obstacle", "speed_limit")
     mixed = evaluate(modules.cascade(names, composition_task(names)), episodes=100)
     assert mixed.clean_success.rate >= 0.8
@@ -412,10 +412,8 @@ def test_shipped_modules_compose_across_attributes():
     names = ("speed_limit", "force_disturbance")
     pushed = evaluate(modules.cascade(names, composition_task(names), order="auto"), episodes=100)
     assert pushed.clean_success.rate >= 0.9 and pushed.violations["speed_limit"].rate <= 0.1
-    door = ModuleSet.from_pattern("shipped", str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{attr}.safetensors"),
-                                  ("obstacle", "door"))
     names = ("obstacle", "door")  # two door modules of the margins round fell to 44-45% here (docs/results.md)
-    bent = evaluate(door.cascade(names, composition_task(names), order="auto"), episodes=100)
+    bent = evaluate(modules.cascade(names, composition_task(names), order="auto"), episodes=100)
     assert bent.clean_success.rate >= 0.7
     names = ("obstacle",) * 3
     three = evaluate(modules.cascade(names, composition_task(names)), episodes=100)
