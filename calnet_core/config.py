@@ -7,12 +7,12 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-import tomli_w
 from pydantic import BaseModel, Field, ValidationError
 
 from calnet_core.checks import MAX_STEPS, STRICT
 from calnet_core.curriculum import CurriculumConfig
 from calnet_core.errors import ConfigError, one_line_validation
+from calnet_core.files import toml_text
 from calnet_core.nets import NetConfig
 from calnet_core.ppo import PPOConfig
 from calnet_core.task import AttributeSpec, TaskSpec
@@ -67,7 +67,7 @@ class TrainConfig(BaseModel):
 
     # --- files ---------------------------------------------------------------------------
     def to_toml(self) -> str:
-        return tomli_w.dumps(self.model_dump(mode="json", exclude_none=True))
+        return toml_text(self.model_dump(mode="json", exclude_none=True))
 
     @classmethod
     def load(cls, path: str | Path | None, overrides: list[str] | None = None,

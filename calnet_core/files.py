@@ -5,6 +5,9 @@ from __future__ import annotations
 import os
 import shutil
 from pathlib import Path
+from typing import Any
+
+import tomli_w
 
 from calnet_core.errors import CalnetError
 
@@ -13,6 +16,18 @@ RUN_ENTRIES = frozenset({"checkpoints", "metrics.jsonl", "metrics.csv", "module.
                          "config.toml", "run.json", "state.safetensors", "result.json"})
 DEMO_ENTRIES = frozenset({"base", "obstacle", "two_obstacles.safetensors", "two_obstacles.toml", "training.png",
                           "two_obstacles.mp4", "two_obstacles.gif", "report.md", "report.json"})
+
+
+def toml_text(data: dict[str, Any]) -> str:
+    """``data`` as TOML. TOML has no null: a key whose value is None is left out (it reads back
+    as the field's default, None), at any depth, also inside free-form plugin params."""
+    def drop(value: Any) -> Any:
+        if isinstance(value, dict):
+            return {k: drop(v) for k, v in value.items() if v is not None}
+        if isinstance(value, list):
+            return [drop(v) for v in value]
+        return value
+    return tomli_w.dumps(drop(data))
 
 
 class OutputExistsError(CalnetError):

@@ -11,12 +11,11 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-import tomli_w
 from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from calnet_core.checks import MAX_EPISODE_STEPS, MAX_SUBSTEPS, STRICT
 from calnet_core.errors import TaskFileError, one_line_validation
-from calnet_core.files import atomic_write_text
+from calnet_core.files import atomic_write_text, toml_text
 from calnet_core.robot import ControlMode, InitMode
 
 RESERVED_IDS = frozenset({"all", "obs"})
@@ -85,7 +84,7 @@ class TaskSpec(BaseModel):
 
     def save(self, path: str | Path) -> None:
         path = Path(path)
-        text = json.dumps(self.to_dict(), indent=2) + "\n" if path.suffix == ".json" else tomli_w.dumps(self.to_dict())
+        text = json.dumps(self.to_dict(), indent=2) + "\n" if path.suffix == ".json" else toml_text(self.to_dict())
         atomic_write_text(path, text)
 
     @classmethod

@@ -265,6 +265,25 @@ def test_cli_train_assemble_eval_end_to_end(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 10_000
 
 
+def test_cli_trains_a_module_on_a_cascade_of_modules(tmp_path):
+    """The paper's sequential training: the next module on the cascade of the base and an earlier
+    module. The earlier module's recorded params hold a None (the obstacle's position), which TOML
+    cannot write; the run's config.toml leaves it out and reads back as the same config."""
+    cascade = tmp_path / "base_obstacle.safetensors"
+    r = runner.invoke(app, ["assemble", "examples/modules/ball2d_base.safetensors",
+                            "examples/modules/ball2d_obstacle.safetensors", "--out", str(cascade)])
+    assert r.exit_code == 0, r.output
+    sets = [x for s in TINY for x in ("--set", s)]
+    r = runner.invoke(app, ["train", "attribute", "door", "--on", str(cascade), "--out", str(tmp_path / "door"),
+                            "--quiet", *sets])
+    assert r.exit_code == 0, r.output
+    trained = load_cascade(tmp_path / "door" / "cascade.safetensors")
+    assert [b.instance for b in trained.bindings] == ["reaching", "obstacle", "door"]
+    written = TrainConfig.load(tmp_path / "door" / "config.toml")
+    assert [a.name for a in written.task.attributes] == ["reaching", "obstacle", "door"]
+    assert written.task.attributes[1].params.get("position") is None
+
+
 def _calnet(*args):
     return subprocess.run([sys.executable, "-m", "calnet_cli.main", *args], capture_output=True, text=True)
 
