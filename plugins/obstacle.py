@@ -26,6 +26,8 @@ class ObstacleParams(AttributeParams):
     radius: float = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
+    solid: bool = Field(True, description="False: a phantom, observed but not there (no contact, no penalty, no "
+                        "violation): a training aid, so that the module trained after it meets another module's pushes")
     proximity_penalty: float = Field(0.0, ge=0, le=100, description="training aid: penalty per step within "
                                      "proximity_margin of the surface, rising linearly to this at contact (0: off)")
     proximity_margin: float = Field(0.1, gt=0, le=5, description="distance from the surface where the proximity penalty starts (m)")
@@ -60,8 +62,9 @@ class Obstacle(Attribute):
     def mjcf(self) -> mujoco.MjSpec:
         spec = mujoco.MjSpec()
         body = spec.worldbody.add_body(name="obstacle", mocap=True)
+        solid = self.params.solid
         body.add_geom(name="ball", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.params.radius, 0, 0],
-                      rgba=[0.85, 0.25, 0.2, 1])
+                      rgba=[0.85, 0.25, 0.2, 1.0 if solid else 0.25], contype=int(solid), conaffinity=int(solid))
         return spec
 
     def connect(self, spec: mujoco.MjSpec) -> None:

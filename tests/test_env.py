@@ -95,6 +95,21 @@ def test_obstacle_is_rigid_and_collisions_are_flagged():
     assert hits > 0
 
 
+def test_a_phantom_obstacle_is_observed_but_not_there():
+    spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching"),
+        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (-0.3, -0.6, 0.0), "radius": 0.1,
+                                               "solid": False, "terminate_on_collision": True})])
+    env = BatchEnv(spec, num_envs=2, seed=0)
+    obs, _ = env.reset()
+    assert np.allclose(obs["obstacle"][:, 8:10], [-0.3, -0.6])  # its state is the solid one's
+    for _ in range(80):  # the same push as above: the ball goes through, untouched and unpenalized
+        _, reward, terminated, _, info = env.step(np.tile([1.0, 0.0], (2, 1)))
+        assert not info["violation"]["obstacle"].any() and not terminated.any()
+        assert np.all(info["reward_terms"]["obstacle/collision"] == 0)
+    assert np.all(env.robot.ee_pos[:, 0] > -0.3 + 0.1)
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
