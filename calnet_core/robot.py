@@ -156,7 +156,36 @@ class Robot(ABC):
         self.jnt_limited = np.array([bool(model.joint(self.prefix + j).limited) for j in self.joints])
         self.root_body_name = self.prefix + "base"
         self._configs, self._config_ee = self._reachable_table(model, sim.rng)
+        self._bind_geoms(sim)
         self._home_distance = np.linalg.norm(self._config_ee - self._config_ee[0], axis=1)
+
+    def _bind_geoms(self, sim: Sim) -> None:
+        model = sim.model
+        own = [b for b in range(model.nbody) if model.body(b).name.startswith(self.prefix)]
+        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in own
+                 and (model.geom_contype[g] or model.geom_conaffinity[g])]
+        kind = model.geom_type[geoms]
+        capsule = np.isin(kind, [mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER])
+        exact = capsule | (kind == mujoco.mjtGeom.mjGEOM_SPHERE)
+        self._geom_ids = np.array(geoms, dtype=int)
+        self._geom_half = np.where(capsule, model.geom_size[geoms, 1], 0.0)
+        self._geom_radius = np.where(exact, model.geom_size[geoms, 0], model.geom_rbound[geoms])
+        self._geom_xpos, self._geom_xmat = sim.batch.bind("geom_xpos"), sim.batch.bind("geom_xmat")
+
+    def surface_distance(self, ids: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(k,) distance from each point (k, 3) to the robot's surface in environment ``ids[j]``,
+        as of the last step or reset (negative inside): every geom of the robot that collides,
+        spheres, capsules and cylinders (as capsules) exactly, other shapes by their bounding
+        sphere. Attributes use it to keep objects clear of the whole robot, not only its end effector."""
+        g = self._geom_ids
+        centre = self._geom_xpos[ids][:, g]                               # (k, G, 3)
+        axis = self._geom_xmat[ids][:, g][..., [2, 5, 8]]                 # local z in the world
+        half = self._geom_half[None, :, None] * axis
+        a, b = centre - half, centre + half
+        ab, ap = b - a, points[:, None, :] - a
+        t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        gap = np.linalg.norm(ap - t[..., None] * ab, axis=-1) - self._geom_radius[None, :]
+        return gap.min(axis=1)
 
     @property
     def ee_pos(self) -> np.ndarray:

@@ -101,7 +101,9 @@ class Obstacle(Attribute):
             else:
                 points = self.robot.workspace_points(sim.rng, len(todo))
             points = sim.plane(points)
-            ok = ((np.linalg.norm(points - start[todo], axis=1) > keep_out)
+            # clear of the whole robot as it starts (not only its end effector: an arm's links
+            # would start inside the obstacle), and of the target
+            ok = ((self.robot.surface_distance(ids[todo], points) > p.radius + p.clearance)
                   & (np.linalg.norm(points - goal[todo], axis=1) > keep_out - self.robot.ee_radius))
             placed[todo[ok]] = points[ok]
             todo = todo[~ok]

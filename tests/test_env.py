@@ -110,6 +110,18 @@ def test_a_phantom_obstacle_is_observed_but_not_there():
     assert np.all(env.robot.ee_pos[:, 0] > -0.3 + 0.1)
 
 
+@pytest.mark.parametrize("robot", ["arm2d", "arm3d"])
+def test_an_obstacle_never_starts_on_the_arm(robot):
+    """Placed on the end effector's way, the obstacle keeps clear of every link at the start, not
+    only of the end effector (40% of arm2d's episodes started with a link inside it)."""
+    spec = TaskSpec(robot=robot, control="position", attributes=[AttributeSpec(name="reaching"),
+                                                                 AttributeSpec(name="obstacle")])
+    env = BatchEnv(spec, num_envs=200, seed=3)
+    env.reset(seed=3)
+    _, _, _, _, info = env.step(np.zeros((200, env.robot.nu)))  # hold still: any contact was there from the start
+    assert not info["violation"]["obstacle"].any()
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
