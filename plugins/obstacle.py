@@ -26,6 +26,8 @@ class ObstacleParams(AttributeParams):
     radius: float = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
+    presence: float = Field(1.0, ge=0, le=1, description="fraction of episodes the obstacle is there; in the others "
+                            "it is put aside (off the plane, as when no place is found): a training aid, with solid = false")
     solid: bool = Field(True, description="False: a phantom, observed but not there (no contact, no penalty, no "
                         "violation): a training aid, so that the module trained after it meets another module's pushes")
     proximity_penalty: float = Field(0.0, ge=0, le=100, description="training aid: penalty per step within "
@@ -109,9 +111,9 @@ class Obstacle(Attribute):
             todo = todo[~ok]
             if not len(todo):
                 break
-        if len(todo):  # start and target too close for the obstacle between them: put it aside
-            side = np.array([0.0, 0.0, 10.0])
-            placed[todo] = goal[todo] + side
+        absent = np.flatnonzero(sim.rng.random(k) >= p.presence) if p.presence < 1 else np.zeros(0, dtype=int)
+        aside = np.union1d(todo, absent)  # and where start and target are too close for the obstacle between them
+        placed[aside] = goal[aside] + np.array([0.0, 0.0, 10.0])
         self.pos[ids] = placed
 
     def after_step(self, sim: Sim) -> AttributeStep:

@@ -122,6 +122,18 @@ def test_an_obstacle_never_starts_on_the_arm(robot):
     assert not info["violation"]["obstacle"].any()
 
 
+def test_obstacle_presence_puts_it_aside_in_that_fraction_of_episodes():
+    def aside(presence):
+        spec = TaskSpec(robot="ball2d", control="position", attributes=[
+            AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"presence": presence})])
+        env = BatchEnv(spec, num_envs=400, seed=0)
+        obs, _ = env.reset(seed=0)
+        return np.all(np.isclose(obs["obstacle"][:, 8:10], obs["reaching"][:, 8:10]), axis=1).mean()  # at the goal, off the plane
+    never, half, always = aside(1.0), aside(0.5), aside(0.0)
+    assert always == 1.0 and never < 0.1
+    assert 0.4 < half < 0.6 + never
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
