@@ -26,6 +26,8 @@ class ObstacleParams(AttributeParams):
     radius: float = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
+    sees_target: bool = Field(False, description="add the target's position relative to the robot to the "
+                              "obstacle's state (its module then knows whether the obstacle lies before or past the target)")
     presence: float = Field(1.0, ge=0, le=1, description="fraction of episodes the obstacle is there; in the others "
                             "it is put aside (off the plane, as when no place is found): a training aid, with solid = false")
     solid: bool = Field(True, description="False: a phantom, observed but not there (no contact, no penalty, no "
@@ -74,7 +76,8 @@ class Obstacle(Attribute):
 
     def state_fields(self) -> list[StateField]:
         d = self.robot.dim
-        return [StateField("obstacle_pos", d), StateField("obstacle_rel", d), StateField("obstacle_radius", 1)]
+        fields = [StateField("obstacle_pos", d), StateField("obstacle_rel", d), StateField("obstacle_radius", 1)]
+        return [*fields, StateField("target_rel", d)] if self.params.sees_target else fields
 
     def bind(self, sim: Sim) -> None:
         self.pos = self.mocap_pos(sim, "obstacle")
@@ -131,7 +134,10 @@ class Obstacle(Attribute):
     def observe(self, sim: Sim) -> np.ndarray:
         d = self.robot.dim
         pos = self.pos[:, :d]
-        return np.concatenate([pos, pos - self.robot.ee_in_plane, self.radius_column], axis=1)
+        parts = [pos, pos - self.robot.ee_in_plane, self.radius_column]
+        if self.params.sees_target:
+            parts.append(sim.goal[:, :d] - self.robot.ee_in_plane)
+        return np.concatenate(parts, axis=1)
 
 
 @hookimpl

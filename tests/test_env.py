@@ -134,6 +134,17 @@ def test_obstacle_presence_puts_it_aside_in_that_fraction_of_episodes():
     assert 0.4 < half < 0.6 + never
 
 
+def test_an_obstacle_that_sees_the_target_observes_it_relative_to_the_robot():
+    spec = TaskSpec(robot="ball2d", control="position", attributes=[
+        AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"sees_target": True})])
+    env = BatchEnv(spec, num_envs=3, seed=0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        assert obs["obstacle"].shape == (3, 15)
+        np.testing.assert_allclose(obs["obstacle"][:, 13:15], obs["reaching"][:, 8:10] - obs["reaching"][:, 4:6], atol=1e-6)
+        obs, *_ = env.step(np.ones((3, 2)))
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
