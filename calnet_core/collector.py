@@ -40,6 +40,12 @@ class Source(Protocol):
     def close(self) -> None: ...
 
 
+def braking(out: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
+    """The size of the part of ``out`` that opposes ``prev`` (0 where it does not): what a
+    compensate output takes away from a_{i-1} along a_{i-1}'s direction."""
+    return (-(out * prev).sum(-1) / prev.norm(dim=-1).clamp_min(1e-6)).clamp_min(0.0)
+
+
 def value_obs(obs: Obs, instances: list[str]) -> torch.Tensor:
     return torch.as_tensor(np.concatenate([obs[i] for i in instances], axis=1))
 
@@ -139,6 +145,8 @@ class Collector:
             if compensate:
                 scale = weight if comp.penalty_on == "weighted" else 1.0
                 train_reward -= penalty * (scale * out).square().sum(-1)
+                if comp.brake_penalty > 0 and prev is not None:
+                    train_reward -= comp.brake_penalty * (scale * braking(out, prev)).square()
             cut = np.flatnonzero(truncated & ~terminated)
             if len(cut):  # time limit: the episode did not end, so bootstrap V(final_obs)
                 train_reward[cut] += ppo.gamma * self.final_values(info, cut)

@@ -40,6 +40,9 @@ class CompensateConfig(BaseModel):
         "chain", description="'chain': the robot gets the perturbed a_{i-1} too, as from another module; "
         "'input': only the module's input is perturbed, the robot gets the true a_{i-1}; "
         "'hidden': only the robot gets it, the module sees the true a_{i-1} (an unseen push, as from a later module)")
+    brake_penalty: float = Field(0.0, ge=0, description="extra c_b in -c_b relu(-a^c_i . a_{i-1} / |a_{i-1}|)^2: the part of "
+                                 "the output that opposes a_{i-1} (braking) costs more than steering, so that "
+                                 "several modules' brakes do not add up to a stop in a cascade (0: off)")
     gate_sparsity: float = Field(0.02, ge=0, description="loss coefficient of mean g(s_i) for a gated module (net.gate = true)")
     output_l2: float = Field(0.0, ge=0, description="loss coefficient of the mean ||mu(s_i, a_{i-1})||^2 of the policy's "
                              "(gated) mean: a direct pull to zero, unlike the reward penalty seen only through returns")

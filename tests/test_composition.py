@@ -116,6 +116,13 @@ def test_perturbation_offset_is_a_stationary_correlated_process():
     assert not PrevActionPerturbation(CompensateConfig(), 4, 2, seed=0).enabled
 
 
+def test_braking_is_the_part_of_the_output_against_the_previous_action():
+    from calnet_core.collector import braking
+    prev = torch.tensor([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.6, 0.8]])
+    out = torch.tensor([[-0.3, 0.0], [0.0, 0.5], [0.4, -0.2], [-1.0, 1.0], [-0.6, -0.8]])
+    torch.testing.assert_close(braking(out, prev), torch.tensor([0.3, 0.0, 0.0, 0.0, 1.0]))
+
+
 def test_penalty_options_are_validated_and_the_schedule_is_followed():
     from calnet_core.config import defaults_for
     from calnet_core.errors import ConfigError
@@ -131,7 +138,7 @@ def test_penalty_options_are_validated_and_the_schedule_is_followed():
     cfg = TrainConfig.load(None, [*tiny, 'attribute={name="obstacle"}', "compensate.action_penalty=0.0",
                                   "compensate.action_penalty_end=0.4", "compensate.penalty_on=weighted",
                                   "compensate.prev_noise=0.2", "compensate.prev_noise_prob=1.0", "net.gate=true",
-                                  "compensate.gate_sparsity=0.1"], defaults_for("attribute"))
+                                  "compensate.gate_sparsity=0.1", "compensate.brake_penalty=0.5"], defaults_for("attribute"))
     result = train_attribute(cfg, Cascade.of_base(base.module), progress=False)
     penalties = [row["action_penalty"] for row in result.metrics]
     assert penalties == pytest.approx([0.4 * k / 4 for k in range(4)])
