@@ -32,8 +32,9 @@ class ObstacleParams(AttributeParams):
                             "it is put aside (off the plane, as when no place is found): a training aid, with solid = false")
     solid: bool = Field(True, description="False: a phantom, observed but not there (no contact, no penalty, no "
                         "violation): a training aid, so that the module trained after it meets another module's pushes")
-    proximity_penalty: float = Field(0.0, ge=0, le=100, description="training aid: penalty per step within "
-                                     "proximity_margin of the surface, rising linearly to this at contact (0: off)")
+    proximity_penalty: float = Field(0.0, ge=0, le=100, description="training aid: penalty per step while any "
+                                     "part of the robot is within proximity_margin of the surface, rising linearly "
+                                     "to this at contact (0: off)")
     proximity_margin: float = Field(0.1, gt=0, le=5, description="distance from the surface where the proximity penalty starts (m)")
     placement: Literal["between", "way", "uniform", "fixed"] = Field(
         "between", description="'between': on the way from the start to the target, with jitter; 'way': on the "
@@ -82,6 +83,7 @@ class Obstacle(Attribute):
     def bind(self, sim: Sim) -> None:
         self.pos = self.mocap_pos(sim, "obstacle")
         self.radius_column = np.full((sim.n, 1), self.params.radius)
+        self.all_ids = np.arange(sim.n)
 
     def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
         p, k = self.params, len(ids)
@@ -124,7 +126,8 @@ class Obstacle(Attribute):
         touching = self.touching(sim, "contact")
         rewards = {"collision": -p.collision_penalty * touching}
         if p.proximity_penalty > 0:
-            gap = np.linalg.norm(self.robot.ee_pos - self.pos, axis=1) - p.radius - self.robot.ee_radius
+            # the gap between the obstacle and the nearest part of the robot (an arm's links too)
+            gap = self.robot.surface_distance(self.all_ids, self.pos) - p.radius
             rewards["proximity"] = -p.proximity_penalty * np.clip(1.0 - gap / p.proximity_margin, 0.0, 1.0)
         return AttributeStep(
             rewards=rewards,

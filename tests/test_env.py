@@ -145,6 +145,21 @@ def test_an_obstacle_that_sees_the_target_observes_it_relative_to_the_robot():
         obs, *_ = env.step(np.ones((3, 2)))
 
 
+def test_the_proximity_penalty_watches_every_link_of_an_arm():
+    # arm2d at home: the upper arm points along -y from the base; the obstacle sits 0.025 m beside
+    # it, far from the end effector
+    spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching"),
+        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.2, -0.25, 0.0), "radius": 0.15,
+                                               "proximity_penalty": 1.0, "proximity_margin": 0.1})])
+    env = BatchEnv(spec, num_envs=2, seed=0)
+    env.reset(seed=0)
+    assert np.linalg.norm(env.robot.ee_pos[:, :2] - [0.2, -0.25], axis=1).min() > 0.3
+    _, _, _, _, info = env.step(np.zeros((2, 2)))
+    assert not info["violation"]["obstacle"].any()
+    np.testing.assert_allclose(info["reward_terms"]["obstacle/proximity"], -(1 - 0.025 / 0.1), atol=0.02)
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
