@@ -18,6 +18,7 @@ from pydantic import BaseModel, Field
 
 from calnet_core.checks import STRICT
 from calnet_core.errors import IncompatibleError
+from calnet_core.roadmap import JointSpaceRoadmap
 
 if TYPE_CHECKING:
     from calnet_core.sim import Sim
@@ -171,6 +172,14 @@ class Robot(ABC):
         self._geom_half = np.where(capsule, model.geom_size[geoms, 1], 0.0)
         self._geom_radius = np.where(exact, model.geom_size[geoms, 0], model.geom_rbound[geoms])
         self._geom_xpos, self._geom_xmat = sim.batch.bind("geom_xpos"), sim.batch.bind("geom_xmat")
+
+    def roadmap(self) -> JointSpaceRoadmap:
+        """The robot's joint-space roadmap (``calnet_core.roadmap``), built on first use."""
+        if getattr(self, "_roadmap", None) is None:
+            if self._sim is None:
+                raise RuntimeError(f"robot {self.name}: the roadmap needs a bound simulation (bind first)")
+            self._roadmap = JointSpaceRoadmap(self, self._sim.model)
+        return self._roadmap
 
     def surface_distance(self, ids: np.ndarray, points: np.ndarray) -> np.ndarray:
         """(k,) distance from each point (k, 3) to the robot's surface in environment ``ids[j]``,

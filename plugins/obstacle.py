@@ -19,6 +19,7 @@ from calnet_core.sim import Sim
 
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
 
+SOLVABLE_TOUCH = 0.05  # solvable: the end effector counts as at the target within this of its surface (m)
 Fraction = Annotated[float, Field(ge=0, le=1)]
 
 
@@ -26,6 +27,9 @@ class ObstacleParams(AttributeParams):
     radius: float = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
+    solvable: bool = Field(False, description="keep only placements that leave the robot a way to the target without "
+                           "touching the obstacle (a joint-space roadmap, calnet_core.roadmap; for arms, whose links "
+                           "can be cut off from the target by an obstacle near the base)")
     sees_target: bool = Field(False, description="add the target's position relative to the robot to the "
                               "obstacle's state (its module then knows whether the obstacle lies before or past the target)")
     presence: float = Field(1.0, ge=0, le=1, description="fraction of episodes the obstacle is there; in the others "
@@ -112,6 +116,10 @@ class Obstacle(Attribute):
             # would start inside the obstacle), and of the target
             ok = ((self.robot.surface_distance(ids[todo], points) > p.radius + p.clearance)
                   & (np.linalg.norm(points - goal[todo], axis=1) > keep_out - self.robot.ee_radius))
+            if p.solvable and ok.any():
+                fine = np.flatnonzero(ok)
+                ok[fine] = self.robot.roadmap().reachable(self.robot.qpos[ids[todo[fine]]], goal[todo[fine]],
+                                                          self.robot.ee_radius + SOLVABLE_TOUCH, points[fine], p.radius)
             placed[todo[ok]] = points[ok]
             todo = todo[~ok]
             if not len(todo):

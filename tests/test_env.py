@@ -160,6 +160,48 @@ def test_the_proximity_penalty_watches_every_link_of_an_arm():
     np.testing.assert_allclose(info["reward_terms"]["obstacle/proximity"], -(1 - 0.025 / 0.1), atol=0.02)
 
 
+def _arm2d_feasible(q0, goal, centre, radius=0.15, touch=0.085, cells=121):
+    """An independent check: arm2d's joint space on a grid, flood-filled from the start."""
+    q1, q2 = np.meshgrid(np.linspace(-np.pi, np.pi, cells), np.linspace(-2.7, 2.7, cells), indexing="ij")
+    elbow = np.stack([0.5 * np.cos(q1), 0.5 * np.sin(q1)], -1)
+    ee = elbow + np.stack([0.4 * np.cos(q1 + q2), 0.4 * np.sin(q1 + q2)], -1)
+
+    def seg(a, b):
+        ab, ap = b - a, centre - a
+        t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1)
+        return np.linalg.norm(a + t[..., None] * ab - centre, axis=-1)
+    free = (seg(np.zeros_like(elbow), elbow) > radius + 0.025) & (seg(elbow, ee) > radius + 0.025) \
+        & (np.linalg.norm(ee - centre, axis=-1) > radius + 0.035)
+    target = free & (np.linalg.norm(ee - goal, axis=-1) < touch)
+    i = (round((q0[0] + np.pi) / (2 * np.pi) * (cells - 1)), round((q0[1] + 2.7) / 5.4 * (cells - 1)))
+    reach = np.zeros_like(free)
+    reach[i] = free[i]
+    while True:
+        grown = reach.copy()
+        grown[1:] |= reach[:-1]
+        grown[:-1] |= reach[1:]
+        grown[:, 1:] |= reach[:, :-1]
+        grown[:, :-1] |= reach[:, 1:]
+        grown &= free
+        if (grown & target).any() or (grown == reach).all():
+            return bool((grown & target).any())
+        reach = grown
+
+
+def test_a_solvable_obstacle_leaves_the_arm_a_way_to_the_target():
+    def feasible_fraction(solvable):
+        spec = TaskSpec(robot="arm2d", control="position", attributes=[
+            AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"solvable": solvable})])
+        env = BatchEnv(spec, num_envs=60, seed=5)
+        obs, _ = env.reset(seed=5)
+        placed = [k for k in range(60) if not np.allclose(obs["obstacle"][k, 8:10], obs["reaching"][k, 8:10])]
+        return np.mean([_arm2d_feasible(obs["reaching"][k, 0:2], obs["reaching"][k, 8:10], obs["obstacle"][k, 8:10])
+                        for k in placed]), len(placed)
+    unchecked, _ = feasible_fraction(False)
+    checked, placed = feasible_fraction(True)
+    assert unchecked < 0.85 and checked >= 0.95 and placed >= 30, (unchecked, checked, placed)
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),

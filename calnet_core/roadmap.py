@@ -1,0 +1,91 @@
+"""Is the target reachable without touching an obstacle? A probabilistic roadmap of joint space.
+
+The robot's joint space is sampled (``Robot.sample_configs``), each sample's colliding geoms are
+placed by forward kinematics, and each sample is joined to its nearest neighbours (both ways).
+For a ball obstacle the free samples are those whose every geom keeps clear of it, and the target
+is reachable when a free sample whose end effector touches it is connected to the start through
+free samples. Edges are not checked between their ends, so a gap narrower than the sampling
+spacing may be missed or a thin wall crossed: the answer is close, not exact. Obstacle placement
+uses it (``solvable = true``) to keep only tasks that can be solved.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+if TYPE_CHECKING:
+    from calnet_core.robot import Robot
+
+CHUNK = 512  # rows of the pairwise-distance matrix computed at once
+
+
+def segment_gaps(points: np.ndarray, a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Distance from points (E, 3) to the surfaces of capsules a-b (S, G, 3) of radius (G,): (E, S)."""
+    ab = (b - a)[None]                                  # (1, S, G, 3)
+    ap = points[:, None, None, :] - a[None]             # (E, S, G, 3)
+    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    gap = np.linalg.norm(ap - t[..., None] * ab, axis=-1) - radius
+    return gap.min(axis=-1)
+
+
+class JointSpaceRoadmap:
+    def __init__(self, robot: Robot, model: mujoco.MjModel, size: int = 4096, neighbours: int = 10, seed: int = 0):
+        rng = np.random.default_rng([seed, 11])  # its own stream: building it changes no episode
+        self.configs = robot.sample_configs(rng, size)
+        data = mujoco.MjData(model)
+        geoms = robot._geom_ids
+        half = robot._geom_half
+        site = model.site(robot.prefix + "ee").id
+        self.a = np.empty((size, len(geoms), 3))
+        self.b = np.empty((size, len(geoms), 3))
+        self.ee = np.empty((size, 3))
+        for i, q in enumerate(self.configs):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(model, data)
+            centre, axis = data.geom_xpos[geoms], data.geom_xmat[geoms][:, [2, 5, 8]]
+            self.a[i], self.b[i] = centre - half[:, None] * axis, centre + half[:, None] * axis
+            self.ee[i] = data.site_xpos[site]
+        self.radius = robot._geom_radius
+        self.neighbours = self._graph(neighbours)
+
+    def _graph(self, k: int) -> np.ndarray:
+        """(size, degree) neighbour indices, symmetric, padded with the node itself."""
+        q = self.configs
+        n = len(q)
+        near = np.empty((n, k), dtype=np.int64)
+        for lo in range(0, n, CHUNK):
+            d = np.linalg.norm(q[lo:lo + CHUNK, None, :] - q[None, :, :], axis=-1)
+            d[np.arange(len(d)), np.arange(lo, lo + len(d))] = np.inf
+            near[lo:lo + CHUNK] = np.argpartition(d, k, axis=1)[:, :k]
+        src = np.repeat(np.arange(n), k)
+        edges = np.unique(np.concatenate([np.stack([src, near.ravel()], 1), np.stack([near.ravel(), src], 1)]), axis=0)
+        degree = np.bincount(edges[:, 0], minlength=n)
+        out = np.tile(np.arange(n)[:, None], (1, degree.max()))
+        slot = np.arange(len(edges)) - np.repeat(np.cumsum(degree) - degree, degree)
+        out[edges[:, 0], slot] = edges[:, 1]
+        return out
+
+    def reachable(self, start_qpos: np.ndarray, goal: np.ndarray, touch: float, centres: np.ndarray,
+                  radius: float) -> np.ndarray:
+        """(E,) bool: can the robot go from ``start_qpos`` (E, nq) to touch ``goal`` (E, 3)
+        (end effector within ``touch``) without touching a ball of ``radius`` at ``centres`` (E, 3)?
+        A breadth-first search from the start's nearest sample, through free samples only."""
+        free = segment_gaps(centres, self.a, self.b, self.radius) > radius           # (E, S)
+        start = np.linalg.norm(self.configs[None] - start_qpos[:, None], axis=-1).argmin(axis=1)
+        target = free & (np.linalg.norm(self.ee[None] - goal[:, None], axis=-1) < touch)
+        out = np.zeros(len(centres), dtype=bool)
+        for e in range(len(centres)):
+            if not free[e, start[e]] or not target[e].any():
+                continue
+            visited = np.zeros(len(self.configs), dtype=bool)
+            frontier = start[e:e + 1]
+            visited[frontier] = True
+            while len(frontier) and not target[e, frontier].any():
+                step = np.unique(self.neighbours[frontier])
+                frontier = step[free[e, step] & ~visited[step]]
+                visited[frontier] = True
+            out[e] = len(frontier) > 0
+        return out
