@@ -1,0 +1,70 @@
+"""Where three obstacle modules in series fail: what each stage adds to the action in the last
+state of every episode that does not reach the target (one episode per environment, 400
+environments, seed 1000), split along the direction to the target and across it.
+
+    python examples/three_obstacles_stall.py [MODULE_PATTERN]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from calnet_core import BatchEnv
+from calnet_core.composition import ModuleSet, composition_task
+
+PATTERN = str(Path(__file__).parent / "modules" / "ball2d_{attr}.safetensors")
+
+
+def main() -> None:
+    torch.set_num_threads(1)
+    modules = ModuleSet.from_pattern("shipped", sys.argv[1] if len(sys.argv) > 1 else PATTERN, ("obstacle",))
+    names = ("obstacle",) * 3
+    task = composition_task(names)
+    cascade = modules.cascade(names, task)
+    n = 400
+    env = BatchEnv(task, n, seed=1000)
+    obs, _ = env.reset(seed=1000)
+    done, reached = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    last_obs = {k: v.copy() for k, v in obs.items()}
+    last_parts = np.zeros((n, len(cascade.bindings), 2))
+    for _ in range(task.max_episode_steps):
+        action, parts = None, []
+        with torch.no_grad():
+            for b in cascade.bindings:
+                module = cascade.modules[b.module]
+                out = module.act(torch.as_tensor(obs[b.instance]), action, True, None)
+                new = (out if action is None else action + module.meta.weight * out).clamp(-1.0, 1.0)
+                parts.append((new if action is None else new - action).numpy())
+                action = new
+        live = ~done
+        for k in last_obs:
+            last_obs[k][live] = obs[k][live]
+        last_parts[live] = np.stack(parts, 1)[live]
+        obs, _, terminated, truncated, info = env.step(action.numpy().astype(np.float64))
+        reached[live] |= info["success"][live]
+        done |= terminated | truncated
+    failed = np.flatnonzero(~reached)
+    ball, goal = last_obs["reaching"][failed, 4:6], last_obs["reaching"][failed, 8:10]
+    speed = np.linalg.norm(last_obs["reaching"][failed, 6:8], axis=1)
+    toward = (goal - ball) / np.linalg.norm(goal - ball, axis=1, keepdims=True)
+    across = np.stack([-toward[:, 1], toward[:, 0]], 1)
+    parts = last_parts[failed]
+    along = (parts * toward[:, None]).sum(-1)
+    side = (parts * across[:, None]).sum(-1)
+    active = (np.linalg.norm(parts[:, 1:], axis=-1) > 0.05).sum(1)
+    print(f"{len(failed)} of {n} episodes do not reach the target; in their last state:")
+    print(f"  median speed {np.median(speed):.3f} m/s, median distance to the target "
+          f"{np.median(np.linalg.norm(goal - ball, axis=1)):.2f} m")
+    labels = ["base"] + [b.instance for b in cascade.bindings[1:]]
+    for j, label in enumerate(labels):
+        print(f"  {label:11s} adds {along[:, j].mean():+.2f} toward the target, {np.abs(side[:, j]).mean():.2f} across (mean)")
+    print(f"  obstacle modules acting (|added| > 0.05): {np.bincount(active, minlength=4).tolist()} "
+          "episodes with 0, 1, 2, 3 of them")
+
+
+if __name__ == "__main__":
+    main()
