@@ -66,8 +66,10 @@ def composition_tasks(attributes: Iterable[str] = ATTRIBUTES) -> list[tuple[str,
 class ModuleSet:
     """A base module and one compensate module per attribute, loaded from files."""
 
-    def __init__(self, name: str, base: PolicyModule, modules: dict[str, PolicyModule]):
+    def __init__(self, name: str, base: PolicyModule, modules: dict[str, PolicyModule],
+                 task_params: dict[str, dict[str, Any]] | None = None):
         self.name, self.base, self.modules = name, base, modules
+        self.task_params = task_params or {}  # attribute -> params set on each of its instances in every task
 
     @classmethod
     def from_pattern(cls, name: str, pattern: str, attributes: Iterable[str] = ATTRIBUTES) -> ModuleSet:
@@ -78,8 +80,16 @@ class ModuleSet:
                                 if Path(pattern.format(attr=a)).is_file()})
 
     def task(self, names: Iterable[str]) -> TaskSpec:
-        """The composition task of ``names`` for this set's robot and control mode."""
-        return composition_task(names, self.base.meta.robot or "ball2d", self.base.meta.control or "position")
+        """The composition task of ``names`` for this set's robot and control mode, with the set's
+        ``task_params`` (for modules trained on a parameter that changes their state, such as the
+        obstacle's ``sees_target``)."""
+        task = composition_task(names, self.base.meta.robot or "ball2d", self.base.meta.control or "position")
+        if not self.task_params:
+            return task
+        data = task.to_dict()
+        for a in data["attributes"]:
+            a["params"] = {**a.get("params", {}), **self.task_params.get(a["name"], {})}
+        return TaskSpec.from_dict(data, where=f"module set {self.name!r}'s task")
 
     def cascade(self, names: tuple[str, ...], task: TaskSpec, registry: Registry | None = None,
                 order: str = "given") -> Cascade:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import tomllib
 from pathlib import Path
 
 from calnet_core.composition import ATTRIBUTES, Cell, ModuleSet, alone_rates, composition_tasks, evaluate_set, finetune_cell, meets_targets
@@ -147,6 +148,18 @@ def finetuned(modules: ModuleSet, cells: list[Cell], steps: int, order: str, epi
     return out
 
 
+def task_params(items: list[str]) -> dict[str, dict[str, object]]:
+    """``["obstacle.sees_target=true"]`` -> ``{"obstacle": {"sees_target": True}}``."""
+    out: dict[str, dict[str, object]] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        attribute, dot, name = key.partition(".")
+        if not sep or not dot:
+            raise SystemExit(f"--task-param: expected ATTRIBUTE.KEY=VALUE, found {item!r}")
+        out.setdefault(attribute, {})[name] = tomllib.loads(f"v = {value}")["v"]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", action="append", default=[], metavar="NAME=PATTERN",
@@ -156,6 +169,9 @@ def main() -> None:
     parser.add_argument("--finetune", type=int, default=0, metavar="STEPS",
                         help="also fine-tune the last module of each composed cascade that misses the target, "
                              "for STEPS environment steps on its task (the paper's fallback)")
+    parser.add_argument("--task-param", action="append", default=[], metavar="ATTRIBUTE.KEY=VALUE",
+                        help="set a parameter on every instance of ATTRIBUTE in every task (a TOML value), e.g. "
+                             "obstacle.sees_target=true for modules trained with it")
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (training used 0 and 1)")
     parser.add_argument("--json-dir", type=Path, default=HERE.parent / "docs" / "results" / "composition")
@@ -172,6 +188,7 @@ def main() -> None:
     for item in [] if args.from_json else args.set or [f"shipped={SHIPPED}"]:
         set_name, _, pattern = item.partition("=")
         modules = ModuleSet.from_pattern(set_name, pattern)
+        modules.task_params = task_params(args.task_param)
         for order in args.order or ["given"]:
             name = set_name if order == "given" else f"{set_name}, order {order}"
             info = {"pattern": pattern, "order": order, "episodes": args.episodes, "seed": args.seed}

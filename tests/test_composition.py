@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from calnet_core.composition import Cell, alone_rates, composition_task, composition_tasks, meets_targets
+from calnet_core.composition import Cell, ModuleSet, alone_rates, composition_task, composition_tasks, meets_targets
 from calnet_core.config import CompensateConfig, TrainConfig
 from calnet_core.evaluate import EvalReport, Mean, Rate
+from calnet_core.module import PolicyModule
 from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
 from calnet_core.perturbation import PrevActionPerturbation
 from calnet_core.ppo import PPOConfig, Rollout, ppo_update
@@ -114,6 +115,16 @@ def test_perturbation_offset_is_a_stationary_correlated_process():
     corr = np.corrcoef(first.ravel(), p.offset.ravel())[0, 1]
     assert abs(corr - 0.9) < 0.03
     assert not PrevActionPerturbation(CompensateConfig(), 4, 2, seed=0).enabled
+
+
+def test_a_module_sets_task_params_reach_every_instance_of_the_attribute():
+    base = PolicyModule.load("examples/modules/ball2d_base.safetensors")
+    tasks = ModuleSet("st", base, {}, task_params={"obstacle": {"sees_target": True}})
+    task = tasks.task(("obstacle", "door", "obstacle"))
+    params = [a.params for a in task.attributes[1:]]
+    assert params[0]["sees_target"] and params[2]["sees_target"] and "sees_target" not in params[1]
+    assert params[0]["clearance"] == 0.35 and params[0]["between_range"] != params[2]["between_range"]
+    assert ModuleSet("plain", base, {}).task(("obstacle",)) == composition_task(("obstacle",))
 
 
 def test_braking_is_the_part_of_the_output_against_the_previous_action():
