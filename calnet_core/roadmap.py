@@ -4,9 +4,10 @@ The robot's joint space is sampled (``Robot.sample_configs``), each sample's col
 placed by forward kinematics, and each sample is joined to its nearest neighbours (both ways).
 For a ball obstacle the free samples are those whose every geom keeps clear of it, and the target
 is reachable when a free sample whose end effector touches it is connected to the start through
-free samples. Edges are not checked between their ends, so a gap narrower than the sampling
-spacing may be missed or a thin wall crossed: the answer is close, not exact. Obstacle placement
-uses it (``solvable = true``) to keep only tasks that can be solved.
+free samples (or, where too few samples touch it, one of the nearest few). Edges are not
+checked between their ends, so a gap narrower than the sampling spacing may be missed or a thin
+wall crossed: the answer is close, not exact. Obstacle placement uses it (``solvable = true``)
+to keep only tasks that can be solved.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ if TYPE_CHECKING:
     from calnet_core.robot import Robot
 
 CHUNK = 512  # rows of the pairwise-distance matrix computed at once
+TARGET_SAMPLES = 8  # at least this many samples stand for the target's neighbourhood (see reachable)
 
 
 def segment_gaps(points: np.ndarray, a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> np.ndarray:
@@ -32,7 +34,11 @@ def segment_gaps(points: np.ndarray, a: np.ndarray, b: np.ndarray, radius: np.nd
 
 
 class JointSpaceRoadmap:
-    def __init__(self, robot: Robot, model: mujoco.MjModel, size: int = 4096, neighbours: int = 10, seed: int = 0):
+    def __init__(self, robot: Robot, model: mujoco.MjModel, size: int | None = None, neighbours: int = 10,
+                 seed: int = 0):
+        # 4,096 samples for two joints (a grid search of arm2d agrees on 98% of episodes); a third
+        # joint needs 16,384 (with 4,096, arm3d's answers disagreed with 16,384's on 17% of episodes)
+        size = size if size is not None else 4096 * 4 ** max(0, len(robot.joints) - 2)
         rng = np.random.default_rng([seed, 11])  # its own stream: building it changes no episode
         self.configs = robot.sample_configs(rng, size)
         data = mujoco.MjData(model)
@@ -75,7 +81,11 @@ class JointSpaceRoadmap:
         A breadth-first search from the start's nearest sample, through free samples only."""
         free = segment_gaps(centres, self.a, self.b, self.radius) > radius           # (E, S)
         start = np.linalg.norm(self.configs[None] - start_qpos[:, None], axis=-1).argmin(axis=1)
-        target = free & (np.linalg.norm(self.ee[None] - goal[:, None], axis=-1) < touch)
+        # samples touching the target; where the sampling is too sparse for any (a 3-D arm), the
+        # TARGET_SAMPLES nearest, within three times the touch distance
+        d = np.linalg.norm(self.ee[None] - goal[:, None], axis=-1)
+        near = np.partition(d, TARGET_SAMPLES, axis=1)[:, TARGET_SAMPLES - 1:TARGET_SAMPLES]
+        target = free & (d < np.clip(near, touch, 3 * touch))
         out = np.zeros(len(centres), dtype=bool)
         for e in range(len(centres)):
             if not free[e, start[e]] or not target[e].any():
