@@ -9,6 +9,7 @@ An obstacle put aside (off the plane) is left out; an episode with none left is 
 (arm2d), so a gap narrower than a cell may be missed: the fractions are close, not exact.
 
     python examples/obstacle_feasibility.py --robot arm2d                # one obstacle on the way
+    python examples/obstacle_feasibility.py --robot arm2d --solvable     # placed with solvable = true
     python examples/obstacle_feasibility.py --robot ball2d --obstacles 3   # the composition task
 """
 
@@ -102,6 +103,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--robot", choices=["ball2d", "arm2d"], default="arm2d")
     parser.add_argument("--obstacles", type=int, default=1, help="ball2d: 1-3, placed as in the composition task")
+    parser.add_argument("--solvable", action="store_true", help="arm2d: the obstacle's solvable placement")
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000)
     args = parser.parse_args()
@@ -109,7 +111,8 @@ def main() -> None:
         task = composition_task(["obstacle"] * args.obstacles)
     else:
         task = TaskSpec(robot="arm2d", control="position",
-                        attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle")])
+                        attributes=[AttributeSpec(name="reaching"),
+                                    AttributeSpec(name="obstacle", params={"solvable": args.solvable})])
     num_envs = 50
     env = BatchEnv(task, num_envs, seed=args.seed)
     radii = {a.instance: a.params.radius for a in env.task.attributes if a.name == "obstacle"}
