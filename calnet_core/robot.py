@@ -186,6 +186,10 @@ class Robot(ABC):
         as of the last step or reset (negative inside): every geom of the robot that collides,
         spheres, capsules and cylinders (as capsules) exactly, other shapes by their bounding
         sphere. Attributes use it to keep objects clear of the whole robot, not only its end effector."""
+        return self.nearest_surface(ids, points)[0]
+
+    def nearest_surface(self, ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``surface_distance`` and, (k, 3), the point of the robot's surface nearest each point."""
         g = self._geom_ids
         centre = self._geom_xpos[ids][:, g]                               # (k, G, 3)
         axis = self._geom_xmat[ids][:, g][..., [2, 5, 8]]                 # local z in the world
@@ -193,8 +197,14 @@ class Robot(ABC):
         a, b = centre - half, centre + half
         ab, ap = b - a, points[:, None, :] - a
         t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-        gap = np.linalg.norm(ap - t[..., None] * ab, axis=-1) - self._geom_radius[None, :]
-        return gap.min(axis=1)
+        offset = ap - t[..., None] * ab                                   # from the axis to the point
+        length = np.linalg.norm(offset, axis=-1)
+        gap = length - self._geom_radius[None, :]
+        best = gap.argmin(axis=1)
+        rows = np.arange(len(points))
+        direction = offset[rows, best] / np.maximum(length[rows, best], 1e-12)[:, None]
+        nearest = a[rows, best] + t[rows, best][:, None] * ab[rows, best] + self._geom_radius[best][:, None] * direction
+        return gap[rows, best], nearest
 
     @property
     def ee_pos(self) -> np.ndarray:

@@ -32,6 +32,8 @@ class ObstacleParams(AttributeParams):
                            "can be cut off from the target by an obstacle near the base)")
     sees_target: bool = Field(False, description="add the target's position relative to the robot to the "
                               "obstacle's state (its module then knows whether the obstacle lies before or past the target)")
+    sees_nearest: bool = Field(False, description="add the obstacle's position relative to the nearest point of the "
+                               "robot's surface and the gap to it (an arm's links, not only its end effector)")
     presence: float = Field(1.0, ge=0, le=1, description="fraction of episodes the obstacle is there; in the others "
                             "it is put aside (off the plane, as when no place is found): a training aid, with solid = false")
     solid: bool = Field(True, description="False: a phantom, observed but not there (no contact, no penalty, no "
@@ -82,6 +84,8 @@ class Obstacle(Attribute):
     def state_fields(self) -> list[StateField]:
         d = self.robot.dim
         fields = [StateField("obstacle_pos", d), StateField("obstacle_rel", d), StateField("obstacle_radius", 1)]
+        if self.params.sees_nearest:
+            fields += [StateField("nearest_rel", d), StateField("nearest_gap", 1)]
         return [*fields, StateField("target_rel", d)] if self.params.sees_target else fields
 
     def bind(self, sim: Sim) -> None:
@@ -146,6 +150,9 @@ class Obstacle(Attribute):
         d = self.robot.dim
         pos = self.pos[:, :d]
         parts = [pos, pos - self.robot.ee_in_plane, self.radius_column]
+        if self.params.sees_nearest:
+            gap, nearest = self.robot.nearest_surface(self.all_ids, self.pos)
+            parts += [pos - nearest[:, :d], (gap - self.params.radius)[:, None]]
         if self.params.sees_target:
             parts.append(sim.goal[:, :d] - self.robot.ee_in_plane)
         return np.concatenate(parts, axis=1)

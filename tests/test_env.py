@@ -202,6 +202,18 @@ def test_a_solvable_obstacle_leaves_the_arm_a_way_to_the_target():
     assert unchecked < 0.85 and checked >= 0.95 and placed >= 30, (unchecked, checked, placed)
 
 
+def test_an_obstacle_that_sees_the_nearest_part_of_the_arm():
+    # arm2d at home: the upper arm along -y from the base (radius 0.025); the obstacle 0.2 m beside it
+    spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching"),
+        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.2, -0.25, 0.0), "radius": 0.15,
+                                               "sees_nearest": True})])
+    env = BatchEnv(spec, num_envs=2, seed=0)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs["obstacle"][:, 13:15], [[0.175, 0.0]] * 2, atol=1e-3)  # from the link's surface
+    np.testing.assert_allclose(obs["obstacle"][:, 15], 0.025, atol=1e-3)                 # the gap between surfaces
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
