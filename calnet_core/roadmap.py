@@ -42,8 +42,7 @@ class JointSpaceRoadmap:
         rng = np.random.default_rng([seed, 11])  # its own stream: building it changes no episode
         self.configs = robot.sample_configs(rng, size)
         data = mujoco.MjData(model)
-        geoms = robot._geom_ids
-        half = robot._geom_half
+        geoms, half, self.radius = robot.geom_segments()
         site = model.site(robot.prefix + "ee").id
         self.a = np.empty((size, len(geoms), 3))
         self.b = np.empty((size, len(geoms), 3))
@@ -54,7 +53,6 @@ class JointSpaceRoadmap:
             centre, axis = data.geom_xpos[geoms], data.geom_xmat[geoms][:, [2, 5, 8]]
             self.a[i], self.b[i] = centre - half[:, None] * axis, centre + half[:, None] * axis
             self.ee[i] = data.site_xpos[site]
-        self.radius = robot._geom_radius
         self.neighbours = self._graph(neighbours)
 
     def _graph(self, k: int) -> np.ndarray:

@@ -78,6 +78,7 @@ class Robot(ABC):
         self.params = params if params is not None else self.Params()
         self.control: ControlMode = control
         self._sim: Sim | None = None
+        self._roadmap: JointSpaceRoadmap | None = None
 
     # --- build time -----------------------------------------------------------------------
     @abstractmethod
@@ -175,7 +176,7 @@ class Robot(ABC):
 
     def roadmap(self) -> JointSpaceRoadmap:
         """The robot's joint-space roadmap (``calnet_core.roadmap``), built on first use."""
-        if getattr(self, "_roadmap", None) is None:
+        if self._roadmap is None:
             if self._sim is None:
                 raise RuntimeError(f"robot {self.name}: the roadmap needs a bound simulation (bind first)")
             self._roadmap = JointSpaceRoadmap(self, self._sim.model)
@@ -186,18 +187,12 @@ class Robot(ABC):
         as of the last step or reset (negative inside): every geom of the robot that collides,
         spheres, capsules and cylinders (as capsules) exactly, other shapes by their bounding
         sphere. Attributes use it to keep objects clear of the whole robot, not only its end effector."""
-        return self.nearest_surface(ids, points)[0]
+        _, _, _, offset = self._geom_offsets(ids, points)
+        return (np.linalg.norm(offset, axis=-1) - self._geom_radius[None, :]).min(axis=1)
 
     def nearest_surface(self, ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``surface_distance`` and, (k, 3), the point of the robot's surface nearest each point."""
-        g = self._geom_ids
-        centre = self._geom_xpos[ids][:, g]                               # (k, G, 3)
-        axis = self._geom_xmat[ids][:, g][..., [2, 5, 8]]                 # local z in the world
-        half = self._geom_half[None, :, None] * axis
-        a, b = centre - half, centre + half
-        ab, ap = b - a, points[:, None, :] - a
-        t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-        offset = ap - t[..., None] * ab                                   # from the axis to the point
+        a, ab, t, offset = self._geom_offsets(ids, points)
         length = np.linalg.norm(offset, axis=-1)
         gap = length - self._geom_radius[None, :]
         best = gap.argmin(axis=1)
@@ -205,6 +200,22 @@ class Robot(ABC):
         direction = offset[rows, best] / np.maximum(length[rows, best], 1e-12)[:, None]
         nearest = a[rows, best] + t[rows, best][:, None] * ab[rows, best] + self._geom_radius[best][:, None] * direction
         return gap[rows, best], nearest
+
+    def geom_segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The robot's colliding geoms as capsules: model geom ids (G,), half lengths along their
+        local z (G,; 0 for a sphere) and radii (G,; the bounding sphere's for other shapes)."""
+        return self._geom_ids, self._geom_half, self._geom_radius
+
+    def _geom_offsets(self, ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Each geom's axis segment a + t (b - a) nearest each point, and the offset from it."""
+        g = self._geom_ids
+        centre = self._geom_xpos[ids][:, g]                               # (k, G, 3)
+        axis = self._geom_xmat[ids][:, g][..., [2, 5, 8]]                 # local z in the world
+        half = self._geom_half[None, :, None] * axis
+        a, b = centre - half, centre + half
+        ab, ap = b - a, points[:, None, :] - a
+        t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+        return a, ab, t, ap - t[..., None] * ab
 
     @property
     def ee_pos(self) -> np.ndarray:
