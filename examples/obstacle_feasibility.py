@@ -11,6 +11,7 @@ An obstacle put aside (off the plane) is left out; an episode with none left is 
     python examples/obstacle_feasibility.py --robot arm2d                # one obstacle on the way
     python examples/obstacle_feasibility.py --robot arm2d --solvable     # placed with solvable = true
     python examples/obstacle_feasibility.py --robot ball2d --obstacles 3   # the composition task
+    python examples/obstacle_feasibility.py --robot arm3d --episodes 100   # by calnet's roadmap, not a grid
 """
 
 from __future__ import annotations
@@ -99,9 +100,27 @@ class Arm2D:
         return "feasible" if flood(free, self.index(q), target) else "blocked"
 
 
+class ByRoadmap:
+    """Any robot, by calnet's joint-space roadmap (calnet_core.roadmap; 16,384 samples for three joints)."""
+
+    def __init__(self, env: BatchEnv):
+        self.env = env
+
+    def check(self, obs: dict[str, np.ndarray], row: int, obstacles: list[tuple[np.ndarray, float]],
+              touch: float) -> str:
+        robot, rows = self.env.robot, np.array([row])
+        centres = [np.append(c, robot.plane_z) if robot.planar else c for c, _ in obstacles]
+        if any(robot.surface_distance(rows, c[None])[0] <= r for c, (_, r) in zip(centres, obstacles, strict=True)):
+            return "starts in contact"
+        reachable = [robot.roadmap().reachable(robot.qpos[rows].copy(), self.env.sim.goal[rows], touch, c[None], r)[0]
+                     for c, (_, r) in zip(centres, obstacles, strict=True)]
+        return "feasible" if all(reachable) else "blocked"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--robot", choices=["ball2d", "arm2d"], default="arm2d")
+    parser.add_argument("--robot", choices=["ball2d", "arm2d", "arm3d"], default="arm2d",
+                        help="arm3d: by calnet's joint-space roadmap instead of a grid (approximate)")
     parser.add_argument("--obstacles", type=int, default=1, help="ball2d: 1-3, placed as in the composition task")
     parser.add_argument("--solvable", action="store_true", help="arm2d: the obstacle's solvable placement")
     parser.add_argument("--episodes", type=int, default=400)
@@ -110,21 +129,23 @@ def main() -> None:
     if args.robot == "ball2d":
         task = composition_task(["obstacle"] * args.obstacles)
     else:
-        task = TaskSpec(robot="arm2d", control="position",
+        task = TaskSpec(robot=args.robot, control="position",
                         attributes=[AttributeSpec(name="reaching"),
                                     AttributeSpec(name="obstacle", params={"solvable": args.solvable})])
     num_envs = 50
     env = BatchEnv(task, num_envs, seed=args.seed)
     radii = {a.instance: a.params.radius for a in env.task.attributes if a.name == "obstacle"}
     touch = next(a for a in env.task.attributes if a.name == "reaching").params.target_radius + env.robot.ee_radius
-    space = Ball2D(env.robot.ee_radius) if args.robot == "ball2d" else Arm2D(env.robot.ee_radius)
+    space = {"ball2d": lambda: Ball2D(env.robot.ee_radius), "arm2d": lambda: Arm2D(env.robot.ee_radius),
+             "arm3d": lambda: ByRoadmap(env)}[args.robot]()
+    agent = 2 * env.robot.nu + 2 * env.robot.dim  # qpos, qvel, ee position and velocity come first
     counts: dict[str, int] = {}
     for batch in range(-(-args.episodes // num_envs)):
         obs, _ = env.reset(seed=args.seed + batch)  # fresh initial states: the physics is not needed
         for row in range(num_envs):
-            goal = obs["reaching"][row, 8:10]
-            obstacles = [(obs[i][row, 8:10], r) for i, r in radii.items()
-                         if not np.allclose(obs[i][row, 8:10], goal)]  # put aside: shown at the goal, off the plane
+            at = slice(agent, agent + env.robot.dim)  # an attribute's first field: the obstacle's or the target's position
+            obstacles = [(obs[i][row, at], r) for i, r in radii.items()
+                         if not np.allclose(obs[i][row, at], obs["reaching"][row, at])]  # put aside: shown at the goal
             verdict = space.check(obs, row, obstacles, touch) if obstacles else "no obstacle (put aside)"
             counts[verdict] = counts.get(verdict, 0) + 1
     total = sum(counts.values())
