@@ -24,13 +24,18 @@ CHUNK = 512  # rows of the pairwise-distance matrix computed at once
 TARGET_SAMPLES = 8  # at least this many samples stand for the target's neighbourhood (see reachable)
 
 
+def segment_offsets(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For segments a-b and points that broadcast against them (..., 3): b - a, the parameter t in
+    [0, 1] of the segment's point nearest each point, and the offset from that point to it."""
+    ab, ap = b - a, points - a
+    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    return ab, t, ap - t[..., None] * ab
+
+
 def segment_gaps(points: np.ndarray, a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Distance from points (E, 3) to the surfaces of capsules a-b (S, G, 3) of radius (G,): (E, S)."""
-    ab = (b - a)[None]                                  # (1, S, G, 3)
-    ap = points[:, None, None, :] - a[None]             # (E, S, G, 3)
-    t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-    gap = np.linalg.norm(ap - t[..., None] * ab, axis=-1) - radius
-    return gap.min(axis=-1)
+    _, _, offset = segment_offsets(points[:, None, None, :], a[None], b[None])   # (E, S, G, 3)
+    return (np.linalg.norm(offset, axis=-1) - radius).min(axis=-1)
 
 
 class JointSpaceRoadmap:

@@ -18,7 +18,7 @@ from pydantic import BaseModel, Field
 
 from calnet_core.checks import STRICT
 from calnet_core.errors import IncompatibleError
-from calnet_core.roadmap import JointSpaceRoadmap
+from calnet_core.roadmap import JointSpaceRoadmap, segment_offsets
 
 if TYPE_CHECKING:
     from calnet_core.sim import Sim
@@ -212,10 +212,9 @@ class Robot(ABC):
         centre = self._geom_xpos[ids][:, g]                               # (k, G, 3)
         axis = self._geom_xmat[ids][:, g][..., [2, 5, 8]]                 # local z in the world
         half = self._geom_half[None, :, None] * axis
-        a, b = centre - half, centre + half
-        ab, ap = b - a, points[:, None, :] - a
-        t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
-        return a, ab, t, ap - t[..., None] * ab
+        a = centre - half
+        ab, t, offset = segment_offsets(points[:, None, :], a, centre + half)
+        return a, ab, t, offset
 
     @property
     def ee_pos(self) -> np.ndarray:
