@@ -3,6 +3,7 @@ state of every episode that does not reach the target (one episode per environme
 environments, seed 1000), split along the direction to the target and across it.
 
     python examples/three_obstacles_stall.py [MODULE_PATTERN]
+    python examples/three_obstacles_stall.py --orders [MODULE_PATTERN]   # clean success of four orders
 """
 
 from __future__ import annotations
@@ -19,9 +20,27 @@ from calnet_core.composition import ModuleSet, composition_task
 PATTERN = str(Path(__file__).parent / "modules" / "ball2d_{attr}.safetensors")
 
 
+def orders(modules: ModuleSet) -> None:
+    """The three instances (stretches 20-35%, 45-60%, 70-85% of the way) bound in other orders."""
+    from calnet_core.evaluate import evaluate
+    from calnet_core.task import TaskSpec
+    names = ("obstacle",) * 3
+    given = composition_task(names).to_dict()
+    for perm in [(0, 1, 2), (2, 1, 0), (1, 0, 2), (0, 2, 1)]:
+        data = {**given, "attributes": [given["attributes"][0]] + [given["attributes"][1 + p] for p in perm]}
+        task = TaskSpec.from_dict(data, where="reordered task")
+        report = evaluate(modules.cascade(names, task), task, episodes=400, seed=1000)
+        stretches = [a.params["between_range"] for a in task.attributes[1:]]
+        print(f"stretches in cascade order {stretches}: clean success {report.clean_success.rate:.1%}")
+
+
 def main() -> None:
     torch.set_num_threads(1)
-    modules = ModuleSet.from_pattern("shipped", sys.argv[1] if len(sys.argv) > 1 else PATTERN, ("obstacle",))
+    args = [a for a in sys.argv[1:] if a != "--orders"]
+    modules = ModuleSet.from_pattern("shipped", args[0] if args else PATTERN, ("obstacle",))
+    if "--orders" in sys.argv:
+        orders(modules)
+        return
     names = ("obstacle",) * 3
     task = composition_task(names)
     cascade = modules.cascade(names, task)
