@@ -21,6 +21,7 @@ from calnet_core.train import train_gym
 def pendulum(cap: int) -> None:
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
 
     class UntilSolved(BaseCallback):
         def __init__(self):
@@ -37,6 +38,7 @@ def pendulum(cap: int) -> None:
 
     env_id = "InvertedPendulum-v5"
     model = PPO("MlpPolicy", env_id, device="cpu", seed=0, verbose=0)
+    model.set_logger(Logger(None, []))  # else learn() leaves a /tmp/SB3-* folder
     callback = UntilSolved()
     start = time.perf_counter()
     model.learn(total_timesteps=cap, callback=callback)

@@ -76,11 +76,13 @@ def sb3_rate_of(model, task, clean: bool, episodes: int) -> float:
 def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, episodes: int) -> tuple[float, float, int]:
     """SB3 PPO trained on ``train_task`` (the reward calnet's module trains on), judged on ``eval_task``."""
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
 
     from calnet_core.sb3 import CalnetVecEnv
     start = time.perf_counter()
     model = PPO("MlpPolicy", CalnetVecEnv(train_task, num_envs=64, seed=seed), n_steps=64, batch_size=1024,
                 device="cpu", seed=seed, verbose=0)
+    model.set_logger(Logger(None, []))  # else each learn() leaves a /tmp/SB3-* folder
     rate = 0.0
     while model.num_timesteps < cap:
         model.learn(chunk, reset_num_timesteps=False)

@@ -53,6 +53,7 @@ def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool) 
 
 def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool) -> float:
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from calnet_core.sb3 import CalnetVecEnv
@@ -63,6 +64,7 @@ def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool) -> 
         venv = DummyVecEnv([lambda: gym.wrappers.FlattenObservation(CalnetEnv(TASK)) for _ in range(envs)])
     model = PPO("MlpPolicy", venv, n_steps=rollout, batch_size=minibatch, n_epochs=epochs, policy_kwargs=dict(NET),
                 device="cpu", seed=0, verbose=0)
+    model.set_logger(Logger(None, []))  # else learn() leaves a /tmp/SB3-* folder
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
     return model.num_timesteps / (time.perf_counter() - start)

@@ -23,10 +23,12 @@ def success_rate(model, venv, episodes: int) -> float:
 def test_sb3_ppo_learns_ball2d_reaching_through_the_batched_env():
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     torch.set_num_threads(1)
     task = TaskSpec.from_dict({**default_base_task().to_dict(), "random_level": 0.5})
     venv = CalnetVecEnv(task, num_envs=32, seed=0)
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=512, n_epochs=5, device="cpu", seed=0, verbose=0)
+    model.set_logger(Logger(None, []))  # SB3 would make a /tmp/SB3-* folder each learn()
     before = success_rate(model, CalnetVecEnv(task, num_envs=32, seed=1000), 64)
     model.learn(60_000)
     after = success_rate(model, CalnetVecEnv(task, num_envs=32, seed=1000), 128)
