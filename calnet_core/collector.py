@@ -17,6 +17,7 @@ from calnet_core.config import TrainConfig
 from calnet_core.episodes import Episodes
 from calnet_core.module import PolicyModule
 from calnet_core.nets import gaussian_log_prob
+from calnet_core.parallel import Group
 from calnet_core.perturbation import PrevActionPerturbation
 from calnet_core.ppo import Rollout, compute_gae
 from calnet_core.robot import InitMode
@@ -54,8 +55,9 @@ class Collector:
     """Keeps the source's current observation and the episodes in progress between rollouts."""
 
     def __init__(self, source: Source, module: PolicyModule, config: TrainConfig, prefix: Cascade | None,
-                 generator: torch.Generator):
+                 generator: torch.Generator, group: Group | None = None):
         self.source, self.module, self.config, self.prefix = source, module, config, prefix
+        self.group = group  # data parallel: the normalizers see every process's observations
         self.generator = generator  # the action noise
         self.episodes = Episodes(source.num_envs)
         self.obs = source.reset(seed=config.seed)[0]
@@ -111,10 +113,26 @@ class Collector:
         module = self.module
         s, vs = torch.as_tensor(obs[module.meta.instance]), value_obs(obs, module.meta.value_inputs)
         if update and self.config.ppo.normalize_obs:
-            module.obs_norm.update(s)
-            module.value_norm.update(vs)
+            if self.group is None:
+                module.obs_norm.update(s)
+                module.value_norm.update(vs)
+            else:
+                self.update_norms_together(s, vs)
         seen, prev = self.previous(obs)
         return module.policy_input(s, seen), module.value_input(vs, seen), prev
+
+    def update_norms_together(self, s: torch.Tensor, vs: torch.Tensor) -> None:
+        """Every process folds every process's batch moments into its normalizers, in rank order."""
+        assert self.group is not None
+        norms = (self.module.obs_norm, self.module.value_norm)
+        packed = np.concatenate([np.concatenate([m, v, [c]]) for norm, x in zip(norms, (s, vs), strict=True)
+                                 for m, v, c in [norm.moments(x)]])
+        for row in self.group.allgather("norm", packed):
+            at = 0
+            for norm in norms:
+                k = norm.mean.shape[0]
+                norm.merge(row[at:at + k], row[at + k:at + 2 * k], float(row[at + 2 * k]))
+                at += 2 * k + 1
 
     def final_values(self, info: dict[str, Any], rows: np.ndarray) -> torch.Tensor:
         """V(final_obs) of the environments ``rows``, whose episodes were cut by the time limit."""

@@ -7,7 +7,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field, ValidationError
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from calnet_core.checks import MAX_STEPS, STRICT
 from calnet_core.curriculum import CurriculumConfig
@@ -60,6 +60,9 @@ class TrainConfig(BaseModel):
     seed: int = Field(0, ge=0, lt=2**63, description="fixes the result on CPU")
     nthread: int = Field(1, ge=0, le=1024, description="threads for mujoco.batch (0: all cores)")
     torch_threads: int = Field(1, gt=0, le=1024, description="torch threads; 1 is fastest for small MLPs on few cores")
+    workers: int = Field(1, ge=1, le=16, description="processes that train together, one per core (data parallel, "
+                         "calnet_core.parallel): each steps num_envs / workers environments and the gradients are "
+                         "averaged each minibatch; a seed fixes the result for a given number of workers")
     net: NetConfig = Field(default_factory=NetConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = Field(default_factory=CurriculumConfig)
@@ -67,6 +70,20 @@ class TrainConfig(BaseModel):
     value_sees: Literal["task", "module"] = Field(
         "task", description="'task': the value network sees every instance's state (it is not part of the cascade); 'module': s_i only")
     checkpoint_every: int = Field(50, ge=0, description="save a checkpoint every this many iterations (0: never)")
+
+    @model_validator(mode="after")
+    def _workers(self) -> TrainConfig:
+        if self.workers == 1:
+            return self
+        ppo = self.ppo
+        for name, value in (("ppo.num_envs", ppo.num_envs), ("ppo.minibatch_size", ppo.minibatch_size)):
+            if value % self.workers:
+                raise ValueError(f"{name} must be a multiple of workers = {self.workers}, found {value}")
+        if ppo.overlap:
+            raise ValueError("workers > 1 and ppo.overlap = true do not go together; expected one of them")
+        if ppo.update != "lean":
+            raise ValueError(f"workers > 1 expects ppo.update = 'lean', found {ppo.update!r}")
+        return self
 
     # --- files ---------------------------------------------------------------------------
     def to_toml(self) -> str:

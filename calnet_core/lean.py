@@ -17,6 +17,7 @@ from torch import nn
 
 from calnet_core.errors import ConfigError
 from calnet_core.nets import GaussianPolicy, ValueNet
+from calnet_core.parallel import Group
 from calnet_core.ppo import PPOConfig, Rollout, explained_variance
 
 SUPPORTED_ACTIVATIONS = (nn.Tanh, nn.ReLU)
@@ -67,7 +68,7 @@ class LeanUpdater:
     and the Adam state over them. Build it once per training run; the networks' parameters
     become views into the flat buffer (their values are unchanged)."""
 
-    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float):
+    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float, group: Group | None = None):
         if not supported(policy, value):
             raise ConfigError("ppo.update = 'lean' expects tanh or relu networks, found another activation; "
                               "set ppo.update = 'reference'")
@@ -82,6 +83,9 @@ class LeanUpdater:
             p.grad = self.flat.grad[offset:offset + n].view_as(p)
             offset += n
         self.optimizer = torch.optim.Adam([self.flat], lr=learning_rate, eps=1e-5, fused=True)
+        # data parallel: each minibatch's gradient (and KL) is averaged over the processes
+        self.group = group
+        self.shared = torch.zeros(self.flat.numel() + 1) if group is not None else None
         self.mean_mlp, self.value_mlp = _MLP(policy.mean), _MLP(value.net)
         self.gate_mlp = _MLP(policy.gate) if policy.gate is not None else None
 
@@ -166,11 +170,18 @@ class LeanUpdater:
                     value_loss = 0.5 * err.square().mean()
                 self.value_mlp.backward(v_outs, (config.vf_coef / m) * d_v[:, None])
                 entropy = (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
+                approx_kl = ((ratio - 1) - log_ratio).mean()
+                if self.shared is not None:  # the mean over the processes, the same in each
+                    assert self.group is not None
+                    self.shared[:-1].copy_(self.flat.grad)
+                    self.shared[-1] = approx_kl
+                    self.group.mean_("grad", self.shared)
+                    self.flat.grad.copy_(self.shared[:-1])
+                    approx_kl = self.shared[-1].clone()
                 # the update: global-norm clip over the flat gradient, one fused Adam step
                 norm = torch.linalg.vector_norm(self.flat.grad)
                 self.flat.grad.mul_(torch.clamp(config.max_grad_norm / (norm + 1e-6), max=1.0))
                 self.optimizer.step()
-                approx_kl = ((ratio - 1) - log_ratio).mean()
                 sums += torch.stack([surrogate.mean(), value_loss, entropy, approx_kl,
                                      ((ratio - 1).abs() > eps).float().mean(),
                                      g.mean() if gate_outs is not None else torch.zeros(())])

@@ -16,11 +16,13 @@ a seed still fixes the result.
 from __future__ import annotations
 
 import copy
+import hashlib
 import time
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
+import numpy as np
 import torch
 
 from calnet_core.cascade import Cascade
@@ -31,6 +33,7 @@ from calnet_core.episodes import summarize
 from calnet_core.errors import ConfigError
 from calnet_core.lean import LeanUpdater
 from calnet_core.module import ModuleMeta, PolicyModule
+from calnet_core.parallel import Group, WorkerError
 from calnet_core.ppo import ReferenceUpdater, learning_rate_at, ramp
 from calnet_core.runlog import ProgressHook, RunLog
 from calnet_core.state import TrainState, load_optimizer_state, optimizer_state
@@ -70,6 +73,17 @@ def sync_normalizers(target: PolicyModule, source: PolicyModule) -> None:
     target.value_norm.load_state_dict(source.value_norm.state_dict())
 
 
+def check_identical(group: Group, module: PolicyModule) -> None:
+    """The processes of a data-parallel run end with the same weights and normalizers, bit for bit."""
+    digest = hashlib.sha256()
+    for tensor in module.state_dict().values():
+        digest.update(tensor.detach().contiguous().numpy().tobytes())
+    mine = np.frombuffer(digest.digest()[:8], dtype=np.int64)
+    if not (group.allgather("check", mine) == mine).all():
+        raise WorkerError(f"the {group.size} processes of a data-parallel run ended with different weights; "
+                          "expected the same in each (report this as a bug)")
+
+
 Checkpoint = Callable[[int, Callable[[], TrainState] | None], None]
 
 
@@ -77,7 +91,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             prefix: Cascade | None = None, weight_fixed: float | None = None,
             log: RunLog | None = None, progress: ProgressHook | None = None,
             checkpoint: Checkpoint | None = None, resume: TrainState | None = None,
-            stop: Callable[[], bool] | None = None) -> bool:
+            stop: Callable[[], bool] | None = None, group: Group | None = None) -> bool:
     """Train ``module`` (bound to ``module.meta.instance``) on ``source`` until the curriculum is
     done or the step budget is spent. ``prefix`` (frozen) gives a_{i-1}; the module's weight
     ramps unless ``weight_fixed`` is given.
@@ -85,14 +99,28 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     ``checkpoint(iteration, snapshot)`` is called every ``config.checkpoint_every`` iterations,
     where ``snapshot()`` gives the training state (``None`` when it cannot be saved); ``resume``
     continues from such a state, which ``module`` must match. ``stop()`` is asked after each
-    iteration: if true, training ends there with a checkpoint. Returns False if it was stopped."""
+    iteration: if true, training ends there with a checkpoint. Returns False if it was stopped.
+
+    With ``group`` (``calnet_core.parallel``) this process is one of ``group.size`` that train
+    together: ``source`` holds its ``num_envs / size`` environments, each minibatch is
+    ``minibatch_size / size`` of its samples, and steps count every process's."""
     ppo, comp, meta = config.ppo, config.compensate, module.meta
+    local = ppo  # this process's share of the minibatch
+    if group is not None:
+        local = ppo.model_copy(update={"num_envs": ppo.num_envs // group.size,
+                                       "minibatch_size": ppo.minibatch_size // group.size})
+        if source.num_envs != local.num_envs:
+            raise ConfigError(f"rank {group.rank} of {group.size} expected {local.num_envs} environments, "
+                              f"found {source.num_envs}")
     compensate = meta.kind == "compensate"
     curriculum = Curriculum(config.curriculum)
     source.set_random_level(curriculum.level, config.curriculum.init_mode)
     module.train()
     module.requires_grad_(True)
-    updater = (LeanUpdater if ppo.update == "lean" else ReferenceUpdater)(module.policy, module.value, ppo.learning_rate)
+    if ppo.update == "lean":
+        updater: LeanUpdater | ReferenceUpdater = LeanUpdater(module.policy, module.value, ppo.learning_rate, group)
+    else:
+        updater = ReferenceUpdater(module.policy, module.value, ppo.learning_rate)
     regularizers = {"gate_sparsity": comp.gate_sparsity if compensate else 0.0,
                     "output_l2": comp.output_l2 if compensate else 0.0}
     generator = torch.Generator().manual_seed(config.seed)  # minibatch order (and, synchronous, action noise)
@@ -101,7 +129,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
         behaviour = copy.deepcopy(module)
         behaviour.requires_grad_(False)
     collector = Collector(source, behaviour, config, prefix,
-                          torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else generator)
+                          torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else generator, group)
     executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
     steps, iteration, start = 0, 0, time.perf_counter()
     weight = weight_fixed if weight_fixed is not None else 1.0
@@ -115,7 +143,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
         steps, iteration, weight = int(resume.facts["steps"]), int(resume.facts["iteration"]), float(resume.facts["weight"])
         start -= float(resume.facts["elapsed"])
 
-    resumable = not ppo.overlap and hasattr(source, "get_state")
+    resumable = not ppo.overlap and group is None and hasattr(source, "get_state")
 
     def snapshot() -> TrainState:
         state = TrainState(facts={"steps": steps, "iteration": iteration, "weight": weight, "seed": config.seed,
@@ -158,6 +186,8 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             else:  # the rollout collected during the last update; start the next with the weights so far
                 rollout, advantages, returns = pending.result()
             finished = collector.episodes.take()
+            if group is not None:  # every process's episodes, so that all take the same curriculum step
+                finished = [e for part in group.allgather_json("episodes", finished) for e in part]
             level_before = curriculum.level
             raised = curriculum.update([float(e[config.curriculum.metric]) for e in finished])  # "return" or "success"
             if raised:
@@ -167,7 +197,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
                 sync_weights(behaviour, module)
                 pending = executor.submit(collector.collect, *schedules(steps + ppo.batch_size))
             update_start = time.perf_counter()
-            stats = updater.update(rollout, advantages, returns, ppo, generator, **regularizers)
+            stats = updater.update(rollout, advantages, returns, local, generator, **regularizers)
             steps += ppo.batch_size
             iteration += 1
             now = time.perf_counter()
@@ -186,6 +216,8 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
                 progress(row)
             due = bool(config.checkpoint_every) and iteration % config.checkpoint_every == 0
             stopping = stop is not None and stop()
+            if group is not None:  # rank 0's Ctrl-C stops every process at the same iteration
+                stopping = bool(group.allgather("flag", np.array([stopping], dtype=np.int64)).any())
             if checkpoint is not None and (due or stopping):  # a stop always leaves a checkpoint to resume from
                 take_checkpoint()
             if stopping:
@@ -202,6 +234,8 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             executor.shutdown(wait=True)
     if behaviour is not module:
         sync_normalizers(module, behaviour)
+    if group is not None:
+        check_identical(group, module)
     module.eval()
     module.requires_grad_(False)
     record_progress(meta, steps, iteration, curriculum, weight)

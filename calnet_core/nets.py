@@ -76,8 +76,16 @@ class RunningNorm(nn.Module):
 
     @torch.no_grad()
     def update(self, x: np.ndarray | torch.Tensor) -> None:
+        self.merge(*self.moments(x))
+
+    def moments(self, x: np.ndarray | torch.Tensor) -> tuple[np.ndarray, np.ndarray, int]:
+        """A batch's mean, variance and count, the part of ``update`` that sees the data."""
         batch = np.asarray(x, dtype=np.float64).reshape(-1, self.mean.shape[0])
-        b_mean, b_var, b_count = batch.mean(0), batch.var(0), batch.shape[0]
+        return batch.mean(0), batch.var(0), batch.shape[0]
+
+    @torch.no_grad()
+    def merge(self, b_mean: np.ndarray, b_var: np.ndarray, b_count: float) -> None:
+        """Fold a batch's moments into the running ones (Chan et al.'s parallel update)."""
         mean, var, count = self.mean.numpy(), self.var.numpy(), float(self.count)
         delta = b_mean - mean
         total = count + b_count

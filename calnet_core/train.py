@@ -32,6 +32,7 @@ from calnet_core.errors import CalnetError, ConfigError, IncompatibleError, Modu
 from calnet_core.files import atomic_write_text
 from calnet_core.loop import Checkpoint, run_ppo, seed_everything
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
+from calnet_core.parallel import Group, Workers
 from calnet_core.registry import Registry, get_registry
 from calnet_core.runlog import RunLog, rich_progress
 from calnet_core.sources import FlatSource, GymSource
@@ -153,7 +154,8 @@ def interruptible() -> Iterator[Callable[[], bool]]:
 
 def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None, label: str, progress: bool,
          prefix: Cascade | None = None, weight_fixed: float | None = None,
-         registry: Registry | None = None, resume: Resume | None = None) -> list[dict[str, Any]]:
+         registry: Registry | None = None, resume: Resume | None = None,
+         group: Group | None = None) -> list[dict[str, Any]]:
     """Train with a progress bar and a run log, close the source, save the final module (a
     compensate module with its activity and fragility, measured once training is over)."""
     log = RunLog(run_dir, resume_after=resume.iteration if resume is not None else None)
@@ -162,7 +164,7 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
         with interruptible() as stop, rich_progress(config.total_steps, label, progress) as hook:
             completed = run_ppo(source, module, config, prefix=prefix, weight_fixed=weight_fixed, log=log,
                                 progress=hook, checkpoint=_checkpointer(run_dir, module),
-                                resume=resume.state if resume is not None else None, stop=stop)
+                                resume=resume.state if resume is not None else None, stop=stop, group=group)
     except KeyboardInterrupt:  # stopped at once: the module as it is, no new checkpoint
         if run_dir is not None:
             module.meta.status = "interrupted"
@@ -189,21 +191,41 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
     return log.rows
 
 
+def _one_worker(config: TrainConfig, what: str) -> None:
+    if config.workers != 1:
+        raise ConfigError(f"{what} trains in one process: expected workers = 1, found {config.workers}")
+
+
 def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig, run_dir: Path | None,
                    progress: bool, prefix: Cascade | None, registry: Registry | None,
                    module: PolicyModule | None = None, weight_fixed: float | None = None,
                    resume: Resume | None = None) -> TrainResult:
+    if config.workers > 1:
+        if registry is not None and registry is not get_registry():
+            raise ConfigError(f"workers = {config.workers} needs the installed plugins (each worker process loads "
+                              "them by entry point); found a registry built in this process: expected workers = 1")
+        if resume is not None:
+            raise ConfigError(f"resuming a run with workers = {config.workers} is not supported (a checkpoint holds "
+                              "one process's environments); expected workers = 1")
     registry = registry or get_registry()
     seed_everything(config.seed, config.torch_threads)
-    env = BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry)
+    env = BatchEnv(task, config.ppo.num_envs // config.workers, seed=config.seed, nthread=config.nthread,
+                   registry=registry)
     if resume is not None:
         module = resume.module
     module = module or new_module(env, instance, kind, config, registry)
     module.meta.train_config = config.model_dump(mode="json", exclude_none=True)
     if prefix is not None:
         module.meta.activity = module.meta.fragility = None  # measured again at the end, for the module as it ends
-    rows = _run(env, module, config, run_dir, f"train {kind} {module.meta.attribute} on {task.robot}", progress,
-                prefix, weight_fixed, registry, resume)
+    label = f"train {kind} {module.meta.attribute} on {task.robot}"
+    if config.workers == 1:
+        rows = _run(env, module, config, run_dir, label, progress, prefix, weight_fixed, registry, resume)
+    else:
+        grad_size = sum(p.numel() for net in (module.policy, module.value) for p in net.parameters())
+        norm_size = 2 * (module.obs_norm.mean.numel() + module.value_norm.mean.numel()) + 2
+        with Workers(config, task, module, prefix, weight_fixed, grad_size, norm_size) as group:
+            rows = _run(env, module, config, run_dir, f"{label} ({config.workers} workers)", progress, prefix,
+                        weight_fixed, registry, resume, group)
     cascade = None
     if prefix is not None:
         cascade = Cascade(task, [*prefix.modules, module],
@@ -295,6 +317,7 @@ def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress:
     if config.task is None:
         raise ConfigError("the baseline needs a task: calnet train ppo --task FILE")
     task = config.task
+    _one_worker(config, "the baseline (calnet train ppo --task)")
     registry = registry or get_registry()
     seed_everything(config.seed, config.torch_threads)
     source = FlatSource(BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry))
@@ -320,6 +343,7 @@ def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: 
     if config.curriculum.enabled:
         raise ConfigError("the curriculum widens the initial states of a calnet task; a Gymnasium id has none to "
                           "widen: expected curriculum.enabled = false, found true")
+    _one_worker(config, "plain PPO on a Gymnasium id")
     seed_everything(config.seed, config.torch_threads)
     source = GymSource(config.env_id, config.ppo.num_envs)
     meta = ModuleMeta(kind="base", scope="gym", env_id=config.env_id, instance="obs",

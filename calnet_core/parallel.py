@@ -1,0 +1,270 @@
+"""Data-parallel training on several cores: ``workers`` processes, each stepping
+``num_envs / workers`` environments, train one module together.
+
+Every process runs the same PPO loop (``run_ppo``) on its own share of the environments, in
+lockstep, and they exchange three things through shared memory:
+
+- each step, the moments of the observations they saw, so that every process updates its
+  observation normalizers with the whole batch (merged in rank order);
+- each minibatch, their gradients (each over its ``minibatch_size / workers`` samples), which
+  every process averages in rank order before the same clip and Adam step, so the weights stay
+  identical in every process, bit for bit (checked when training ends);
+- each iteration, the episodes that finished, so that every process takes the same curriculum
+  decision, and rank 0's stop flag (Ctrl-C).
+
+Rank 0 is the calling process: it logs, shows progress and saves checkpoints. The others are
+started with the ``spawn`` method and given the run's config, task and modules as JSON and
+safetensors files in a temporary directory (nothing pickled of ours beyond the primitives of
+``multiprocessing``). A seed fixes the result for a given number of workers; a different number
+of workers is a different (equally valid) run, as a different seed is.
+
+The barrier is one semaphore per ordered pair of processes (about 15 us a round on Linux,
+a tenth of ``multiprocessing.Barrier``'s), and every wait checks that the other processes are
+alive, so a worker that dies ends the run with an error instead of a hang.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+import types
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from calnet_core.errors import CalnetError
+
+_WAIT = 1.0  # seconds between liveness checks while waiting at a barrier
+_SPIN = 0.005  # seconds of spinning at a barrier before sleeping on it
+
+
+class WorkerError(CalnetError):
+    """Another training process ended (crashed or was killed) while this one waited for it."""
+
+
+@dataclass
+class Channel:
+    """A region of the shared buffer: for each of the two parities, one slot per rank."""
+
+    offset: int
+    slot: int  # bytes per rank and parity
+
+
+@dataclass
+class Group:
+    """This process's view of the training processes: its rank, the barrier, the shared buffer."""
+
+    rank: int
+    size: int
+    semaphores: list[list[Any]]  # semaphores[a][b]: a has reached the barrier, as seen by b
+    buffer: Any  # a multiprocessing RawArray of bytes
+    channels: dict[str, Channel]
+    peers: list[Any] = field(default_factory=list)  # rank 0: the worker processes
+    rounds: int = 0
+
+    # --- the barrier -------------------------------------------------------------------
+    def _alive(self) -> bool:
+        if self.rank == 0:
+            return all(p.is_alive() for p in self.peers)
+        parent = mp.parent_process()
+        return parent is None or parent.is_alive()
+
+    def barrier(self) -> None:
+        for other in range(self.size):
+            if other != self.rank:
+                self.semaphores[self.rank][other].release()
+        for other in range(self.size):
+            if other == self.rank:
+                continue
+            semaphore = self.semaphores[other][self.rank]
+            # spin first: a process that sleeps on the semaphore can take hundreds of us to wake
+            # (a virtual machine's idle core), far longer than the other's lag at a step
+            deadline = time.perf_counter() + _SPIN
+            while not semaphore.acquire(False):
+                if time.perf_counter() > deadline:
+                    break
+            else:
+                continue
+            while not semaphore.acquire(timeout=_WAIT):
+                if not self._alive():
+                    who = "a training worker" if self.rank == 0 else "the main training process"
+                    raise WorkerError(f"{who} ended while rank {self.rank} waited for it; expected every process "
+                                      "of the run to reach the same step (its own error, if any, is printed above)")
+
+    # --- exchanges ---------------------------------------------------------------------
+    def _view(self, name: str, parity: int, rank: int) -> memoryview:
+        ch = self.channels[name]
+        start = ch.offset + (parity * self.size + rank) * ch.slot
+        return memoryview(self.buffer).cast("B")[start:start + ch.slot]
+
+    def allgather(self, name: str, data: np.ndarray) -> np.ndarray:
+        """Every rank's ``data`` (the same dtype and shape in every rank), stacked in rank order."""
+        data = np.ascontiguousarray(data)
+        parity = self.rounds % 2  # a rank writes parity p again only after all passed the next barrier
+        self.rounds += 1
+        mine = np.frombuffer(self._view(name, parity, self.rank), dtype=data.dtype, count=data.size)
+        mine[...] = data.reshape(-1)
+        self.barrier()
+        return np.stack([np.frombuffer(self._view(name, parity, r), dtype=data.dtype, count=data.size)
+                         .reshape(data.shape) for r in range(self.size)])
+
+    def allgather_json(self, name: str, value: Any) -> list[Any]:
+        """Every rank's JSON-able ``value``, in rank order."""
+        raw = json.dumps(value, separators=(",", ":")).encode()
+        ch = self.channels[name]
+        if len(raw) + 8 > ch.slot:
+            raise WorkerError(f"the {name} of one iteration take {len(raw):,} bytes; expected at most "
+                              f"{ch.slot - 8:,} (the shared buffer's slot)")
+        parity = self.rounds % 2
+        self.rounds += 1
+        view = self._view(name, parity, self.rank)
+        view[:8] = len(raw).to_bytes(8, "little")
+        view[8:8 + len(raw)] = raw
+        self.barrier()
+        out = []
+        for r in range(self.size):
+            v = self._view(name, parity, r)
+            n = int.from_bytes(v[:8], "little")
+            out.append(json.loads(bytes(v[8:8 + n])))
+        return out
+
+    def mean_(self, name: str, tensor: torch.Tensor) -> None:
+        """Replace a float32 ``tensor`` (contiguous) by its mean over the ranks, summed in rank order."""
+        rows = self.allgather(name, tensor.numpy())
+        total = rows[0].copy()
+        for row in rows[1:]:
+            total += row
+        total *= np.float32(1.0 / self.size)
+        tensor.copy_(torch.from_numpy(total))
+
+    def close(self) -> None:
+        for p in self.peers:
+            p.join(timeout=30)
+            if p.is_alive():
+                p.kill()
+
+
+def channel_sizes(grad_size: int, norm_size: int, episodes_bytes: int) -> dict[str, int]:
+    """Bytes per rank and parity of each exchange."""
+    return {"grad": 4 * (grad_size + 1), "norm": 8 * norm_size, "episodes": episodes_bytes, "flag": 8,
+            "check": 8}
+
+
+def make_group(size: int, sizes: dict[str, int]) -> tuple[Group, dict[str, Any]]:
+    """Rank 0's group, and the handles a worker process needs to join it."""
+    ctx = mp.get_context("spawn")
+    channels, offset = {}, 0
+    for name, slot in sizes.items():
+        slot = (slot + 63) // 64 * 64
+        channels[name] = Channel(offset, slot)
+        offset += 2 * size * slot
+    buffer = ctx.RawArray("b", offset)
+    semaphores = [[ctx.Semaphore(0) if a != b else None for b in range(size)] for a in range(size)]
+    group = Group(0, size, semaphores, buffer, channels)
+    handles = {"semaphores": semaphores, "buffer": buffer,
+               "channels": {k: (c.offset, c.slot) for k, c in channels.items()}}
+    return group, handles
+
+
+def join_group(rank: int, size: int, handles: dict[str, Any]) -> Group:
+    channels = {k: Channel(*v) for k, v in handles["channels"].items()}
+    return Group(rank, size, handles["semaphores"], handles["buffer"], channels)
+
+
+def worker_seed(seed: int, rank: int) -> int:
+    """Rank ``rank``'s seed (rank 0 keeps the run's): its environments, action noise, minibatch order."""
+    return seed if rank == 0 else (seed * 1_000_003 + rank * 7_919) % 2**63
+
+
+# --- the worker process --------------------------------------------------------------------
+def start_workers(group: Group, handles: dict[str, Any], payload: dict[str, Any], files: Path) -> None:
+    """Start ranks 1..size-1, each running ``worker_main`` on ``payload`` (JSON) and ``files``."""
+    ctx = mp.get_context("spawn")
+    text = json.dumps(payload)
+    for rank in range(1, group.size):
+        p = ctx.Process(target=worker_main, args=(rank, group.size, handles, text, str(files)),
+                        name=f"calnet-worker-{rank}", daemon=True)
+        with _main_hidden():
+            p.start()
+        group.peers.append(p)
+
+
+@contextmanager
+def _main_hidden() -> Iterator[None]:
+    """Start a spawned process without it importing the caller's ``__main__`` first: the worker
+    needs only calnet, and a user's script without an ``if __name__ == "__main__"`` guard would
+    otherwise run again in it (and start its own workers)."""
+    main = sys.modules["__main__"]
+    sys.modules["__main__"] = types.ModuleType("__main__")
+    try:
+        yield
+    finally:
+        sys.modules["__main__"] = main
+
+
+def worker_main(rank: int, size: int, handles: dict[str, Any], text: str, files: str) -> None:
+    """One worker: rebuild the source, module and prefix from the files, then run the same loop."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from calnet_core.cascade import load_cascade
+    from calnet_core.config import TrainConfig
+    from calnet_core.env import BatchEnv
+    from calnet_core.loop import run_ppo
+    from calnet_core.module import PolicyModule
+    from calnet_core.registry import get_registry
+    from calnet_core.task import TaskSpec
+
+    payload = json.loads(text)
+    config = TrainConfig.model_validate(payload["config"])
+    config = config.model_copy(update={"seed": worker_seed(config.seed, rank)})
+    torch.set_num_threads(config.torch_threads)
+    registry = get_registry()
+    task = TaskSpec.from_dict(payload["task"])
+    group = join_group(rank, size, handles)
+    env = BatchEnv(task, config.ppo.num_envs // size, seed=config.seed, nthread=config.nthread, registry=registry)
+    try:
+        module = PolicyModule.load(Path(files) / "module.safetensors")
+        prefix_file = Path(files) / "prefix.safetensors"
+        prefix = load_cascade(prefix_file, registry) if prefix_file.exists() else None
+        run_ppo(env, module, config, prefix=prefix, weight_fixed=payload["weight_fixed"], group=group)
+    finally:
+        env.close()
+
+
+class Workers:
+    """Rank 0's side of a data-parallel run: ``with Workers(...) as group:`` starts the other
+    processes and, at the end, waits for them (they end with the same last iteration)."""
+
+    def __init__(self, config: Any, task: Any, module: Any, prefix: Any, weight_fixed: float | None,
+                 grad_size: int, norm_size: int):
+        self.size = config.workers
+        local_batch = config.ppo.num_envs // self.size * config.ppo.rollout_steps
+        self.group, self.handles = make_group(self.size, channel_sizes(grad_size, norm_size, 4096 + 512 * local_batch))
+        self.payload = {"config": config.model_dump(mode="json"), "task": task.to_dict(), "weight_fixed": weight_fixed}
+        self.module, self.prefix = module, prefix
+        self.directory: tempfile.TemporaryDirectory | None = None
+
+    def __enter__(self) -> Group:
+        self.directory = tempfile.TemporaryDirectory(prefix="calnet-workers-")
+        files = Path(self.directory.name)
+        self.module.save(files / "module.safetensors")
+        if self.prefix is not None:
+            self.prefix.save(files / "prefix.safetensors")
+        start_workers(self.group, self.handles, self.payload, files)
+        return self.group
+
+    def __exit__(self, *exc: Any) -> None:
+        if exc[0] is not None:
+            for p in self.group.peers:
+                p.kill()
+        self.group.close()
+        if self.directory is not None:
+            self.directory.cleanup()

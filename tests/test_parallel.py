@@ -1,0 +1,125 @@
+"""Data-parallel training (calnet_core.parallel): workers that average gradients each minibatch."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import threading
+import time
+
+import pytest
+import torch
+
+from calnet_core.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.errors import ConfigError
+from calnet_core.lean import LeanUpdater
+from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
+from calnet_core.parallel import WorkerError, channel_sizes, join_group, make_group
+from calnet_core.ppo import PPOConfig, Rollout
+from calnet_core.train import train_base, train_flat
+
+
+def small_config(*sets: str) -> TrainConfig:
+    cfg = TrainConfig.load(None, ["curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=16",
+                                  "ppo.rollout_steps=32", "ppo.minibatch_size=256", *sets], defaults_for("base"))
+    return cfg.model_copy(update={"task": default_base_task("ball2d")})
+
+
+def tensors(result) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in result.module.state_dict().items()}
+
+
+def test_two_workers_learn_reaching_and_a_seed_fixes_the_result():
+    cfg = small_config("total_steps=49152", "workers=2", "ppo.lr_schedule='constant'")
+    first, again = train_base(cfg, progress=False), train_base(cfg, progress=False)
+    a, b = tensors(first), tensors(again)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # every process's episodes count: 16 environments' worth, not rank 0's 8
+    assert first.metrics[-1]["steps"] == 49152 and first.metrics[-1]["fps"] > 0
+    late = [row["success_rate"] for row in first.metrics[-10:] if "success_rate" in row]
+    assert late and sum(late) / len(late) >= 0.8, late
+    assert first.module.meta.train_config["workers"] == 2
+
+
+def _updated(policy: GaussianPolicy, value: ValueNet, rollout: Rollout, adv, ret, cfg: PPOConfig, group=None):
+    updater = LeanUpdater(policy, value, 1e-3, group)
+    updater.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(0))
+    return updater.flat.detach().clone()
+
+
+def test_averaged_gradients_of_two_halves_are_the_update_on_the_whole_minibatch():
+    """Two ranks (threads here, on one shared buffer), each with half the samples, take the step
+    that one process takes on all of them: the gradient of a mean is the mean of the halves'."""
+    torch.manual_seed(0)
+    net = NetConfig(gate=True)
+    policy, value = GaussianPolicy(6, 2, net, gate_inputs=4), ValueNet(6, net)
+    rollout = Rollout.empty(8, 16, 6, 6, 2)
+    rollout.policy_in.normal_()
+    rollout.value_in.normal_()
+    rollout.actions.normal_()
+    with torch.no_grad():
+        rollout.log_probs.copy_(policy.log_prob(rollout.policy_in, rollout.actions)[0] + 0.05)
+    adv, ret = torch.randn(8, 16), torch.randn(8, 16)
+    # one epoch, one minibatch of everything, no advantage normalization (a per-minibatch statistic)
+    whole = PPOConfig(num_envs=16, rollout_steps=8, minibatch_size=128, epochs=1, normalize_advantages=False)
+    half = PPOConfig(num_envs=8, rollout_steps=8, minibatch_size=64, epochs=1, normalize_advantages=False)
+    initial = torch.cat([p.detach().reshape(-1) for net in (policy, value) for p in net.parameters()])
+    reference = _updated(*_copies(policy, value), rollout, adv, ret, whole)
+    assert (reference - initial).abs().max() > 1e-4  # the step moved the weights
+
+    grad_size = sum(p.numel() for net in (policy, value) for p in net.parameters())
+    group0, handles = make_group(2, channel_sizes(grad_size, 1, 64))
+    groups = [group0, join_group(1, 2, handles)]
+    results: list[torch.Tensor | None] = [None, None]
+
+    def rank(r: int) -> None:
+        cols = slice(8 * r, 8 * r + 8)
+        part = Rollout.empty(8, 8, 6, 6, 2)
+        for name in ("policy_in", "value_in", "actions", "log_probs", "values", "rewards", "dones"):
+            getattr(part, name).copy_(getattr(rollout, name)[:, cols])
+        results[r] = _updated(*_copies(policy, value), part, adv[:, cols], ret[:, cols], half, groups[r])
+
+    threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert results[0] is not None and results[1] is not None
+    assert torch.equal(results[0], results[1])  # both ranks hold the same weights, bit for bit
+    assert torch.allclose(results[0], reference, atol=1e-6), (results[0] - reference).abs().max()
+
+
+def _copies(policy: GaussianPolicy, value: ValueNet) -> tuple[GaussianPolicy, ValueNet]:
+    import copy
+    return copy.deepcopy(policy), copy.deepcopy(value)
+
+
+def _exit_at_once() -> None:
+    pass
+
+
+def test_a_worker_that_ends_stops_the_others_with_an_error_not_a_hang():
+    group, _ = make_group(2, channel_sizes(4, 1, 64))
+    peer = mp.get_context("spawn").Process(target=_exit_at_once)
+    peer.start()
+    peer.join()
+    group.peers.append(peer)
+    start = time.perf_counter()
+    with pytest.raises(WorkerError, match="a training worker ended while rank 0 waited"):
+        group.barrier()
+    assert time.perf_counter() - start < 10
+
+
+@pytest.mark.parametrize(("sets", "message"), [
+    (["workers=3"], "ppo.num_envs must be a multiple of workers = 3, found 16"),
+    (["workers=2", "ppo.minibatch_size=255"], "ppo.minibatch_size must be a multiple of workers = 2, found 255"),
+    (["workers=2", "ppo.overlap=true"], "workers > 1 and ppo.overlap = true do not go together"),
+    (["workers=2", "ppo.update='reference'"], "workers > 1 expects ppo.update = 'lean', found 'reference'"),
+])
+def test_a_config_with_workers_that_cannot_split_is_refused(sets, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        small_config(*sets)
+
+
+def test_the_baseline_refuses_workers():
+    with pytest.raises(ConfigError, match="trains in one process: expected workers = 1, found 2"):
+        train_flat(small_config("workers=2", "total_steps=512"), progress=False)
