@@ -35,20 +35,22 @@ HERE = Path(__file__).parent.parent
 EPISODES, EVAL_SEED, TARGET = 200, 1000, 0.95
 
 
-def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml") -> tuple[float, float, int]:
+def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml",
+                workers: int = 1) -> tuple[float, float, int]:
     start = time.perf_counter()
     cfg = TrainConfig.load(HERE / "examples" / "configs" / config, [f"seed={seed}", "checkpoint_every=0",
-                                                                    f"ppo.update={update}"], defaults_for("base"))
+                                                                    f"ppo.update={update}", f"workers={workers}"],
+                           defaults_for("base"))
     result = train_base(cfg, progress=False)
     report = evaluate(Cascade.of_base(result.module), episodes=episodes, seed=EVAL_SEED)
     return time.perf_counter() - start, report.success.rate, result.module.meta.steps
 
 
-def calnet_obstacle(seed: int, steps: int, update: str, episodes: int) -> tuple[float, float, int]:
+def calnet_obstacle(seed: int, steps: int, update: str, episodes: int, workers: int = 1) -> tuple[float, float, int]:
     start = time.perf_counter()
     cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
                            [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}", f"min_steps={steps}",
-                            f"ppo.update={update}"],
+                            f"ppo.update={update}", f"workers={workers}"],
                            defaults_for("attribute"))
     result = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", progress=False)
     assert result.cascade is not None
@@ -110,6 +112,7 @@ def main() -> None:
     parser.add_argument("--who", choices=["calnet", "sb3", "both"], default="both")
     parser.add_argument("--update", choices=["lean", "reference"], default="lean", help="calnet's PPO update")
     parser.add_argument("--episodes", type=int, default=EPISODES, help="evaluation episodes")
+    parser.add_argument("--workers", type=int, default=1, help="calnet's training processes (workers = N)")
     parser.add_argument("--base-config", default="base.toml", help="the base's config in examples/configs/ (base_fast.toml)")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -117,16 +120,16 @@ def main() -> None:
     if args.only in (None, "base"):
         print(f"ball2d reaching, >= {TARGET:.0%} success over {args.episodes} episodes (wall clock, training + evaluation):")
         if args.who != "sb3":
-            report(f"calnet train base ({args.base_config})",
-                   [calnet_base(s, args.update, args.episodes, args.base_config) for s in seeds])
+            report(f"calnet train base ({args.base_config}, {args.workers} worker{'s' * (args.workers > 1)})",
+                   [calnet_base(s, args.update, args.episodes, args.base_config, args.workers) for s in seeds])
         if args.who != "calnet":
             report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
                                                          args.sb3_chunk, False, args.episodes) for s in seeds])
     if args.only in (None, "obstacle"):
         print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {args.episodes} episodes:")
         if args.who != "sb3":
-            report(f"calnet obstacle module ({args.obstacle_steps:,} steps)",
-                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes) for s in seeds])
+            report(f"calnet obstacle module ({args.obstacle_steps:,} steps, {args.workers} w.)",
+                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes, args.workers) for s in seeds])
         # the reward of the module's training: shaped reaching, a collision ends the episode
         train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
             {"name": "reaching", "params": {"shaping": 2.0}},

@@ -5,10 +5,13 @@ shared, noisy machines) falls on every contender alike; each ratio is printed as
 the rounds with the lowest and highest round. Contenders, at identical hyperparameters (envs,
 rollout length, minibatch, epochs, 64-64 tanh policy and value networks, one torch thread):
 
-- calnet, synchronous loop (the default) and overlapped (``ppo.overlap``);
+- calnet, synchronous loop (the default), overlapped (``ppo.overlap``), and data parallel in two
+  processes (``workers = 2``, calnet_core.parallel), counted after the first iteration (the
+  workers' start-up is printed apart);
 - SB3 PPO on calnet's batched env (``calnet_core.sb3.CalnetVecEnv``): the strongest fair peer;
 - SB3 PPO on ``CalnetEnv`` copies in a ``DummyVecEnv`` (what a Gymnasium user would do first);
-- the raw physics: the same compiled model stepped by ``mujoco.batch`` alone, the ceiling.
+- the raw physics: the same compiled model stepped by ``mujoco.batch`` alone, the ceiling (on one
+  thread, and on two: the ceiling of two processes).
 
 Rates count the training loop only (environment construction excluded), like SB3's ``learn()``.
 
@@ -42,13 +45,24 @@ def settings_for(envs: int) -> tuple[int, int, int, int]:
     return envs, rollout, min(1024, envs * rollout), 10
 
 
-def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool) -> float:
+STARTUP: list[float] = []  # the workers' start-up, seconds (spawning, importing, building the env)
+
+
+def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool, workers: int = 1) -> float:
+    """Steps per second of the training loop after its first iteration (the loop's own clock);
+    with workers, the first iteration also waits for the worker processes to start, which is
+    recorded in STARTUP instead."""
     envs, rollout, minibatch, epochs = settings
     cfg = TrainConfig.load(None, [f"total_steps={steps}", "curriculum.enabled=false", "checkpoint_every=0",
                                   f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}", f"ppo.minibatch_size={minibatch}",
-                                  f"ppo.epochs={epochs}", f"ppo.overlap={str(overlap).lower()}"], defaults_for("base"))
-    result = train_base(cfg.model_copy(update={"task": TASK}), progress=False)
-    return result.module.meta.steps / result.metrics[-1]["time"]  # the loop's own clock
+                                  f"ppo.epochs={epochs}", f"ppo.overlap={str(overlap).lower()}", f"workers={workers}"],
+                           defaults_for("base"))
+    rows = train_base(cfg.model_copy(update={"task": TASK}), progress=False).metrics
+    first, last = rows[0], rows[-1]
+    rate = (last["steps"] - first["steps"]) / (last["time"] - first["time"])
+    if workers > 1:
+        STARTUP.append(first["time"] - first["steps"] / rate)
+    return rate
 
 
 def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool) -> float:
@@ -70,11 +84,11 @@ def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool) -> 
     return model.num_timesteps / (time.perf_counter() - start)
 
 
-def raw_rate(steps: int, envs: int) -> float:
+def raw_rate(steps: int, envs: int, threads: int = 1) -> float:
     """Environment steps per second of the task's compiled model stepped by mujoco.batch alone."""
     env = BatchEnv(TASK, envs, seed=0, nthread=1)
     env.reset(seed=0)
-    batch = mujoco.batch.Batch(env.model, envs, nthread=1, persistent=True)
+    batch = mujoco.batch.Batch(env.model, envs, nthread=threads, persistent=True)
     calls = max(1, steps // envs)
     start = time.perf_counter()
     for _ in range(calls):
@@ -100,12 +114,15 @@ def main() -> None:
         runs: dict[str, Callable[[], float]] = {
             "calnet": lambda s=settings: calnet_rate(args.steps, s, overlap=False),
             "calnet overlapped": lambda s=settings: calnet_rate(args.steps, s, overlap=True),
+            "calnet, 2 workers": lambda s=settings: calnet_rate(args.steps, s, overlap=False, workers=2),
             "SB3 on CalnetVecEnv": lambda s=settings: sb3_rate(args.steps, s, batched=True),
             "raw mujoco.batch": lambda e=envs: raw_rate(args.steps, e),
+            "raw, 2 threads": lambda e=envs: raw_rate(args.steps, e, threads=2),
         }
         if envs <= args.dummy_max_envs:
             runs["SB3 on DummyVecEnv"] = lambda s=settings: sb3_rate(args.steps, s, batched=False)
         rates: dict[str, list[float]] = {k: [] for k in runs}
+        STARTUP.clear()
         loads = []
         for _ in range(args.rounds):
             for name, run in runs.items():
@@ -124,9 +141,15 @@ def main() -> None:
         print(f"  calnet / SB3 on CalnetVecEnv      {spread(per_round('calnet', 'SB3 on CalnetVecEnv'))}  (target >= 2x)")
         if "SB3 on DummyVecEnv" in rates:
             print(f"  calnet / SB3 on DummyVecEnv       {spread(per_round('calnet', 'SB3 on DummyVecEnv'))}")
+        print(f"  calnet, 2 workers / SB3 on CalnetVecEnv  {spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv'))}"
+              "  (target >= 2x)")
         print(f"  calnet overlapped / synchronous   {spread(per_round('calnet overlapped', 'calnet'))}")
+        print(f"  calnet, 2 workers / one process   {spread(per_round('calnet, 2 workers', 'calnet'))}"
+              f"  (start-up of the workers, not counted: {statistics.median(STARTUP):.1f} s)")
         print(f"  calnet / raw physics              {spread(per_round('calnet', 'raw mujoco.batch'))}  (target >= 0.8)")
         print(f"  overlapped / raw physics          {spread(per_round('calnet overlapped', 'raw mujoco.batch'))}")
+        print(f"  2 workers / raw physics           {spread(per_round('calnet, 2 workers', 'raw mujoco.batch'))}"
+              f"  (and / raw on 2 threads: {spread(per_round('calnet, 2 workers', 'raw, 2 threads')).strip()})")
 
 
 if __name__ == "__main__":

@@ -122,12 +122,15 @@ class Collector:
         return module.policy_input(s, seen), module.value_input(vs, seen), prev
 
     def update_norms_together(self, s: torch.Tensor, vs: torch.Tensor) -> None:
-        """Every process folds every process's batch moments into its normalizers, in rank order."""
+        """Every process folds every process's batch moments into its normalizers, in rank order,
+        one step late: this step's are posted, the last step's (every process's) are merged, so
+        that no process waits at each step for the others to get there."""
         assert self.group is not None
         norms = (self.module.obs_norm, self.module.value_norm)
         packed = np.concatenate([np.concatenate([m, v, [c]]) for norm, x in zip(norms, (s, vs), strict=True)
                                  for m, v, c in [norm.moments(x)]])
-        for row in self.group.allgather("norm", packed):
+        previous = self.group.pipeline("norm", packed)
+        for row in previous if previous is not None else []:
             at = 0
             for norm in norms:
                 k = norm.mean.shape[0]
@@ -150,6 +153,7 @@ class Collector:
         n = self.source.num_envs
         rollout = Rollout.empty(ppo.rollout_steps, n, module.meta.policy_input_size, module.value_input_width,
                                 module.meta.action_size)
+        means = torch.empty_like(rollout.actions)  # log-probs and values are taken once, for the whole rollout
         for t in range(ppo.rollout_steps):
             p_in, v_in, prev = self.inputs(self.obs, update=True)
             mean = module.policy(p_in)
@@ -168,14 +172,16 @@ class Collector:
             cut = np.flatnonzero(truncated & ~terminated)
             if len(cut):  # time limit: the episode did not end, so bootstrap V(final_obs)
                 train_reward[cut] += ppo.gamma * self.final_values(info, cut)
-            rollout.policy_in[t], rollout.value_in[t], rollout.actions[t] = p_in, v_in, out
-            rollout.log_probs[t] = gaussian_log_prob(mean, module.policy.log_std, out)
-            rollout.values[t] = module.value(v_in)
+            rollout.policy_in[t], rollout.value_in[t], rollout.actions[t], means[t] = p_in, v_in, out, mean
             rollout.rewards[t] = train_reward
             rollout.dones[t] = torch.as_tensor(ended, dtype=torch.float32)
             if self.perturb is not None:
                 self.perturb.step()
                 self.perturb.new_episodes(np.flatnonzero(ended))
+        # the weights do not change during a rollout: one call over all T x N rows, not T calls
+        rollout.log_probs[...] = gaussian_log_prob(means, module.policy.log_std, rollout.actions)
+        rollout.values[...] = module.value(rollout.value_in.reshape(-1, rollout.value_in.shape[-1])).reshape(
+            rollout.values.shape)
         _, last_v_in, _ = self.inputs(self.obs, update=False)
         advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, module.value(last_v_in),
                                           ppo.gamma, ppo.gae_lambda)

@@ -45,6 +45,7 @@ from calnet_core.errors import CalnetError
 
 _WAIT = 1.0  # seconds between liveness checks while waiting at a barrier
 _SPIN = 0.005  # seconds of spinning at a barrier before sleeping on it
+DEPTH = 4  # slots per rank of each channel: two for the barrier's parity, three for the pipeline
 
 
 class WorkerError(CalnetError):
@@ -53,10 +54,10 @@ class WorkerError(CalnetError):
 
 @dataclass
 class Channel:
-    """A region of the shared buffer: for each of the two parities, one slot per rank."""
+    """A region of the shared buffer: DEPTH slots per rank."""
 
     offset: int
-    slot: int  # bytes per rank and parity
+    slot: int  # bytes per rank and slot
 
 
 @dataclass
@@ -66,10 +67,12 @@ class Group:
     rank: int
     size: int
     semaphores: list[list[Any]]  # semaphores[a][b]: a has reached the barrier, as seen by b
+    pipes: list[list[Any]]  # the same for ``pipeline``: a has posted its next item, as seen by b
     buffer: Any  # a multiprocessing RawArray of bytes
     channels: dict[str, Channel]
     peers: list[Any] = field(default_factory=list)  # rank 0: the worker processes
     rounds: int = 0
+    posted: int = 0  # items this rank has posted to the pipeline
 
     # --- the barrier -------------------------------------------------------------------
     def _alive(self) -> bool:
@@ -79,32 +82,59 @@ class Group:
         return parent is None or parent.is_alive()
 
     def barrier(self) -> None:
+        self._meet(self.semaphores)
+
+    def _meet(self, semaphores: list[list[Any]]) -> None:
+        """Tell every other rank that this one got here, then wait until each has told this one."""
         for other in range(self.size):
             if other != self.rank:
-                self.semaphores[self.rank][other].release()
+                semaphores[self.rank][other].release()
         for other in range(self.size):
-            if other == self.rank:
-                continue
-            semaphore = self.semaphores[other][self.rank]
-            # spin first: a process that sleeps on the semaphore can take hundreds of us to wake
-            # (a virtual machine's idle core), far longer than the other's lag at a step
-            deadline = time.perf_counter() + _SPIN
-            while not semaphore.acquire(False):
-                if time.perf_counter() > deadline:
-                    break
-            else:
-                continue
-            while not semaphore.acquire(timeout=_WAIT):
-                if not self._alive():
-                    who = "a training worker" if self.rank == 0 else "the main training process"
-                    raise WorkerError(f"{who} ended while rank {self.rank} waited for it; expected every process "
-                                      "of the run to reach the same step (its own error, if any, is printed above)")
+            if other != self.rank:
+                self._take(semaphores[other][self.rank])
+
+    def _take(self, semaphore: Any) -> None:
+        # spin first: a process that sleeps on the semaphore can take hundreds of us to wake
+        # (a virtual machine's idle core), far longer than the other's lag at a step
+        deadline = time.perf_counter() + _SPIN
+        while not semaphore.acquire(False):
+            if time.perf_counter() > deadline:
+                break
+        else:
+            return
+        while not semaphore.acquire(timeout=_WAIT):
+            if not self._alive():
+                who = "a training worker" if self.rank == 0 else "the main training process"
+                raise WorkerError(f"{who} ended while rank {self.rank} waited for it; expected every process "
+                                  "of the run to reach the same step (its own error, if any, is printed above)")
 
     # --- exchanges ---------------------------------------------------------------------
-    def _view(self, name: str, parity: int, rank: int) -> memoryview:
+    def _view(self, name: str, index: int, rank: int) -> memoryview:
         ch = self.channels[name]
-        start = ch.offset + (parity * self.size + rank) * ch.slot
+        start = ch.offset + (index * self.size + rank) * ch.slot
         return memoryview(self.buffer).cast("B")[start:start + ch.slot]
+
+    def pipeline(self, name: str, data: np.ndarray) -> np.ndarray | None:
+        """Post ``data`` and return every rank's *previous* post, in rank order (None the first
+        time). A rank waits only for the others to have posted that previous item, so a rank
+        may run one call ahead of the others instead of meeting them at each call."""
+        data = np.ascontiguousarray(data)
+        k = self.posted
+        self.posted += 1
+        # a ring of DEPTH slots: when this rank posts item k, each other has posted k - 1 and
+        # so reads item k - 2 at the earliest; k, k - 1 and k - 2 are distinct slots
+        mine = np.frombuffer(self._view(name, k % DEPTH, self.rank), dtype=data.dtype, count=data.size)
+        mine[...] = data.reshape(-1)
+        for other in range(self.size):
+            if other != self.rank:
+                self.pipes[self.rank][other].release()
+        if k == 0:
+            return None
+        for other in range(self.size):
+            if other != self.rank:
+                self._take(self.pipes[other][self.rank])
+        return np.stack([np.frombuffer(self._view(name, (k - 1) % DEPTH, r), dtype=data.dtype, count=data.size)
+                         .reshape(data.shape) for r in range(self.size)])
 
     def allgather(self, name: str, data: np.ndarray) -> np.ndarray:
         """Every rank's ``data`` (the same dtype and shape in every rank), stacked in rank order."""
@@ -154,7 +184,7 @@ class Group:
 
 
 def channel_sizes(grad_size: int, norm_size: int, episodes_bytes: int) -> dict[str, int]:
-    """Bytes per rank and parity of each exchange."""
+    """Bytes per rank and slot of each exchange."""
     return {"grad": 4 * (grad_size + 1), "norm": 8 * norm_size, "episodes": episodes_bytes, "flag": 8,
             "check": 8}
 
@@ -166,18 +196,19 @@ def make_group(size: int, sizes: dict[str, int]) -> tuple[Group, dict[str, Any]]
     for name, slot in sizes.items():
         slot = (slot + 63) // 64 * 64
         channels[name] = Channel(offset, slot)
-        offset += 2 * size * slot
+        offset += DEPTH * size * slot
     buffer = ctx.RawArray("b", offset)
-    semaphores = [[ctx.Semaphore(0) if a != b else None for b in range(size)] for a in range(size)]
-    group = Group(0, size, semaphores, buffer, channels)
-    handles = {"semaphores": semaphores, "buffer": buffer,
+    semaphores, pipes = ([[ctx.Semaphore(0) if a != b else None for b in range(size)] for a in range(size)]
+                         for _ in range(2))
+    group = Group(0, size, semaphores, pipes, buffer, channels)
+    handles = {"semaphores": semaphores, "pipes": pipes, "buffer": buffer,
                "channels": {k: (c.offset, c.slot) for k, c in channels.items()}}
     return group, handles
 
 
 def join_group(rank: int, size: int, handles: dict[str, Any]) -> Group:
     channels = {k: Channel(*v) for k, v in handles["channels"].items()}
-    return Group(rank, size, handles["semaphores"], handles["buffer"], channels)
+    return Group(rank, size, handles["semaphores"], handles["pipes"], handles["buffer"], channels)
 
 
 def worker_seed(seed: int, rank: int) -> int:
@@ -247,7 +278,7 @@ class Workers:
                  grad_size: int, norm_size: int):
         self.size = config.workers
         local_batch = config.ppo.num_envs // self.size * config.ppo.rollout_steps
-        self.group, self.handles = make_group(self.size, channel_sizes(grad_size, norm_size, 4096 + 512 * local_batch))
+        self.group, self.handles = make_group(self.size, channel_sizes(grad_size, norm_size, min(4096 + 512 * local_batch, 8 << 20)))
         self.payload = {"config": config.model_dump(mode="json"), "task": task.to_dict(), "weight_fixed": weight_fixed}
         self.module, self.prefix = module, prefix
         self.directory: tempfile.TemporaryDirectory | None = None

@@ -6,6 +6,7 @@ import multiprocessing as mp
 import threading
 import time
 
+import numpy as np
 import pytest
 import torch
 
@@ -123,3 +124,24 @@ def test_a_config_with_workers_that_cannot_split_is_refused(sets, message):
 def test_the_baseline_refuses_workers():
     with pytest.raises(ConfigError, match="trains in one process: expected workers = 1, found 2"):
         train_flat(small_config("workers=2", "total_steps=512"), progress=False)
+
+
+def test_the_pipeline_returns_every_ranks_previous_post_in_rank_order():
+    group0, handles = make_group(2, channel_sizes(4, 1, 64))
+    groups = [group0, join_group(1, 2, handles)]
+    seen: list[list] = [[], []]
+
+    def rank(r: int) -> None:
+        for k in range(50):
+            if r == 1 and k % 7 == 0:
+                time.sleep(0.002)  # one rank lags now and then: the other runs at most one post ahead
+            out = groups[r].pipeline("norm", np.array([10.0 * k + r]))
+            seen[r].append(None if out is None else out[:, 0].tolist())
+
+    threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    expected = [None] + [[10.0 * (k - 1), 10.0 * (k - 1) + 1] for k in range(1, 50)]
+    assert seen[0] == expected and seen[1] == expected
