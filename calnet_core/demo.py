@@ -48,7 +48,10 @@ class DemoResult:
 
 
 def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
-    overrides = [f"total_steps={budget}", f"seed={seed}", "nthread=2"]  # physics threads: faster, same result
+    overrides = [f"total_steps={budget}", f"seed={seed}"]
+    # the full demo trains in two processes (calnet_core.parallel), one per core of a 2-core
+    # machine; the quick one in one (starting a worker costs about 2 s), its physics on 2 threads
+    overrides += ["nthread=2"] if quick else ["workers=2"]
     if kind == "base" and not quick:  # examples/configs/base_fast.toml: the same base, in two thirds of the steps
         overrides += ["curriculum.initial_level=0.3", "curriculum.rate=0.5", "curriculum.hold_iterations=80"]
     if quick:

@@ -145,3 +145,11 @@ def test_the_pipeline_returns_every_ranks_previous_post_in_rank_order():
         t.join(timeout=60)
     expected = [None] + [[10.0 * (k - 1), 10.0 * (k - 1) + 1] for k in range(1, 50)]
     assert seen[0] == expected and seen[1] == expected
+
+
+def test_the_full_demo_trains_in_two_workers_and_the_quick_one_in_one():
+    from calnet_core.demo import BUDGETS, _config
+    for kind in ("base", "attribute"):
+        full = _config(kind, BUDGETS["full"][kind if kind == "base" else "obstacle"], 0, quick=False)
+        quick = _config(kind, 16_384, 0, quick=True)
+        assert (full.workers, full.nthread) == (2, 1) and (quick.workers, quick.nthread) == (1, 2)
