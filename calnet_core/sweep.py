@@ -27,7 +27,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from calnet_core.checks import STRICT
-from calnet_core.errors import ConfigError, one_line_validation
+from calnet_core.errors import CalnetError, ConfigError, one_line_validation
 from calnet_core.files import atomic_write_text
 
 DONE, FAILED, SKIPPED = "done", "failed", "skipped"
@@ -262,7 +262,8 @@ def _run_ray(sweep: SweepConfig, runs: list[Run], out: Path, address: str | None
         refs: dict[str, Any] = {}
         for run in runs:  # an attribute's task takes its base's row: Ray starts it when the base is done
             base = refs.get(run.base_key) if run.kind == "attribute" else None
-            refs[run.key] = task.remote(run.model_dump(), str(out.resolve()), base)
+            cpus = run_cpus(run, sweep.cpus_per_run)
+            refs[run.key] = task.options(num_cpus=cpus).remote(run.model_dump(), str(out.resolve()), base)
         rows = []
         for run in runs:
             try:
@@ -276,6 +277,17 @@ def _run_ray(sweep: SweepConfig, runs: list[Run], out: Path, address: str | None
     finally:
         if started:
             ray.shutdown()
+
+
+def run_cpus(run: Run, cpus_per_run: float) -> float:
+    """The CPUs a run declares to Ray: ``cpus_per_run``, or its config's ``workers`` (processes
+    that train together, one per core) when that is more."""
+    from calnet_core.config import TrainConfig, defaults_for
+    try:
+        workers = TrainConfig.load(run.config, run.overrides, defaults_for(run.kind)).workers
+    except CalnetError:  # the run itself will fail and say why, in its row
+        workers = 1
+    return max(cpus_per_run, float(workers))
 
 
 def _status(row: dict[str, Any]) -> str:

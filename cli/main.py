@@ -192,14 +192,18 @@ OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="run folder (de
 StepsOpt = Annotated[int | None, typer.Option("--steps", help="environment-step budget (total_steps)")]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="random seed")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")]
+WorkersOpt = Annotated[int | None, typer.Option("--workers", help="processes that train together, one per core "
+                                                "(workers; data parallel, a seed fixes the result for each count)")]
 
 
 def _config(kind: str, config: Path | None, overrides: list[str] | None, steps: int | None, seed: int | None,
-            extra: dict | None = None):
+            extra: dict | None = None, workers: int | None = None):
     from calnet_core.config import TrainConfig, defaults_for
     sets = list(overrides or [])
     if steps is not None:
         sets.append(f"total_steps={steps}")
+    if workers is not None:
+        sets.append(f"workers={workers}")
     if seed is not None:
         sets.append(f"seed={seed}")
     defaults = defaults_for(kind)  # type: ignore[arg-type]
@@ -235,6 +239,7 @@ def _summary(result, run_dir: Path) -> None:
 @one_line_errors
 def train_base_cmd(
     config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    workers: WorkersOpt = None,
     robot: Annotated[str | None, typer.Option(help="robot (default ball2d) when the config has no task")] = None,
     control: Annotated[str, typer.Option(help="position or force")] = "position",
     task: Annotated[Path | None, typer.Option(help="a task file whose first attribute is the base")] = None,
@@ -245,7 +250,7 @@ def train_base_cmd(
     from calnet_core.config import default_base_task
     from calnet_core.task import TaskSpec
     from calnet_core.train import train_base
-    cfg = _config("base", config, set_, steps, seed)
+    cfg = _config("base", config, set_, steps, seed, workers=workers)
     if task is not None:
         spec = TaskSpec.load(task)
         cfg = cfg.model_copy(update={"task": TaskSpec.from_dict({**spec.to_dict(), "attributes": spec.to_dict()["attributes"][:1]})})
@@ -262,6 +267,7 @@ def train_attribute_cmd(
     name: Annotated[str, typer.Argument(help="the attribute to learn, e.g. obstacle")],
     on: Annotated[Path, typer.Option("--on", help="the base module or cascade to build on (frozen)")],
     config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    workers: WorkersOpt = None,
     param: Annotated[list[str] | None, typer.Option("--param", "-p", help="an attribute parameter, KEY=VALUE")] = None,
     state_only: Annotated[bool, typer.Option("--state-only", help="the compensate network sees s_i only, not a_{i-1}")] = False,
     task: Annotated[Path | None, typer.Option(
@@ -275,7 +281,7 @@ def train_attribute_cmd(
     sets = list(set_ or [])
     if state_only:
         sets.append("compensate.sees_prev_action=false")
-    cfg = _config("attribute", config, sets, steps, seed)
+    cfg = _config("attribute", config, sets, steps, seed, workers=workers)
     params = dict(cfg.attribute.params) if cfg.attribute is not None and cfg.attribute.name == name else {}
     for item in param or []:
         key, sep, raw = item.partition("=")
@@ -338,13 +344,14 @@ def train_finetune_cmd(
     cascade: Annotated[Path, typer.Argument(help="a cascade (or base module) file")],
     task: Annotated[Path | None, typer.Option(help="fine-tune on this task instead of the cascade's")] = None,
     config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    workers: WorkersOpt = None,
     force: Annotated[bool, typer.Option(help="start an existing run folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Fine-tune the last module of a cascade on its task, the earlier modules frozen."""
     from calnet_core.task import TaskSpec
     from calnet_core.train import finetune
-    cfg = _config("finetune", config, set_, steps, seed)
+    cfg = _config("finetune", config, set_, steps, seed, workers=workers)
     if task is not None:
         cfg = cfg.model_copy(update={"task": TaskSpec.load(task)})
     run_dir = _run_dir(out, "finetune")

@@ -153,3 +153,13 @@ def test_the_full_demo_trains_in_two_workers_and_the_quick_one_in_one():
         full = _config(kind, BUDGETS["full"][kind if kind == "base" else "obstacle"], 0, quick=False)
         quick = _config(kind, 16_384, 0, quick=True)
         assert (full.workers, full.nthread) == (2, 1) and (quick.workers, quick.nthread) == (1, 2)
+
+
+def test_the_cli_takes_workers_and_refuses_a_count_that_does_not_divide_the_envs(tmp_path):
+    from typer.testing import CliRunner
+
+    from calnet_cli.main import app
+    r = CliRunner().invoke(app, ["train", "base", "--steps", "1024", "--workers", "3", "-q", "--out", str(tmp_path / "r")])
+    assert r.exit_code != 0 and "Traceback" not in r.output
+    assert "ppo.num_envs must be a multiple of workers = 3, found 64" in r.output
+    assert not (tmp_path / "r" / "module.safetensors").exists()

@@ -126,3 +126,14 @@ eval_params = { between_range = [0.6, 0.8] }
     out = tmp_path / "out"
     assert CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path, text)), "--out", str(out)]).exit_code == 0
     assert _rows(out)["ball2d-position-obstacle-s0-far"]["status"] == "done"
+
+
+def test_a_run_with_workers_declares_a_cpu_for_each_to_ray(tmp_path):
+    from calnet_core.sweep import run_cpus
+    text = TINY.replace('"curriculum.enabled=false", "checkpoint_every=0"]',
+                        '"curriculum.enabled=false", "checkpoint_every=0", "workers=2"]', 1)
+    runs = {r.key: r for r in plan(SweepConfig.load(_sweep(tmp_path, text)), tmp_path)}
+    assert run_cpus(runs["ball2d-position-base-s0-default"], 1.0) == 2.0
+    assert run_cpus(runs["ball2d-position-obstacle-s0-default"], 1.0) == 1.0
+    assert run_cpus(runs["ball2d-position-base-s0-default"], 4.0) == 4.0
+    assert run_cpus(runs["ball2d-position-door-s0-default"], 1.0) == 1.0  # its config is invalid: its row will say so
