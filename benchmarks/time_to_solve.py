@@ -46,11 +46,12 @@ def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml"
     return time.perf_counter() - start, report.success.rate, result.module.meta.steps
 
 
-def calnet_obstacle(seed: int, steps: int, update: str, episodes: int, workers: int = 1) -> tuple[float, float, int]:
+def calnet_obstacle(seed: int, steps: int, update: str, episodes: int, workers: int = 1,
+                    sets: list[str] | None = None) -> tuple[float, float, int]:
     start = time.perf_counter()
     cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
                            [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}", f"min_steps={steps}",
-                            f"ppo.update={update}", f"workers={workers}"],
+                            f"ppo.update={update}", f"workers={workers}", *(sets or [])],
                            defaults_for("attribute"))
     result = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", progress=False)
     assert result.cascade is not None
@@ -113,6 +114,8 @@ def main() -> None:
     parser.add_argument("--update", choices=["lean", "reference"], default="lean", help="calnet's PPO update")
     parser.add_argument("--episodes", type=int, default=EPISODES, help="evaluation episodes")
     parser.add_argument("--workers", type=int, default=1, help="calnet's training processes (workers = N)")
+    parser.add_argument("--set", dest="sets", action="append", default=[],
+                        help="KEY=VALUE for calnet's obstacle module config, e.g. ppo.num_envs=128 (repeatable)")
     parser.add_argument("--base-config", default="base.toml", help="the base's config in examples/configs/ (base_fast.toml)")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -128,8 +131,10 @@ def main() -> None:
     if args.only in (None, "obstacle"):
         print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {args.episodes} episodes:")
         if args.who != "sb3":
-            report(f"calnet obstacle module ({args.obstacle_steps:,} steps, {args.workers} w.)",
-                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes, args.workers) for s in seeds])
+            label = f"{args.obstacle_steps:,} steps, {args.workers} w." + "".join(f", {x}" for x in args.sets)
+            report(f"calnet obstacle module ({label})",
+                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes, args.workers, args.sets)
+                    for s in seeds])
         # the reward of the module's training: shaped reaching, a collision ends the episode
         train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
             {"name": "reaching", "params": {"shaping": 2.0}},
