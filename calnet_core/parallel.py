@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+import signal
 import sys
 import tempfile
 import time
@@ -243,7 +244,20 @@ def _main_hidden() -> Iterator[None]:
 
 
 def worker_main(rank: int, size: int, handles: dict[str, Any], text: str, files: str) -> None:
-    """One worker: rebuild the source, module and prefix from the files, then run the same loop."""
+    """One worker: rebuild the source, module and prefix from the files, then run the same loop.
+    Ctrl-C and SIGTERM are rank 0's to handle (it stops every rank at the same iteration); an
+    error is one line on stderr and exit code 1, which rank 0 sees at its next exchange."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    try:
+        _worker(rank, size, handles, text, files)
+    except Exception as exc:  # any error: one line, then rank 0 reports the end of the run
+        first = str(exc).splitlines()[0] if str(exc) else ""
+        sys.stderr.write(f"calnet: training worker {rank} stopped: {type(exc).__name__}: {first}\n")
+        sys.exit(1)
+
+
+def _worker(rank: int, size: int, handles: dict[str, Any], text: str, files: str) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from calnet_core.cascade import load_cascade
     from calnet_core.config import TrainConfig

@@ -179,6 +179,9 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
         if run_dir is not None:
             module.save(run_dir / "module.safetensors")
             where = f"; module.safetensors is marked interrupted; continue with: calnet train --resume {run_dir}"
+            if config.workers > 1:
+                where = (f"; module.safetensors is marked interrupted (a run with workers = {config.workers} "
+                         "cannot be resumed)")
         raise TrainingInterrupted(f"training stopped at step {module.meta.steps:,} "
                                   f"(iteration {module.meta.iterations}){where}")
     if prefix is not None:

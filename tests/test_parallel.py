@@ -163,3 +163,31 @@ def test_the_cli_takes_workers_and_refuses_a_count_that_does_not_divide_the_envs
     assert r.exit_code != 0 and "Traceback" not in r.output
     assert "ppo.num_envs must be a multiple of workers = 3, found 64" in r.output
     assert not (tmp_path / "r" / "module.safetensors").exists()
+
+
+def test_ctrl_c_stops_both_workers_at_the_same_iteration_with_an_interrupted_module(tmp_path):
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from calnet_core.module import read_file
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "calnet_cli.main", "train", "base", "--steps", "2000000",
+                             "--workers", "2", "-q", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32",
+                             "-s", "ppo.minibatch_size=256", "-s", "checkpoint_every=2", "--out", str(run)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    start = time.monotonic()
+    while not (run / "checkpoints" / "iter_00004.safetensors").exists():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - start < 120
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to the whole process group, the worker too
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "cannot be resumed" in err and "worker" not in err.replace("workers = 2", "")
+    _, meta = read_file(run / "module.safetensors")
+    assert meta["status"] == "interrupted" and 4 <= meta["iterations"] < 1000
+    assert len((run / "metrics.jsonl").read_text().splitlines()) == meta["iterations"]
+    assert json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["iteration"] == meta["iterations"]
