@@ -36,10 +36,11 @@ EPISODES, EVAL_SEED, TARGET = 200, 1000, 0.95
 
 
 def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml",
-                workers: int = 1) -> tuple[float, float, int]:
+                workers: int = 1, sets: list[str] | None = None) -> tuple[float, float, int]:
     start = time.perf_counter()
     cfg = TrainConfig.load(HERE / "examples" / "configs" / config, [f"seed={seed}", "checkpoint_every=0",
-                                                                    f"ppo.update={update}", f"workers={workers}"],
+                                                                    f"ppo.update={update}", f"workers={workers}",
+                                                                    *(sets or [])],
                            defaults_for("base"))
     result = train_base(cfg, progress=False)
     report = evaluate(Cascade.of_base(result.module), episodes=episodes, seed=EVAL_SEED)
@@ -115,7 +116,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=EPISODES, help="evaluation episodes")
     parser.add_argument("--workers", type=int, default=1, help="calnet's training processes (workers = N)")
     parser.add_argument("--set", dest="sets", action="append", default=[],
-                        help="KEY=VALUE for calnet's obstacle module config, e.g. ppo.num_envs=128 (repeatable)")
+                        help="KEY=VALUE for calnet's configs (base and obstacle module), e.g. ppo.num_envs=128 (repeatable)")
     parser.add_argument("--base-config", default="base.toml", help="the base's config in examples/configs/ (base_fast.toml)")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -123,8 +124,9 @@ def main() -> None:
     if args.only in (None, "base"):
         print(f"ball2d reaching, >= {TARGET:.0%} success over {args.episodes} episodes (wall clock, training + evaluation):")
         if args.who != "sb3":
-            report(f"calnet train base ({args.base_config}, {args.workers} worker{'s' * (args.workers > 1)})",
-                   [calnet_base(s, args.update, args.episodes, args.base_config, args.workers) for s in seeds])
+            label = f"{args.base_config}, {args.workers} worker{'s' * (args.workers > 1)}" + "".join(f", {x}" for x in args.sets)
+            report(f"calnet train base ({label})",
+                   [calnet_base(s, args.update, args.episodes, args.base_config, args.workers, args.sets) for s in seeds])
         if args.who != "calnet":
             report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
                                                          args.sb3_chunk, False, args.episodes) for s in seeds])

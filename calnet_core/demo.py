@@ -52,6 +52,9 @@ def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
     # the full demo trains in two processes (calnet_core.parallel), one per core of a 2-core
     # machine; the quick one in one (starting a worker costs about 2 s), its physics on 2 threads
     overrides += ["nthread=2"] if quick else ["workers=2"]
+    if not quick:  # 128 envs x 32 steps: the same 4,096 steps a rollout, the env's per-step cost over
+        # twice the envs: about 1.2x faster, at the same clean success (docs/results.md, time to solve)
+        overrides += ["ppo.num_envs=128", "ppo.rollout_steps=32"]
     if kind == "base" and not quick:  # examples/configs/base_fast.toml: the same base, in two thirds of the steps
         overrides += ["curriculum.initial_level=0.3", "curriculum.rate=0.5", "curriculum.hold_iterations=80"]
     if quick:
