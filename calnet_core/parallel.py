@@ -5,7 +5,8 @@ Every process runs the same PPO loop (``run_ppo``) on its own share of the envir
 lockstep, and they exchange three things through shared memory:
 
 - each step, the moments of the observations they saw, so that every process updates its
-  observation normalizers with the whole batch (merged in rank order);
+  observation normalizers with the whole batch (merged in rank order, one step late, through a
+  pipeline: a process waits only for the others' previous step, not at every step);
 - each minibatch, their gradients (each over its ``minibatch_size / workers`` samples), which
   every process averages in rank order before the same clip and Adam step, so the weights stay
   identical in every process, bit for bit (checked when training ends);
@@ -19,8 +20,10 @@ safetensors files in a temporary directory (nothing pickled of ours beyond the p
 of workers is a different (equally valid) run, as a different seed is.
 
 The barrier is one semaphore per ordered pair of processes (about 15 us a round on Linux,
-a tenth of ``multiprocessing.Barrier``'s), and every wait checks that the other processes are
-alive, so a worker that dies ends the run with an error instead of a hang.
+a tenth of ``multiprocessing.Barrier``'s), spinning up to 5 ms before it sleeps, and every wait
+checks that the other processes are alive, so a worker that dies ends the run with an error
+instead of a hang. Workers ignore Ctrl-C and SIGTERM: rank 0 handles them and stops every
+process at the same iteration.
 """
 
 from __future__ import annotations
