@@ -1,11 +1,12 @@
 """Does the overlapped loop (ppo.overlap) cost sample efficiency? Synchronous against overlapped,
 several seeds each, interleaved in one process; the ball2d base under the curriculum
-(examples/configs/base.toml) and an obstacle module on the shipped base.
+(examples/configs/base.toml) and an obstacle module on the shipped base. With ``--compare
+workers``: one process against two data-parallel workers (``workers = 2``) instead.
 
 Prints, per mode, the steps to the terminal random level and the wall clock of each run, and the
 median ratio of the wall clocks; plots every seed's curves against environment steps.
 
-    python benchmarks/overlap.py [--seeds 3] [--out runs/overlap]
+    python benchmarks/overlap.py [--seeds 3] [--out runs/overlap] [--compare overlap|workers]
 """
 
 from __future__ import annotations
@@ -23,7 +24,9 @@ from calnet_core.plot import plot_runs
 from calnet_core.train import train_attribute, train_base
 
 HERE = Path(__file__).parent.parent
-MODES = {"synchronous": "ppo.overlap=false", "overlapped": "ppo.overlap=true"}
+COMPARISONS = {"overlap": {"synchronous": "ppo.overlap=false", "overlapped": "ppo.overlap=true"},
+               "workers": {"one process": "workers=1", "2 workers": "workers=2"}}
+MODES = COMPARISONS["overlap"]
 
 
 def first_terminal(rows: list[dict]) -> int | None:
@@ -32,7 +35,7 @@ def first_terminal(rows: list[dict]) -> int | None:
 
 
 def run(kind: str, mode: str, seed: int, out: Path) -> tuple[int | None, float, Path]:
-    run_dir = out / f"{kind}_{mode}_seed{seed}"
+    run_dir = out / f"{kind}_{mode.replace(' ', '_')}_seed{seed}"
     overrides = [MODES[mode], f"seed={seed}", "checkpoint_every=0"]
     start = time.perf_counter()
     if kind == "base":
@@ -50,7 +53,11 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--kinds", nargs="*", default=["base", "obstacle"])
     parser.add_argument("--out", type=Path, default=Path("runs/overlap"))
+    parser.add_argument("--compare", choices=list(COMPARISONS), default="overlap")
     args = parser.parse_args()
+    global MODES
+    MODES = COMPARISONS[args.compare]
+    first, second = MODES
     seed_everything(0, 1)
     torch.set_num_threads(1)
     for kind in args.kinds:
@@ -66,13 +73,13 @@ def main() -> None:
             print(f"{kind:8} {mode:12} median steps to the terminal level "
                   f"{statistics.median(reached) if reached else 'never'} ({len(reached)}/{len(rs)} seeds), "
                   f"median wall clock {statistics.median(t for _, t, _ in rs):.1f} s")
-        ratios = [s[1] / o[1] for s, o in zip(results["synchronous"], results["overlapped"], strict=True)]
-        print(f"{kind:8} wall clock synchronous / overlapped: median {statistics.median(ratios):.2f}x "
+        ratios = [s[1] / o[1] for s, o in zip(results[first], results[second], strict=True)]
+        print(f"{kind:8} wall clock {first} / {second}: median {statistics.median(ratios):.2f}x "
               f"(per seed {', '.join(f'{r:.2f}' for r in ratios)})")
         dirs = [d for m in MODES for _, _, d in results[m]]
         labels = [f"{m}, seed {k}" for m in MODES for k in range(args.seeds)]
-        plot_runs(dirs, args.out / f"{kind}_overlap.png", labels=labels, x_axis="steps")
-        print(f"curves: {args.out / f'{kind}_overlap.png'}")
+        plot_runs(dirs, args.out / f"{kind}_{args.compare}.png", labels=labels, x_axis="steps")
+        print(f"curves: {args.out / f'{kind}_{args.compare}.png'}")
 
 
 if __name__ == "__main__":
