@@ -51,6 +51,7 @@ def run(kind: str, mode: str, seed: int, out: Path) -> tuple[int | None, float, 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--first-seed", type=int, default=0)
     parser.add_argument("--kinds", nargs="*", default=["base", "obstacle"])
     parser.add_argument("--out", type=Path, default=Path("runs/overlap"))
     parser.add_argument("--compare", choices=list(COMPARISONS), default="overlap")
@@ -62,7 +63,8 @@ def main() -> None:
     torch.set_num_threads(1)
     for kind in args.kinds:
         results: dict[str, list[tuple[int | None, float, Path]]] = {m: [] for m in MODES}
-        for seed in range(args.seeds):
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        for seed in seeds:
             for mode in MODES:  # interleaved: the machine's load falls on both alike
                 results[mode].append(run(kind, mode, seed, args.out))
                 steps, seconds, _ = results[mode][-1]
@@ -77,7 +79,7 @@ def main() -> None:
         print(f"{kind:8} wall clock {first} / {second}: median {statistics.median(ratios):.2f}x "
               f"(per seed {', '.join(f'{r:.2f}' for r in ratios)})")
         dirs = [d for m in MODES for _, _, d in results[m]]
-        labels = [f"{m}, seed {k}" for m in MODES for k in range(args.seeds)]
+        labels = [f"{m}, seed {k}" for m in MODES for k in seeds]
         plot_runs(dirs, args.out / f"{kind}_{args.compare}.png", labels=labels, x_axis="steps")
         print(f"curves: {args.out / f'{kind}_{args.compare}.png'}")
 
