@@ -171,8 +171,8 @@ class LeanUpdater:
                 self.value_mlp.backward(v_outs, (config.vf_coef / m) * d_v[:, None])
                 entropy = (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
                 approx_kl = ((ratio - 1) - log_ratio).mean()
-                if self.shared is not None:  # the mean over the processes, the same in each
-                    assert self.group is not None
+                if self.group is not None:  # the mean over the processes, the same in each
+                    assert self.shared is not None
                     self.shared[:-1].copy_(self.flat.grad)
                     self.shared[-1] = approx_kl
                     self.group.mean_("grad", self.shared)

@@ -86,13 +86,16 @@ class Group:
         return parent is None or parent.is_alive()
 
     def barrier(self) -> None:
-        self._meet(self.semaphores)
-
-    def _meet(self, semaphores: list[list[Any]]) -> None:
         """Tell every other rank that this one got here, then wait until each has told this one."""
+        self._tell(self.semaphores)
+        self._hear(self.semaphores)
+
+    def _tell(self, semaphores: list[list[Any]]) -> None:
         for other in range(self.size):
             if other != self.rank:
                 semaphores[self.rank][other].release()
+
+    def _hear(self, semaphores: list[list[Any]]) -> None:
         for other in range(self.size):
             if other != self.rank:
                 self._take(semaphores[other][self.rank])
@@ -118,6 +121,15 @@ class Group:
         start = ch.offset + (index * self.size + rank) * ch.slot
         return memoryview(self.buffer).cast("B")[start:start + ch.slot]
 
+    def _post(self, name: str, index: int, data: np.ndarray) -> None:
+        mine = np.frombuffer(self._view(name, index, self.rank), dtype=data.dtype, count=data.size)
+        mine[...] = data.reshape(-1)
+
+    def _gather(self, name: str, index: int, like: np.ndarray) -> np.ndarray:
+        """Every rank's item in slot ``index``, stacked in rank order (a copy)."""
+        return np.stack([np.frombuffer(self._view(name, index, r), dtype=like.dtype, count=like.size)
+                         .reshape(like.shape) for r in range(self.size)])
+
     def pipeline(self, name: str, data: np.ndarray) -> np.ndarray | None:
         """Post ``data`` and return every rank's *previous* post, in rank order (None the first
         time). A rank waits only for the others to have posted that previous item, so a rank
@@ -127,29 +139,21 @@ class Group:
         self.posted += 1
         # a ring of DEPTH slots: when this rank posts item k, each other has posted k - 1 and
         # so reads item k - 2 at the earliest; k, k - 1 and k - 2 are distinct slots
-        mine = np.frombuffer(self._view(name, k % DEPTH, self.rank), dtype=data.dtype, count=data.size)
-        mine[...] = data.reshape(-1)
-        for other in range(self.size):
-            if other != self.rank:
-                self.pipes[self.rank][other].release()
+        self._post(name, k % DEPTH, data)
+        self._tell(self.pipes)
         if k == 0:
             return None
-        for other in range(self.size):
-            if other != self.rank:
-                self._take(self.pipes[other][self.rank])
-        return np.stack([np.frombuffer(self._view(name, (k - 1) % DEPTH, r), dtype=data.dtype, count=data.size)
-                         .reshape(data.shape) for r in range(self.size)])
+        self._hear(self.pipes)
+        return self._gather(name, (k - 1) % DEPTH, data)
 
     def allgather(self, name: str, data: np.ndarray) -> np.ndarray:
         """Every rank's ``data`` (the same dtype and shape in every rank), stacked in rank order."""
         data = np.ascontiguousarray(data)
         parity = self.rounds % 2  # a rank writes parity p again only after all passed the next barrier
         self.rounds += 1
-        mine = np.frombuffer(self._view(name, parity, self.rank), dtype=data.dtype, count=data.size)
-        mine[...] = data.reshape(-1)
+        self._post(name, parity, data)
         self.barrier()
-        return np.stack([np.frombuffer(self._view(name, parity, r), dtype=data.dtype, count=data.size)
-                         .reshape(data.shape) for r in range(self.size)])
+        return self._gather(name, parity, data)
 
     def allgather_json(self, name: str, value: Any) -> list[Any]:
         """Every rank's JSON-able ``value``, in rank order."""
@@ -173,8 +177,8 @@ class Group:
 
     def mean_(self, name: str, tensor: torch.Tensor) -> None:
         """Replace a float32 ``tensor`` (contiguous) by its mean over the ranks, summed in rank order."""
-        rows = self.allgather(name, tensor.numpy())
-        total = rows[0].copy()
+        rows = self.allgather(name, tensor.numpy())  # a copy: summed in place
+        total = rows[0]
         for row in rows[1:]:
             total += row
         total *= np.float32(1.0 / self.size)
