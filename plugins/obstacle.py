@@ -42,6 +42,9 @@ class ObstacleParams(AttributeParams):
                                      "part of the robot is within proximity_margin of the surface, rising linearly "
                                      "to this at contact (0: off)")
     proximity_margin: float = Field(0.1, gt=0, le=5, description="distance from the surface where the proximity penalty starts (m)")
+    margin: float = Field(0.0, ge=0, le=5, description="training aid: any part of the robot within this of the "
+                          "surface counts as touching for the collision penalty and terminate_on_collision, a "
+                          "safety margin (m; the violation stays actual contact)")
     placement: Literal["between", "way", "uniform", "fixed"] = Field(
         "between", description="'between': on the way from the start to the target, with jitter; 'way': on the "
         "way from the robot's home to the target, the same at every random level (never moved aside: a start "
@@ -136,14 +139,18 @@ class Obstacle(Attribute):
     def after_step(self, sim: Sim) -> AttributeStep:
         p = self.params
         touching = self.touching(sim, "contact")
-        rewards = {"collision": -p.collision_penalty * touching}
-        if p.proximity_penalty > 0:
+        near = touching
+        if p.proximity_penalty > 0 or p.margin > 0:
             # the gap between the obstacle and the nearest part of the robot (an arm's links too)
             gap = self.robot.surface_distance(self.all_ids, self.pos) - p.radius
+            if p.margin > 0:
+                near = touching | (gap < p.margin)
+        rewards = {"collision": -p.collision_penalty * near}
+        if p.proximity_penalty > 0:
             rewards["proximity"] = -p.proximity_penalty * np.clip(1.0 - gap / p.proximity_margin, 0.0, 1.0)
         return AttributeStep(
             rewards=rewards,
-            terminated=touching if self.params.terminate_on_collision else None,
+            terminated=near if self.params.terminate_on_collision else None,
             violation=touching)
 
     def observe(self, sim: Sim) -> np.ndarray:

@@ -160,6 +160,24 @@ def test_the_proximity_penalty_watches_every_link_of_an_arm():
     np.testing.assert_allclose(info["reward_terms"]["obstacle/proximity"], -(1 - 0.025 / 0.1), atol=0.02)
 
 
+def test_the_obstacle_margin_penalizes_and_ends_a_near_miss_but_is_no_violation():
+    # the same arm2d as above, its upper arm 0.025 m from the obstacle: inside a margin of 0.05,
+    # outside one of 0.02
+    def first_step(margin):
+        spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
+            AttributeSpec(name="reaching"),
+            AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.2, -0.25, 0.0), "radius": 0.15,
+                                                   "margin": margin, "terminate_on_collision": True})])
+        env = BatchEnv(spec, num_envs=2, seed=0)
+        env.reset(seed=0)
+        return env.step(np.zeros((2, 2)))
+    _, _, terminated, _, info = first_step(0.05)
+    assert terminated.all() and not info["violation"]["obstacle"].any()
+    np.testing.assert_array_equal(info["reward_terms"]["obstacle/collision"], -1.0)
+    _, _, terminated, _, info = first_step(0.02)
+    assert not terminated.any() and not info["reward_terms"]["obstacle/collision"].any()
+
+
 def _arm2d_feasible(q0, goal, centre, radius=0.15, touch=0.085, cells=121):
     """An independent check: arm2d's joint space on a grid, flood-filled from the start."""
     q1, q2 = np.meshgrid(np.linspace(-np.pi, np.pi, cells), np.linspace(-2.7, 2.7, cells), indexing="ij")
