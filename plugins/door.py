@@ -31,6 +31,9 @@ class DoorParams(AttributeParams):
     margin: float = Field(0.0, ge=0, le=1e4, description="training aid: the hit penalty also applies to each step "
                           "inside the door's box in the last `margin` seconds before it closes, a safety margin "
                           "in time; a violation is still touching the closed door")
+    sees_nearest: bool = Field(False, description="add the door's position relative to the nearest point of the "
+                               "robot's surface and that point's distance to the box (an arm's links, not only "
+                               "its end effector, can touch the closed door)")
 
     @model_validator(mode="after")
     def _fits(self) -> DoorParams:
@@ -63,14 +66,18 @@ class Door(Attribute):
 
     def state_fields(self) -> list[StateField]:
         d = self.robot.dim
-        return [StateField("door_pos", d), StateField("door_rel", d), StateField("door_open", 1),
-                StateField("door_time_to_toggle", 1)]
+        fields = [StateField("door_pos", d), StateField("door_rel", d), StateField("door_open", 1),
+                  StateField("door_time_to_toggle", 1)]
+        if self.params.sees_nearest:
+            fields += [StateField("nearest_rel", d), StateField("nearest_gap", 1)]
+        return fields
 
     def bind(self, sim: Sim) -> None:
         self.mocap = self.mocap_pos(sim, "door")
         self.home = np.zeros((sim.n, 3))
         self.phase = np.zeros(sim.n)
         self.lift = np.array([0.0, 0.0, OPEN_LIFT])
+        self.all_ids = np.arange(sim.n)
 
     def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
         self.home[ids] = sim.goal[ids]
@@ -104,8 +111,13 @@ class Door(Attribute):
         is_open = cycle < p.open_duration
         to_toggle = np.where(is_open, p.open_duration - cycle, p.period - cycle)
         home = self.home[:, :d]
-        return np.concatenate([home, home - self.robot.ee_in_plane, is_open[:, None],
-                               to_toggle[:, None]], axis=1)
+        parts = [home, home - self.robot.ee_in_plane, is_open[:, None], to_toggle[:, None]]
+        if p.sees_nearest:
+            _, nearest = self.robot.nearest_surface(self.all_ids, self.home)
+            # the gap from that point to the box (0 inside it)
+            gap = np.linalg.norm(np.maximum(np.abs(nearest - self.home) - p.half_size, 0.0), axis=1)
+            parts += [home - nearest[:, :d], gap[:, None]]
+        return np.concatenate(parts, axis=1)
 
 
 @hookimpl

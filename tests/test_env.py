@@ -232,6 +232,20 @@ def test_an_obstacle_that_sees_the_nearest_part_of_the_arm():
     np.testing.assert_allclose(obs["obstacle"][:, 15], 0.025, atol=1e-3)                 # the gap between surfaces
 
 
+def test_a_door_that_sees_the_nearest_part_of_the_arm():
+    # arm2d at home: the upper arm along -y from the base (radius 0.025); the door's box (half
+    # size 0.16) around a target at (0.25, -0.25), 0.09 m beside the arm's axis, the end effector
+    # farther off at (0.37, -0.64)
+    spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching", params={"target": (0.25, -0.25, 0.0)}),
+        AttributeSpec(name="door", params={"sees_nearest": True})])
+    env = BatchEnv(spec, num_envs=2, seed=0)
+    obs, _ = env.reset(seed=0)
+    assert obs["door"].shape == (2, 17)
+    np.testing.assert_allclose(obs["door"][:, 14:16], [[0.225, 0.0]] * 2, atol=1e-3)  # from the link's surface
+    np.testing.assert_allclose(obs["door"][:, 16], 0.065, atol=1e-3)                 # from there to the box
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
