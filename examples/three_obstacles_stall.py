@@ -1,6 +1,7 @@
 """Where three obstacle modules in series fail: what each stage adds to the action in the last
 state of every episode that does not reach the target (one episode per environment, 400
-environments, seed 1000), split along the direction to the target and across it.
+environments, seed 1000), split along the direction to the target and across it; where the
+obstacles then are; and how often an episode fails by the length of its way (start to target).
 
     python examples/three_obstacles_stall.py [MODULE_PATTERN]
     python examples/three_obstacles_stall.py --orders [MODULE_PATTERN]   # clean success of four orders
@@ -47,6 +48,7 @@ def main() -> None:
     n = 400
     env = BatchEnv(task, n, seed=1000)
     obs, _ = env.reset(seed=1000)
+    way = np.linalg.norm(obs["reaching"][:, 8:10] - obs["reaching"][:, 4:6], axis=1)  # target - ball at the start
     done, reached = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     last_obs = {k: v.copy() for k, v in obs.items()}
     last_parts = np.zeros((n, len(cascade.bindings), 2))
@@ -83,6 +85,19 @@ def main() -> None:
         print(f"  {label:11s} adds {along[:, j].mean():+.2f} toward the target, {np.abs(side[:, j]).mean():.2f} across (mean)")
     print(f"  obstacle modules acting (|added| > 0.05): {np.bincount(active, minlength=4).tolist()} "
           "episodes with 0, 1, 2, 3 of them")
+    distance = np.linalg.norm(goal - ball, axis=1)
+    for b in cascade.bindings[1:]:
+        o = last_obs[b.instance][failed]  # the agent state (8), then the obstacle's position, offset, radius
+        rel, radius = o[:, 10:12], o[:, 12]
+        gap = np.linalg.norm(rel, axis=1) - radius - env.robot.ee_radius
+        ahead = (rel * toward).sum(1) / np.linalg.norm(rel, axis=1) > 0
+        print(f"  {b.instance}: ahead of the ball in {ahead.mean():.0%}, past the target in "
+              f"{(np.linalg.norm(rel, axis=1) > distance).mean():.0%}, median gap to it {np.median(gap):.2f} m")
+    print("episodes not reaching the target, by the length of the way from start to target:")
+    failed_mask = ~reached
+    for low, high in [(0.0, 0.4), (0.4, 0.6), (0.6, 0.8), (0.8, 1.0), (1.0, 1.4), (1.4, np.inf)]:
+        sel = (way >= low) & (way < high)
+        print(f"  {low:.1f}-{high:.1f} m: {failed_mask[sel].mean():4.0%} of {sel.sum()} episodes")
 
 
 if __name__ == "__main__":
