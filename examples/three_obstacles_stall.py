@@ -85,6 +85,10 @@ def main() -> None:
         print(f"  {label:11s} adds {along[:, j].mean():+.2f} toward the target, {np.abs(side[:, j]).mean():.2f} across (mean)")
     print(f"  obstacle modules acting (|added| > 0.05): {np.bincount(active, minlength=4).tolist()} "
           "episodes with 0, 1, 2, 3 of them")
+    same_side = np.abs(np.sign(side[:, 1:]).sum(1)) == side.shape[1] - 1
+    print(f"  the obstacle modules push to the same side in {same_side.mean():.0%} of them; across the way "
+          f"they add {np.abs(side[:, 1:].sum(1)).mean():.2f} together against {np.abs(side[:, 1:]).sum(1).mean():.2f} "
+          "in sum of sizes (mean)")
     distance = np.linalg.norm(goal - ball, axis=1)
     for b in cascade.bindings[1:]:
         o = last_obs[b.instance][failed]  # the agent state (8), then the obstacle's position, offset, radius
