@@ -38,10 +38,11 @@ class Episodes:
             self.violated.setdefault(inst, np.zeros(self.num_envs, dtype=bool))
             self.violated[inst] |= flag
         for i in np.flatnonzero(ended):
-            self.done.append({"return": float(self.returns[i]), "length": int(self.lengths[i]),
-                              "success": bool(self.success[i] and not self.diverged[i]),
-                              "diverged": bool(self.diverged[i]),
-                              "violation": {k: bool(v[i]) for k, v in self.violated.items()}})
+            success = bool(self.success[i] and not self.diverged[i])
+            violation = {k: bool(v[i]) for k, v in self.violated.items()}
+            self.done.append({"return": float(self.returns[i]), "length": int(self.lengths[i]), "success": success,
+                              "clean": success and not any(violation.values()), "diverged": bool(self.diverged[i]),
+                              "violation": violation})
         self.returns[ended] = 0.0
         self.lengths[ended] = 0
         self.success[ended] = False

@@ -189,7 +189,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             if group is not None:  # every process's episodes, so that all take the same curriculum step
                 finished = [e for part in group.allgather_json("episodes", finished) for e in part]
             level_before = curriculum.level
-            raised = curriculum.update([float(e[config.curriculum.metric]) for e in finished])  # "return" or "success"
+            raised = curriculum.update([float(e[config.curriculum.metric]) for e in finished])  # "return", "success" or "clean"
             if raised:
                 source.set_random_level(curriculum.level)
             pending = None

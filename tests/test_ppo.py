@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from calnet_core.curriculum import Curriculum, CurriculumConfig
+from calnet_core.episodes import Episodes
 from calnet_core.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet, gaussian_log_prob
 from calnet_core.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ppo_update, ramp
 
@@ -101,6 +102,25 @@ def test_curriculum_queue_keeps_only_the_latest_episodes():
     cur = Curriculum(CurriculumConfig(initial_level=0.1, threshold=5.0, min_episodes=4, queue_size=4))
     cur.update([-100.0] * 10)                    # a bad start ...
     assert cur.update([9.0] * 4)                 # ... is forgotten once 4 newer episodes are in
+
+
+def test_clean_success_counts_an_episode_that_reached_with_no_violation():
+    episodes = Episodes(3)
+    # env 0 reaches cleanly, env 1 reaches after touching the door, env 2 violates and does not reach
+    episodes.add(np.zeros(3), np.zeros(3, dtype=bool), {"success": np.zeros(3, dtype=bool),
+                                                         "violation": {"door": np.array([False, True, True])}})
+    episodes.add(np.zeros(3), np.ones(3, dtype=bool), {"success": np.array([True, True, False]),
+                                                        "violation": {"door": np.zeros(3, dtype=bool)}})
+    done = episodes.take()
+    assert [e["success"] for e in done] == [True, True, False] and [e["clean"] for e in done] == [True, False, False]
+    cur = Curriculum(CurriculumConfig(initial_level=0.5, metric="clean", threshold=0.5, min_episodes=3))
+    assert not cur.update([float(e["clean"]) for e in done])  # 1 in 3 clean: not above 0.5
+    assert cur.update([1.0, 1.0, 1.0])
+
+
+def test_a_rate_metric_refuses_a_threshold_it_can_never_pass():
+    with pytest.raises(ValueError, match=r"threshold must be a rate in \[0, 1\) with metric = 'clean'.*found 8.0"):
+        CurriculumConfig(metric="clean")  # the default threshold is a return's
 
 
 def test_curriculum_disabled_starts_at_terminal():
