@@ -31,6 +31,8 @@ class DoorParams(AttributeParams):
     margin: float = Field(0.0, ge=0, le=1e4, description="training aid: the hit penalty also applies to each step "
                           "inside the door's box in the last `margin` seconds before it closes, a safety margin "
                           "in time; a violation is still touching the closed door")
+    margin_robot: bool = Field(False, description="the margin watches the part of the robot's surface nearest "
+                               "the box's centre (an arm's links too), not the end effector's centre")
     sees_nearest: bool = Field(False, description="add the door's position relative to the nearest point of the "
                                "robot's surface and that point's distance to the box (an arm's links, not only "
                                "its end effector, can touch the closed door)")
@@ -100,8 +102,12 @@ class Door(Attribute):
         if p.margin > 0:  # inside the box while it is about to close
             cycle = self.seconds_into_period(sim)
             closing = (cycle > p.open_duration - p.margin) & (cycle < p.open_duration)
-            d = self.robot.dim
-            inside = np.abs(self.robot.ee_in_plane - self.home[:, :d]).max(axis=1) < p.half_size
+            if p.margin_robot:  # the nearest part of the robot's surface to the box's centre is in the box
+                _, nearest = self.robot.nearest_surface(self.all_ids, self.home)
+                inside = np.abs(nearest - self.home).max(axis=1) < p.half_size
+            else:
+                d = self.robot.dim
+                inside = np.abs(self.robot.ee_in_plane - self.home[:, :d]).max(axis=1) < p.half_size
             penalized = hit | (closing & inside)
         return AttributeStep(rewards={"hit": -p.hit_penalty * penalized}, violation=hit)
 

@@ -246,6 +246,22 @@ def test_a_door_that_sees_the_nearest_part_of_the_arm():
     np.testing.assert_allclose(obs["door"][:, 16], 0.065, atol=1e-3)                 # from there to the box
 
 
+@pytest.mark.parametrize("robot_wide", [False, True])
+def test_the_door_margin_can_watch_an_arms_links(robot_wide):
+    # arm2d held at home; a box of half size 0.3 around (0.25, -0.25) holds part of the upper arm
+    # but not the end effector (0.37, -0.64); open for the first 1.5 s, the margin from 0.1 s on
+    spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching", params={"target": (0.25, -0.25, 0.0)}),
+        AttributeSpec(name="door", params={"half_size": 0.3, "randomize_phase": False, "margin": 1.4,
+                                           "margin_robot": robot_wide})])
+    env = BatchEnv(spec, num_envs=1, seed=0)
+    env.reset(seed=0)
+    for _ in range(5):
+        _, _, _, _, info = env.step(np.zeros((1, 2)))
+    assert 0.1 < env.sim.time[0] < 1.5 and not info["violation"]["door"].any()
+    assert info["reward_terms"]["door/hit"][0] == (-1.0 if robot_wide else 0.0)
+
+
 def test_door_blocks_the_target_until_it_opens():
     spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
         AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),

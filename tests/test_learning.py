@@ -393,6 +393,7 @@ SHIPPED_ATTRIBUTE_MODULES = [  # (base, module) in examples/modules; docs/result
     *[("ball2d_base", f"ball2d_{a}") for a in ("obstacle", "door", "speed_limit", "force_disturbance")],
     *[("ball2d_force_base", f"ball2d_force_{a}") for a in ("obstacle", "door", "speed_limit", "force_disturbance")],
     *[(f"{arm}_base", f"{arm}_{a}") for arm in ("arm2d", "arm3d") for a in ("speed_limit", "force_disturbance")],
+    ("arm3d_base", "arm3d_door"),
     *[("arm2d_force_base", f"arm2d_force_{a}") for a in ("obstacle", "speed_limit", "force_disturbance")],
     *[("arm3d_force_base", f"arm3d_force_{a}") for a in ("door", "speed_limit", "force_disturbance")],
 ]
