@@ -110,32 +110,44 @@ class Collector:
 
     def inputs(self, obs: Obs, update: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Policy input, value input and the a_{i-1} the robot gets; ``update`` feeds the normalizers."""
-        module = self.module
-        s, vs = torch.as_tensor(obs[module.meta.instance]), value_obs(obs, module.meta.value_inputs)
+        module, meta = self.module, self.module.meta
+        s = obs[meta.instance]
+        vs = s if meta.value_inputs == [meta.instance] else np.concatenate([obs[i] for i in meta.value_inputs], axis=1)
         if update and self.config.ppo.normalize_obs:
-            if self.group is None:
-                module.obs_norm.update(s)
-                module.value_norm.update(vs)
-            else:
-                self.update_norms_together(s, vs)
+            self.update_norms(s, vs)
         seen, prev = self.previous(obs)
-        return module.policy_input(s, seen), module.value_input(vs, seen), prev
+        p_in = torch.from_numpy(module.obs_norm.normalize_np(s))
+        v_in = torch.from_numpy(module.value_norm.normalize_np(vs))
+        if meta.sees_prev_action:
+            p_in, v_in = torch.cat([p_in, seen], dim=-1), torch.cat([v_in, seen], dim=-1)
+        return p_in, v_in, prev
 
-    def update_norms_together(self, s: torch.Tensor, vs: torch.Tensor) -> None:
-        """Every process folds every process's batch moments into its normalizers, in rank order,
-        one step late: this step's are posted, the last step's (every process's) are merged, so
+    def update_norms(self, s: np.ndarray, vs: np.ndarray) -> None:
+        """Fold this step's observations into the normalizers (the value's are the policy's when
+        the value network sees the module's own state: their moments are taken once)."""
+        norms = (self.module.obs_norm, self.module.value_norm)
+        first = norms[0].moments(s)
+        mine = [first, first if vs is s else norms[1].moments(vs)]
+        batches = self.moments_together(mine) if self.group is not None else [[m] for m in mine]
+        for norm, parts in zip(norms, batches, strict=True):
+            for m, v, c in parts:
+                norm.merge(m, v, c)
+
+    def moments_together(self, mine: list[tuple[np.ndarray, np.ndarray, int]]) -> list[list[tuple[np.ndarray, np.ndarray, float]]]:
+        """Every process's batch moments of the last step, in rank order, for each normalizer:
+        this step's are posted and the last step's (every process's) returned, one step late, so
         that no process waits at each step for the others to get there."""
         assert self.group is not None
-        norms = (self.module.obs_norm, self.module.value_norm)
-        packed = np.concatenate([np.concatenate([m, v, [c]]) for norm, x in zip(norms, (s, vs), strict=True)
-                                 for m, v, c in [norm.moments(x)]])
+        packed = np.concatenate([np.concatenate([m, v, [c]]) for m, v, c in mine])
         previous = self.group.pipeline("norm", packed)
+        out: list[list[tuple[np.ndarray, np.ndarray, float]]] = [[], []]
         for row in previous if previous is not None else []:
             at = 0
-            for norm in norms:
-                k = norm.mean.shape[0]
-                norm.merge(row[at:at + k], row[at + k:at + 2 * k], float(row[at + 2 * k]))
-                at += 2 * k + 1
+            for k, (m, _, _) in enumerate(mine):
+                size = len(m)
+                out[k].append((row[at:at + size], row[at + size:at + 2 * size], float(row[at + 2 * size])))
+                at += 2 * size + 1
+        return out
 
     def final_values(self, info: dict[str, Any], rows: np.ndarray) -> torch.Tensor:
         """V(final_obs) of the environments ``rows``, whose episodes were cut by the time limit."""
@@ -154,10 +166,11 @@ class Collector:
         rollout = Rollout.empty(ppo.rollout_steps, n, module.meta.policy_input_size, module.value_input_width,
                                 module.meta.action_size)
         means = torch.empty_like(rollout.actions)  # log-probs and values are taken once, for the whole rollout
+        std = module.policy.log_std.exp()  # the weights do not change during a rollout
         for t in range(ppo.rollout_steps):
             p_in, v_in, prev = self.inputs(self.obs, update=True)
-            mean = module.policy(p_in)
-            out = mean + module.policy.log_std.exp() * torch.randn(mean.shape, generator=self.generator)
+            mean = module.policy.mean_and_gate(p_in)[0]  # not through nn.Module's call: the same, cheaper
+            out = mean + std * torch.randn(mean.shape, generator=self.generator)
             action = out if prev is None else prev + weight * out
             self.obs, reward, terminated, truncated, info = self.source.step(
                 action.clamp(-1.0, 1.0).numpy().astype(np.float64))

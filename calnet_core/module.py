@@ -170,8 +170,12 @@ class PolicyModule(nn.Module):
     def act(self, obs: torch.Tensor, prev_action: torch.Tensor | None = None, deterministic: bool = True,
             generator: torch.Generator | None = None) -> torch.Tensor:
         """The module's output (a_0, or a^c_i before weighting), unclipped."""
-        x = self.policy_input(obs, prev_action)
-        mean = self.policy(x)
+        if obs.dtype == torch.float32:  # normalized as policy_input does, with less per-call cost
+            x = torch.from_numpy(self.obs_norm.normalize_np(obs.numpy()))
+            x = torch.cat([x, prev_action], dim=-1) if self.meta.sees_prev_action else x
+        else:
+            x = self.policy_input(obs, prev_action)
+        mean = self.policy.mean_and_gate(x)[0]
         if deterministic:
             return mean
         noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)

@@ -98,6 +98,16 @@ class RunningNorm(nn.Module):
         z = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.eps)
         return z.clamp(-self.clip, self.clip)
 
+    def normalize_np(self, x: np.ndarray) -> np.ndarray:
+        """``forward`` on a float32 array, with numpy for the per-row arithmetic: the same values
+        bit for bit, at a fraction of the per-call cost (the rollout calls it every step). The
+        square root stays torch's, which differs from numpy's by an ulp for some values."""
+        mean = self.mean.numpy().astype(np.float32)
+        std = torch.sqrt(self.var.to(torch.float32) + self.eps).numpy()
+        z = np.asarray(x, dtype=np.float32) - mean
+        z /= std
+        return np.clip(z, -self.clip, self.clip, out=z)
+
 
 class GaussianPolicy(nn.Module):
     """a ~ N(mu(x), diag(exp(log_std))): an MLP mean and a state-independent log std.

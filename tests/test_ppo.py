@@ -123,6 +123,18 @@ def test_a_rate_metric_refuses_a_threshold_it_can_never_pass():
         CurriculumConfig(metric="clean")  # the default threshold is a return's
 
 
+def test_the_numpy_normalization_is_the_torch_one_bit_for_bit():
+    # the rollout normalizes in numpy; its inputs must be what forward() gives. Variances where
+    # numpy's and torch's float32 square roots differ by an ulp (about 0.6% of values) included
+    rng = np.random.default_rng(0)
+    norm = RunningNorm(12)
+    norm.var.copy_(torch.tensor([0.5072684, 2.042826, 0.509612, 2.1286418, 0.78193, *rng.uniform(0, 4, 6), 0.0],
+                                dtype=torch.float64))
+    norm.mean.copy_(torch.from_numpy(rng.normal(0, 3, 12)))
+    x = rng.normal(0, 3, (256, 12)).astype(np.float32)
+    np.testing.assert_array_equal(norm.normalize_np(x), norm(torch.from_numpy(x)).numpy())
+
+
 def test_curriculum_disabled_starts_at_terminal():
     cur = Curriculum(CurriculumConfig(enabled=False, hold_iterations=0))
     assert cur.level == 1.0 and cur.finished
