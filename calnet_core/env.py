@@ -245,7 +245,8 @@ class BatchEnv:
         or it reset itself after a "Nan, Inf or huge value" warning (its clock went back)."""
         expected = self.sim.steps * self.sim.substeps * self.model.opt.timestep
         diverged = failed | (self._time < expected - 0.5 * self.model.opt.timestep)
-        diverged |= ~np.isfinite(self._qpos).all(axis=1) | ~np.isfinite(self._qvel).all(axis=1)
+        if not (np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all()):  # rows only when one is not
+            diverged |= ~np.isfinite(self._qpos).all(axis=1) | ~np.isfinite(self._qvel).all(axis=1)
         if diverged.any():
             log.warning("the simulation diverged in %d of %d environments (%s); their episodes end, "
                         "with info['diverged'] set", int(diverged.sum()), self.num_envs,

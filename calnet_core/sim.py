@@ -30,6 +30,7 @@ class Sim:
     steps: np.ndarray = field(init=False)
     goal: np.ndarray = field(init=False)
     start: np.ndarray = field(init=False)
+    _applied: tuple[np.ndarray, np.ndarray] | None = field(init=False, default=None, repr=False)
 
     def __post_init__(self) -> None:
         n = self.batch.nsim
@@ -63,8 +64,10 @@ class Sim:
 
     def clear_applied(self) -> None:
         """Zero the forces of the last step (called by the environment before ``before_step``)."""
-        self.batch.bind("qfrc_applied")[:] = 0.0
-        self.batch.bind("xfrc_applied")[:] = 0.0
+        if self._applied is None:  # the views, bound once (binding by name costs more than the zeroing)
+            self._applied = (self.batch.bind("qfrc_applied"), self.batch.bind("xfrc_applied"))
+        for forces in self._applied:
+            forces[...] = 0.0
 
     def plane(self, points: np.ndarray) -> np.ndarray:
         """Put points on the plane of a planar robot; leave them alone for a spatial one."""
