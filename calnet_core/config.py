@@ -70,6 +70,8 @@ class TrainConfig(BaseModel):
     value_sees: Literal["task", "module"] = Field(
         "task", description="'task': the value network sees every instance's state (it is not part of the cascade); 'module': s_i only")
     checkpoint_every: int = Field(50, ge=0, description="save a checkpoint every this many iterations (0: never)")
+    tensorboard: bool = Field(False, description="also write the metrics as a TensorBoard event file in the run "
+                              "folder, as they come (tensorboard --logdir runs); no TensorBoard install needed to write it")
 
     @model_validator(mode="after")
     def _workers(self) -> TrainConfig:

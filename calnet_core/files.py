@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import os
 import shutil
 from pathlib import Path
@@ -13,7 +14,8 @@ from calnet_core.errors import CalnetError
 
 # What calnet writes into a run folder (train) or a demo folder; --force removes exactly these.
 RUN_ENTRIES = frozenset({"checkpoints", "metrics.jsonl", "metrics.csv", "module.safetensors", "cascade.safetensors",
-                         "config.toml", "run.json", "state.safetensors", "result.json"})
+                         "config.toml", "run.json", "state.safetensors", "result.json",
+                         "events.out.tfevents.*.calnet"})  # TensorBoard's event files (calnet_core.tensorboard)
 DEMO_ENTRIES = frozenset({"base", "obstacle", "two_obstacles.safetensors", "two_obstacles.toml", "training.png",
                           "two_obstacles.mp4", "two_obstacles.gif", "report.md", "report.json"})
 
@@ -77,7 +79,7 @@ def prepare_folder(path: str | Path, force: bool, entries: frozenset[str] = RUN_
     if present and not force:
         raise OutputExistsError(f"{path} exists and is not empty; expected a new {what} "
                                 "(pass --force to start it again, or --resume to continue a run)")
-    foreign = [name for name in present if name not in entries]
+    foreign = [name for name in present if not any(fnmatch.fnmatchcase(name, entry) for entry in entries)]
     if foreign:
         raise OutputExistsError(f"{path} holds files calnet did not write ({', '.join(foreign[:5])}); expected a "
                                 f"{what}: choose another folder or remove them")

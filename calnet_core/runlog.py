@@ -20,13 +20,18 @@ def finite_or_null(row: dict[str, Any]) -> dict[str, Any]:
 
 
 class RunLog:
-    """metrics.jsonl as the run goes (so a crash keeps what was done), metrics.csv at the end."""
+    """metrics.jsonl as the run goes (so a crash keeps what was done), metrics.csv at the end,
+    and with ``tensorboard`` a TensorBoard event file beside them."""
 
-    def __init__(self, run_dir: Path | None, resume_after: int | None = None):
+    def __init__(self, run_dir: Path | None, resume_after: int | None = None, tensorboard: bool = False):
         """``resume_after``: keep the rows of the iterations up to this one (a resumed run)."""
         self.run_dir = run_dir
         self.rows: list[dict[str, Any]] = []
         self._file = None
+        self._events = None
+        if run_dir is not None and tensorboard:
+            from calnet_core.tensorboard import EventWriter
+            self._events = EventWriter(run_dir)
         if run_dir is not None:
             run_dir.mkdir(parents=True, exist_ok=True)
             path = run_dir / "metrics.jsonl"
@@ -48,8 +53,12 @@ class RunLog:
         if self._file is not None:
             self._file.write(json.dumps(finite_or_null(row), allow_nan=False) + "\n")
             self._file.flush()
+        if self._events is not None:
+            self._events.add_scalars(int(row.get("steps", len(self.rows))), row)
 
     def close(self) -> None:
+        if self._events is not None:
+            self._events.close()
         if self._file is None or self.run_dir is None:
             return
         self._file.close()

@@ -158,7 +158,8 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
          group: Group | None = None) -> list[dict[str, Any]]:
     """Train with a progress bar and a run log, close the source, save the final module (a
     compensate module with its activity and fragility, measured once training is over)."""
-    log = RunLog(run_dir, resume_after=resume.iteration if resume is not None else None)
+    log = RunLog(run_dir, resume_after=resume.iteration if resume is not None else None,
+                 tensorboard=config.tensorboard)
     completed = False
     try:
         with interruptible() as stop, rich_progress(config.total_steps, label, progress) as hook:
