@@ -415,6 +415,25 @@ def test_each_shipped_attribute_module_solves_its_task(base_name, module_name):
         assert with_module.clean_success.rate >= base_alone.clean_success.rate + 0.3
 
 
+BELOW_TARGET_MODULES = [("arm2d_base", "arm2d_obstacle"), ("arm2d_base", "arm2d_door"),
+                        ("arm2d_force_base", "arm2d_force_door"), ("arm3d_base", "arm3d_obstacle"),
+                        ("arm3d_force_base", "arm3d_force_obstacle")]
+
+
+@pytest.mark.parametrize(("base_name", "module_name"), BELOW_TARGET_MODULES)
+def test_each_below_target_module_still_beats_its_base(base_name, module_name):
+    """Issue 11's cells that miss the target ship their best module (examples/modules/below_target):
+    each on its own task at least 10 points of clean success above the base alone (60 episodes)."""
+    from pathlib import Path
+    root = Path(__file__).parent.parent / "examples" / "modules"
+    base = PolicyModule.load(root / f"{base_name}.safetensors")
+    module = PolicyModule.load(root / "below_target" / f"{module_name}.safetensors")
+    cascade = assemble(base, [module])
+    with_module = evaluate(cascade, episodes=60, seed=1000, random_level=1.0)
+    base_alone = evaluate(Cascade.of_base(base), cascade.task, episodes=60, seed=1000, random_level=1.0)
+    assert with_module.clean_success.rate >= base_alone.clean_success.rate + 0.1
+
+
 def test_shipped_modules_compose_across_attributes():
     """Issue 7: different attributes keep their protection in one cascade. The modules shipped
     before the gate failed the first and last checks (obstacle > speed limit: 19% collisions; three
