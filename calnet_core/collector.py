@@ -116,11 +116,7 @@ class Collector:
         if update and self.config.ppo.normalize_obs:
             self.update_norms(s, vs)
         seen, prev = self.previous(obs)
-        p_in = torch.from_numpy(module.obs_norm.normalize_np(s))
-        v_in = torch.from_numpy(module.value_norm.normalize_np(vs))
-        if meta.sees_prev_action:
-            p_in, v_in = torch.cat([p_in, seen], dim=-1), torch.cat([v_in, seen], dim=-1)
-        return p_in, v_in, prev
+        return module.policy_input(torch.from_numpy(s), seen), module.value_input(torch.from_numpy(vs), seen), prev
 
     def update_norms(self, s: np.ndarray, vs: np.ndarray) -> None:
         """Fold this step's observations into the normalizers (the value's are the policy's when

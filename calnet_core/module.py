@@ -155,13 +155,13 @@ class PolicyModule(nn.Module):
         self.value = ValueNet(self.value_input_width, self.meta.net)
 
     def policy_input(self, obs: torch.Tensor, prev_action: torch.Tensor | None) -> torch.Tensor:
-        x = self.obs_norm(obs)
+        x = self.obs_norm.forward(obs)  # not through nn.Module's call: a rollout calls this every step
         if self.meta.sees_prev_action:
             x = torch.cat([x, prev_action], dim=-1)
         return x
 
     def value_input(self, value_obs: torch.Tensor, prev_action: torch.Tensor | None) -> torch.Tensor:
-        x = self.value_norm(value_obs)
+        x = self.value_norm.forward(value_obs)
         if self.meta.sees_prev_action:
             x = torch.cat([x, prev_action], dim=-1)
         return x
@@ -170,12 +170,8 @@ class PolicyModule(nn.Module):
     def act(self, obs: torch.Tensor, prev_action: torch.Tensor | None = None, deterministic: bool = True,
             generator: torch.Generator | None = None) -> torch.Tensor:
         """The module's output (a_0, or a^c_i before weighting), unclipped."""
-        if obs.dtype == torch.float32:  # normalized as policy_input does, with less per-call cost
-            x = torch.from_numpy(self.obs_norm.normalize_np(obs.numpy()))
-            x = torch.cat([x, prev_action], dim=-1) if self.meta.sees_prev_action else x
-        else:
-            x = self.policy_input(obs, prev_action)
-        mean = self.policy.mean_and_gate(x)[0]
+        x = self.policy_input(obs, prev_action)
+        mean = self.policy.mean_and_gate(x)[0]  # not through nn.Module's call: the same, cheaper
         if deterministic:
             return mean
         noise = torch.randn(mean.shape, generator=generator, dtype=mean.dtype)

@@ -95,13 +95,16 @@ class RunningNorm(nn.Module):
         self.count.fill_(total)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.dtype == torch.float32 and x.device.type == "cpu" and not x.requires_grad:
+            return torch.from_numpy(self.normalize_np(x.numpy()))  # the rollout's and the cascade's case
         z = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.eps)
         return z.clamp(-self.clip, self.clip)
 
     def normalize_np(self, x: np.ndarray) -> np.ndarray:
-        """``forward`` on a float32 array, with numpy for the per-row arithmetic: the same values
-        bit for bit, at a fraction of the per-call cost (the rollout calls it every step). The
-        square root stays torch's, which differs from numpy's by an ulp for some values."""
+        """The torch arithmetic of ``forward`` on a float32 array, with numpy for the per-row part:
+        the same values bit for bit, at a fraction of the per-call cost (a rollout normalizes at
+        every step). The square root stays torch's, which differs from numpy's by an ulp for some
+        values."""
         mean = self.mean.numpy().astype(np.float32)
         std = torch.sqrt(self.var.to(torch.float32) + self.eps).numpy()
         z = np.asarray(x, dtype=np.float32) - mean

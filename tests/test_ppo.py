@@ -124,15 +124,21 @@ def test_a_rate_metric_refuses_a_threshold_it_can_never_pass():
 
 
 def test_the_numpy_normalization_is_the_torch_one_bit_for_bit():
-    # the rollout normalizes in numpy; its inputs must be what forward() gives. Variances where
-    # numpy's and torch's float32 square roots differ by an ulp (about 0.6% of values) included
+    # forward() normalizes a float32 CPU tensor in numpy: the values must be torch's arithmetic's,
+    # also on variances where numpy's and torch's float32 square roots differ by an ulp (about 0.6%
+    # of values); a tensor that needs gradients takes the torch path
     rng = np.random.default_rng(0)
     norm = RunningNorm(12)
     norm.var.copy_(torch.tensor([0.5072684, 2.042826, 0.509612, 2.1286418, 0.78193, *rng.uniform(0, 4, 6), 0.0],
                                 dtype=torch.float64))
     norm.mean.copy_(torch.from_numpy(rng.normal(0, 3, 12)))
     x = rng.normal(0, 3, (256, 12)).astype(np.float32)
-    np.testing.assert_array_equal(norm.normalize_np(x), norm(torch.from_numpy(x)).numpy())
+    z = (torch.from_numpy(x) - norm.mean.float()) / torch.sqrt(norm.var.float() + norm.eps)
+    torch_way = z.clamp(-norm.clip, norm.clip)
+    np.testing.assert_array_equal(norm.normalize_np(x), torch_way.numpy())
+    np.testing.assert_array_equal(norm(torch.from_numpy(x)).numpy(), torch_way.numpy())
+    needs_grad = torch.from_numpy(x.copy()).requires_grad_()
+    assert norm(needs_grad).requires_grad and torch.equal(norm(needs_grad).detach(), torch_way)
 
 
 def test_curriculum_disabled_starts_at_terminal():
