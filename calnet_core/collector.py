@@ -47,8 +47,9 @@ def braking(out: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
     return (-(out * prev).sum(-1) / prev.norm(dim=-1).clamp_min(1e-6)).clamp_min(0.0)
 
 
-def value_obs(obs: Obs, instances: list[str]) -> torch.Tensor:
-    return torch.as_tensor(np.concatenate([obs[i] for i in instances], axis=1))
+def value_obs(obs: Obs, instances: list[str]) -> np.ndarray:
+    """The value network's observation: the instances' states side by side (no copy for one)."""
+    return obs[instances[0]] if len(instances) == 1 else np.concatenate([obs[i] for i in instances], axis=1)
 
 
 class Collector:
@@ -112,7 +113,7 @@ class Collector:
         """Policy input, value input and the a_{i-1} the robot gets; ``update`` feeds the normalizers."""
         module, meta = self.module, self.module.meta
         s = obs[meta.instance]
-        vs = s if meta.value_inputs == [meta.instance] else np.concatenate([obs[i] for i in meta.value_inputs], axis=1)
+        vs = value_obs(obs, meta.value_inputs)  # the same array as s when the value sees s_i alone
         if update and self.config.ppo.normalize_obs:
             self.update_norms(s, vs)
         seen, prev = self.previous(obs)
@@ -150,7 +151,7 @@ class Collector:
         module = self.module
         final = {k: v[rows] for k, v in info["final_obs"].items()}
         seen = self.previous(final, rows)[0]
-        return module.value(module.value_input(value_obs(final, module.meta.value_inputs), seen))
+        return module.value(module.value_input(torch.from_numpy(value_obs(final, module.meta.value_inputs)), seen))
 
     @torch.no_grad()
     def collect(self, weight: float, penalty: float) -> tuple[Rollout, torch.Tensor, torch.Tensor]:
