@@ -48,6 +48,40 @@ class CompensateConfig(BaseModel):
                              "(gated) mean: a direct pull to zero, unlike the reward penalty seen only through returns")
 
 
+class EvalConfig(BaseModel):
+    """Evaluation during training (as Stable-Baselines3's EvalCallback): every ``every`` environment
+    steps the policy so far (for a compensate module, the whole cascade) plays ``episodes``
+    deterministic episodes of ``task`` at ``random_level`` on its own environments. Each result is
+    a row of the run's metrics (``eval_clean_success``, ``eval_success``, ``eval_return``), the best
+    module so far is kept as ``best.safetensors``, and with ``stop_at`` training ends at the first
+    evaluation whose ``metric`` reaches it. Training's own randomness is untouched: without a stop,
+    a run ends with the same weights as with no evaluation."""
+
+    model_config = STRICT
+    every: int = Field(0, ge=0, le=MAX_STEPS, description="environment steps between evaluations (0: none)")
+    episodes: int = Field(200, gt=0, le=100_000, description="episodes per evaluation")
+    seed: int = Field(2000, ge=0, lt=2**63, description="the evaluation episodes' seed (report a final result "
+                      "on another: a stop chosen on these episodes is judged on them)")
+    task: TaskSpec | None = Field(None, description="the task to evaluate on (default: the training task)")
+    random_level: float = Field(1.0, ge=0, le=1, description="the random level of the initial state (1: the "
+                                "whole task, whatever level the curriculum has reached)")
+    metric: Literal["clean_success", "success", "return"] = Field(
+        "clean_success", description="what decides the best module and the stop: 'clean_success' (reached, no "
+        "violation), 'success' or the mean episode 'return'")
+    stop_at: float | None = Field(None, description="end training at the first evaluation whose metric reaches "
+                                  "this (a rate in (0, 1] for the success metrics)")
+
+    @model_validator(mode="after")
+    def _stop(self) -> EvalConfig:
+        if self.stop_at is not None:
+            if not self.every:
+                raise ValueError(f"stop_at = {self.stop_at} needs evaluations: expected every > 0, found 0")
+            if self.metric != "return" and not 0 < self.stop_at <= 1:
+                raise ValueError(f"stop_at must be a rate in (0, 1] with metric = {self.metric!r}, "
+                                 f"found {self.stop_at}")
+        return self
+
+
 class TrainConfig(BaseModel):
     """One training run. Read from TOML; any field can be overridden from the command line."""
 
@@ -70,6 +104,8 @@ class TrainConfig(BaseModel):
     value_sees: Literal["task", "module"] = Field(
         "task", description="'task': the value network sees every instance's state (it is not part of the cascade); 'module': s_i only")
     checkpoint_every: int = Field(50, ge=0, description="save a checkpoint every this many iterations (0: never)")
+    eval: EvalConfig = Field(default_factory=EvalConfig, description="evaluation during training, and a stop "
+                             "when the policy passes it")
     tensorboard: bool = Field(False, description="also write the metrics as a TensorBoard event file in the run "
                               "folder, as they come (tensorboard --logdir runs); no TensorBoard install needed to write it")
 

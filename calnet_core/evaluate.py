@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -220,3 +221,45 @@ def evaluate_gym(module: PolicyModule, episodes: int = 20, seed: int = 0, determ
         returns.append(total)
     env.close()
     return Mean.of(returns)
+
+
+class TrainingEval:
+    """Evaluation during training (``TrainConfig.eval``): when one is due, what it found, the best
+    so far and whether the policy passed. ``play()`` evaluates the policy as it is and returns
+    its numbers by metric name; ``keep_best(last)`` is called when an evaluation beats every
+    earlier one (``best``: what a resumed run's earlier evaluations reached)."""
+
+    def __init__(self, config: Any, play: Callable[[], dict[str, float]],
+                 keep_best: Callable[[dict[str, float]], None] | None = None, after: int = 0,
+                 best: float = -math.inf):
+        self.config, self.play, self.keep_best = config, play, keep_best
+        self.next_at = (after // config.every + 1) * config.every if config.every else 0  # resumed: the next due
+        self.best = best
+        self.last: dict[str, float] | None = None
+
+    def due(self, steps: int) -> bool:
+        return self.config.every > 0 and steps >= self.next_at
+
+    def __call__(self, steps: int) -> dict[str, float]:
+        """Evaluate now; the metrics row's columns (``eval_*``)."""
+        found = self.play()
+        while self.next_at <= steps:
+            self.next_at += self.config.every
+        self.last = {"steps": steps, **found}
+        if found[self.config.metric] > self.best:
+            self.best = found[self.config.metric]
+            if self.keep_best is not None:
+                self.keep_best(self.last)
+        return {f"eval_{k}": v for k, v in found.items()}
+
+    @property
+    def passed(self) -> bool:
+        """The last evaluation reached ``stop_at``."""
+        stop = self.config.stop_at
+        return stop is not None and self.last is not None and self.last[self.config.metric] >= stop
+
+
+def report_numbers(report: EvalReport) -> dict[str, float]:
+    """An evaluation's numbers by metric name, as ``TrainingEval`` wants them."""
+    return {"clean_success": report.clean_success.rate, "success": report.success.rate,
+            "return": report.episode_return.mean}

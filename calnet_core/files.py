@@ -14,7 +14,8 @@ from calnet_core.errors import CalnetError
 
 # What calnet writes into a run folder (train) or a demo folder; --force removes exactly these.
 RUN_ENTRIES = frozenset({"checkpoints", "metrics.jsonl", "metrics.csv", "module.safetensors", "cascade.safetensors",
-                         "config.toml", "run.json", "state.safetensors", "result.json",
+                         "config.toml", "run.json", "state.safetensors", "result.json", "best.safetensors",
+                         "best_cascade.safetensors",  # eval.every: the best evaluated module (and its cascade)
                          "events.out.tfevents.*.calnet"})  # TensorBoard's event files (calnet_core.tensorboard)
 DEMO_ENTRIES = frozenset({"base", "obstacle", "two_obstacles.safetensors", "two_obstacles.toml", "training.png",
                           "two_obstacles.mp4", "two_obstacles.gif", "report.md", "report.json"})

@@ -31,6 +31,7 @@ from calnet_core.config import TrainConfig
 from calnet_core.curriculum import Curriculum
 from calnet_core.episodes import summarize
 from calnet_core.errors import ConfigError
+from calnet_core.evaluate import TrainingEval
 from calnet_core.lean import LeanUpdater
 from calnet_core.module import ModuleMeta, PolicyModule
 from calnet_core.parallel import Group, WorkerError
@@ -91,7 +92,8 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             prefix: Cascade | None = None, weight_fixed: float | None = None,
             log: RunLog | None = None, progress: ProgressHook | None = None,
             checkpoint: Checkpoint | None = None, resume: TrainState | None = None,
-            stop: Callable[[], bool] | None = None, group: Group | None = None) -> bool:
+            stop: Callable[[], bool] | None = None, group: Group | None = None,
+            evaluator: TrainingEval | None = None) -> bool:
     """Train ``module`` (bound to ``module.meta.instance``) on ``source`` until the curriculum is
     done or the step budget is spent. ``prefix`` (frozen) gives a_{i-1}; the module's weight
     ramps unless ``weight_fixed`` is given.
@@ -100,6 +102,8 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     where ``snapshot()`` gives the training state (``None`` when it cannot be saved); ``resume``
     continues from such a state, which ``module`` must match. ``stop()`` is asked after each
     iteration: if true, training ends there with a checkpoint. Returns False if it was stopped.
+    ``evaluator`` evaluates the policy when due (``config.eval``); training ends, complete, at
+    the first evaluation that passes.
 
     With ``group`` (``calnet_core.parallel``) this process is one of ``group.size`` that train
     together: ``source`` holds its ``num_envs / size`` environments, each minibatch is
@@ -210,18 +214,29 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
                                    "update_seconds": round(now - update_start, 4)}
             row.update(summarize(finished))
             row.update(stats)
+            if evaluator is not None and evaluator.due(steps):
+                if behaviour is not module:
+                    sync_normalizers(module, behaviour)
+                record_progress(meta, steps, iteration, curriculum, weight)  # the weight the cascade uses
+                row.update(evaluator(steps))
+                module.train()  # evaluating froze it
+                module.requires_grad_(True)
+            solved = evaluator is not None and evaluator.passed
             if log is not None:
                 log.write(row)
             if progress is not None:
                 progress(row)
             due = bool(config.checkpoint_every) and iteration % config.checkpoint_every == 0
             stopping = stop is not None and stop()
-            if group is not None:  # rank 0's Ctrl-C stops every process at the same iteration
-                stopping = bool(group.allgather("flag", np.array([stopping], dtype=np.int64)).any())
+            if group is not None:  # rank 0's Ctrl-C (bit 0) and pass (bit 1) stop every process at the same iteration
+                flags = group.allgather("flag", np.array([int(stopping) | 2 * int(solved)], dtype=np.int64))
+                stopping, solved = bool((flags & 1).any()), bool((flags & 2).any())
             if checkpoint is not None and (due or stopping):  # a stop always leaves a checkpoint to resume from
                 take_checkpoint()
             if stopping:
                 completed = False
+                break
+            if solved:
                 break
     finally:
         if executor is not None:

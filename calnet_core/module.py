@@ -79,6 +79,8 @@ class ModuleMeta(BaseModel):
     weight: float = Field(1.0, ge=0, le=1, description="the weight w_i reached in training; the cascade uses it")
     activity: float | None = Field(None, description="mean ||w a^c|| on its training task at the end of training (calnet_core.ordering)")
     fragility: float | None = Field(None, description="violation rise on its training task under a later offset (calnet_core.ordering)")
+    evaluation: dict[str, float] | None = Field(None, description="the last evaluation during training (config "
+                                                "eval): steps, clean_success, success, return")
     net: NetConfig
     value_inputs: list[str] = Field(default_factory=list, description="instances whose observations feed the value network")
     value_input_size: int = Field(ge=0, le=MAX_VALUE_INPUT)

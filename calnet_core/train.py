@@ -14,6 +14,7 @@ the uninterrupted run with the same seed ends, bit for bit (``tests/test_resume.
 from __future__ import annotations
 
 import json
+import math
 import signal
 import sys
 import threading
@@ -23,12 +24,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from calnet_core.cascade import Binding, Cascade, load_cascade, validate
+from calnet_core.cascade import Binding, Cascade, FlatPolicy, load_cascade, validate
 from calnet_core.collector import Source
 from calnet_core.compose import ComposedTask, compose
 from calnet_core.config import TrainConfig, default_base_task
 from calnet_core.env import BatchEnv
 from calnet_core.errors import CalnetError, ConfigError, IncompatibleError, ModuleFileError
+from calnet_core.evaluate import TrainingEval, evaluate, evaluate_gym, report_numbers
 from calnet_core.files import atomic_write_text
 from calnet_core.loop import Checkpoint, run_ppo, seed_everything
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
@@ -152,10 +154,68 @@ def interruptible() -> Iterator[Callable[[], bool]]:
             signal.signal(s, h)
 
 
+def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, registry: Registry | None,
+               policy: Callable[[], Cascade | FlatPolicy] | None, resume: Resume | None = None) -> TrainingEval | None:
+    """The evaluation during training that ``config.eval`` asks for (None when it asks for none).
+    ``policy()`` builds the policy as it is now (the cascade with the module last); None for a
+    Gymnasium id, whose policy is the module itself. The task is checked against it at once. A
+    resumed run evaluates next where the first run would have, and keeps its best file unless beaten."""
+    spec = config.eval
+    if not spec.every:
+        return None
+    if policy is None:
+        if spec.metric != "return" or spec.task is not None:
+            raise ConfigError("evaluation on a Gymnasium id measures the mean return on that id: expected "
+                              f"eval.metric = 'return' and no eval.task, found {spec.metric!r}"
+                              f"{' and a task' if spec.task is not None else ''}")
+
+        def play() -> dict[str, float]:
+            return {"return": evaluate_gym(module, spec.episodes, spec.seed).mean}
+        keep = [("best.safetensors", None)]
+    else:
+        task = spec.task or policy().task
+        _check_eval_task(policy(), task, registry)
+
+        def play() -> dict[str, float]:
+            return report_numbers(evaluate(policy(), task, spec.episodes, seed=spec.seed,
+                                           random_level=spec.random_level, registry=registry))
+        keep = [("best.safetensors", None)]
+        if module.meta.kind == "compensate":
+            keep.append(("best_cascade.safetensors", policy))
+    module.train()  # building the policy froze it
+    module.requires_grad_(True)
+
+    def keep_best(last: dict[str, float]) -> None:
+        if run_dir is None:
+            return
+        module.meta.status, module.meta.evaluation = "checkpoint", dict(last)
+        try:
+            for name, whole in keep:
+                (whole() if whole is not None else module).save(run_dir / name)  # type: ignore[union-attr]
+        finally:
+            module.meta.status, module.meta.evaluation = "complete", None
+    after, best = 0, -math.inf
+    if resume is not None:
+        after = resume.module.meta.steps
+        if run_dir is not None and (run_dir / "best.safetensors").exists():
+            earlier = PolicyModule.load(run_dir / "best.safetensors").meta.evaluation or {}
+            best = earlier.get(spec.metric, best)
+    return TrainingEval(spec, play, keep_best, after, best)
+
+
+def _check_eval_task(policy: Cascade | FlatPolicy, task: TaskSpec, registry: Registry | None) -> None:
+    from calnet_core.cascade import check_flat
+    composed = compose(task, registry)
+    if isinstance(policy, FlatPolicy):
+        check_flat(policy, composed)
+    else:
+        validate(policy, composed)
+
+
 def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None, label: str, progress: bool,
          prefix: Cascade | None = None, weight_fixed: float | None = None,
          registry: Registry | None = None, resume: Resume | None = None,
-         group: Group | None = None) -> list[dict[str, Any]]:
+         group: Group | None = None, evaluator: TrainingEval | None = None) -> list[dict[str, Any]]:
     """Train with a progress bar and a run log, close the source, save the final module (a
     compensate module with its activity and fragility, measured once training is over)."""
     log = RunLog(run_dir, resume_after=resume.iteration if resume is not None else None,
@@ -165,7 +225,8 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
         with interruptible() as stop, rich_progress(config.total_steps, label, progress) as hook:
             completed = run_ppo(source, module, config, prefix=prefix, weight_fixed=weight_fixed, log=log,
                                 progress=hook, checkpoint=_checkpointer(run_dir, module),
-                                resume=resume.state if resume is not None else None, stop=stop, group=group)
+                                resume=resume.state if resume is not None else None, stop=stop, group=group,
+                                evaluator=evaluator)
     except KeyboardInterrupt:  # stopped at once: the module as it is, no new checkpoint
         if run_dir is not None:
             module.meta.status = "interrupted"
@@ -190,6 +251,8 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
         base = prefix.modules[prefix.bindings[0].module]
         module.meta.activity = activity(module, base, registry)
         module.meta.fragility = fragility(module, base, registry)
+    if evaluator is not None:
+        module.meta.evaluation = evaluator.last
     if run_dir is not None:
         module.save(run_dir / "module.safetensors")
     return log.rows
@@ -222,20 +285,25 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
     if prefix is not None:
         module.meta.activity = module.meta.fragility = None  # measured again at the end, for the module as it ends
     label = f"train {kind} {module.meta.attribute} on {task.robot}"
+
+    def policy() -> Cascade:
+        """The policy as it is: the frozen prefix, then the module."""
+        if prefix is None:
+            return Cascade(task, [module], [Binding(0, instance)])
+        return Cascade(task, [*prefix.modules, module], [*prefix.bindings, Binding(len(prefix.modules), instance)])
+    evaluator = _evaluator(config, module, run_dir, registry, policy, resume)
     if config.workers == 1:
-        rows = _run(env, module, config, run_dir, label, progress, prefix, weight_fixed, registry, resume)
+        rows = _run(env, module, config, run_dir, label, progress, prefix, weight_fixed, registry, resume,
+                    evaluator=evaluator)
     else:
         grad_size = sum(p.numel() for net in (module.policy, module.value) for p in net.parameters())
         norm_size = 2 * (module.obs_norm.mean.numel() + module.value_norm.mean.numel()) + 2
         with Workers(config, task, module, prefix, weight_fixed, grad_size, norm_size) as group:
             rows = _run(env, module, config, run_dir, f"{label} ({config.workers} workers)", progress, prefix,
-                        weight_fixed, registry, resume, group)
-    cascade = None
-    if prefix is not None:
-        cascade = Cascade(task, [*prefix.modules, module],
-                          [*prefix.bindings, Binding(len(prefix.modules), instance)])
-        if run_dir is not None:
-            cascade.save(run_dir / "cascade.safetensors")
+                        weight_fixed, registry, resume, group, evaluator)
+    cascade = policy() if prefix is not None else None
+    if cascade is not None and run_dir is not None:
+        cascade.save(run_dir / "cascade.safetensors")
     return TrainResult(module, cascade, rows, run_dir)
 
 
@@ -335,8 +403,9 @@ def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress:
     run_dir = Path(run_dir) if run_dir is not None else None
     if resume is None:
         _write_config(run_dir, config, "ppo", {"source": "task"})
+    evaluator = _evaluator(config, module, run_dir, registry, lambda: FlatPolicy(module), resume)
     rows = _run(source, module, config, run_dir, f"train ppo on {task.robot} + {' + '.join(source.env.ids)}", progress,
-                resume=resume)
+                resume=resume, evaluator=evaluator)
     return TrainResult(module, None, rows, run_dir)
 
 
@@ -358,7 +427,8 @@ def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: 
     module = PolicyModule(meta)
     run_dir = Path(run_dir) if run_dir is not None else None
     _write_config(run_dir, config, "ppo", {"source": "gym"})
-    rows = _run(source, module, config, run_dir, f"train ppo {config.env_id}", progress)
+    evaluator = _evaluator(config, module, run_dir, None, None)
+    rows = _run(source, module, config, run_dir, f"train ppo {config.env_id}", progress, evaluator=evaluator)
     return TrainResult(module, None, rows, run_dir)
 
 

@@ -230,7 +230,21 @@ def _summary(result, run_dir: Path) -> None:
     last = result.metrics[-1] if result.metrics else {}
     console.print(f"trained {meta.describe()}: {meta.steps:,} steps, {meta.iterations} iterations, "
                   f"random level {meta.random_level}, last success rate {last.get('success_rate', float('nan')):.1%}")
+    if meta.evaluation is not None:  # eval.every: the last evaluation during training, and whether it stopped it
+        spec = meta.train_config.get("eval", {})
+        found = meta.evaluation
+        stop = spec.get("stop_at")
+        metric = spec.get("metric", "clean_success")
+        passed = stop is not None and found.get(metric, -float("inf")) >= stop
+        console.print(f"last evaluation at {int(found['steps']):,} steps ({spec.get('episodes')} episodes, seed "
+                      f"{spec.get('seed')}): clean success {found['clean_success']:.1%}, success {found['success']:.1%}"
+                      if "clean_success" in found else
+                      f"last evaluation at {int(found['steps']):,} steps: mean return {found['return']:.2f}")
+        if passed:
+            console.print(f"stopped there: {metric} reached eval.stop_at = {stop:g}")
     console.print(f"module written to {run_dir / 'module.safetensors'}")
+    if (run_dir / "best.safetensors").exists():
+        console.print(f"best evaluated module written to {run_dir / 'best.safetensors'}")
     if result.cascade is not None:
         console.print(f"cascade written to {run_dir / 'cascade.safetensors'}")
 
