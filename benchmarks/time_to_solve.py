@@ -3,13 +3,18 @@
 - base: ball2d reaching from the whole workspace, >= 95% success;
 - obstacle: reaching + obstacle, >= 95% clean success (reached, no collision).
 
-calnet trains with its defaults (the base: examples/configs/base.toml; the obstacle module on the
-shipped base: examples/configs/obstacle.toml with ``--steps``), then evaluates once; its time is
-training plus that evaluation. SB3 PPO (its defaults but 64 envs of calnet's batched env, the
-strongest fair setup) learns from scratch on the same training reward (for the obstacle: shaped
-reaching, a collision ends the episode) and is evaluated after every chunk of steps, until it
-passes or reaches its cap; its time includes those evaluations. Every evaluation: 200 episodes,
-deterministic actions, random level 1, seed 1000. Median over the seeds.
+Both learners follow one protocol. While training, the policy is evaluated every ``--chunk``
+steps on 200 deterministic episodes (random level 1, seed 2000) and training stops at the first
+evaluation that passes (calnet: ``eval.every`` / ``eval.stop_at`` in its config; SB3: ``learn``
+in chunks); the policy it stopped with is then judged on 200 other episodes (seed 1000), and only
+that result counts. The time is training plus every evaluation. ``--no-stop`` trains calnet for
+its whole budget instead and judges the end (the earlier protocol for calnet).
+
+calnet trains with its defaults (the base: examples/configs/base.toml, or ``--base-config``; the
+obstacle module on the shipped base: examples/configs/obstacle.toml, ``--obstacle-steps`` its
+budget). SB3 PPO (its defaults but 64 envs of calnet's batched env, the strongest fair setup)
+learns from scratch on the same training reward (for the obstacle: shaped reaching, a collision
+ends the episode), up to ``--sb3-cap`` steps. Median over the seeds.
 
     pip install ".[bench]"; python benchmarks/time_to_solve.py [--seeds 3] [--obstacle-steps 3000000]
 """
@@ -32,14 +37,21 @@ from calnet_core.task import TaskSpec
 from calnet_core.train import train_attribute, train_base
 
 HERE = Path(__file__).parent.parent
-EPISODES, EVAL_SEED, TARGET = 200, 1000, 0.95
+EPISODES, EVAL_SEED, STOP_SEED, TARGET = 200, 1000, 2000, 0.95
+
+
+def stop_rule(chunk: int, episodes: int, metric: str) -> list[str]:
+    """calnet's config for the protocol's stop: evaluate every ``chunk`` steps on seed 2000."""
+    return [f"eval.every={chunk}", f"eval.episodes={episodes}", f"eval.seed={STOP_SEED}", f"eval.metric='{metric}'",
+            f"eval.stop_at={TARGET}"]
 
 
 def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml",
-                workers: int = 1, sets: list[str] | None = None) -> tuple[float, float, int]:
+                workers: int = 1, sets: list[str] | None = None, chunk: int = 0) -> tuple[float, float, int]:
     start = time.perf_counter()
     cfg = TrainConfig.load(HERE / "examples" / "configs" / config, [f"seed={seed}", "checkpoint_every=0",
                                                                     f"ppo.update={update}", f"workers={workers}",
+                                                                    *(stop_rule(chunk, episodes, "success") if chunk else []),
                                                                     *(sets or [])],
                            defaults_for("base"))
     result = train_base(cfg, progress=False)
@@ -48,21 +60,25 @@ def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml"
 
 
 def calnet_obstacle(seed: int, steps: int, update: str, episodes: int, workers: int = 1,
-                    sets: list[str] | None = None) -> tuple[float, float, int]:
+                    sets: list[str] | None = None, chunk: int = 0) -> tuple[float, float, int]:
     start = time.perf_counter()
+    judged = composition_task(("obstacle",))  # the evaluation's task: a collision does not end the episode
     cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
-                           [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}", f"min_steps={steps}",
-                            f"ppo.update={update}", f"workers={workers}", *(sets or [])],
+                           [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}",
+                            f"min_steps={steps}", f"ppo.update={update}", f"workers={workers}",
+                            *(stop_rule(chunk, episodes, "clean_success") if chunk else []), *(sets or [])],
                            defaults_for("attribute"))
+    if chunk:
+        cfg = cfg.model_copy(update={"eval": cfg.eval.model_copy(update={"task": judged})})
     result = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", progress=False)
     assert result.cascade is not None
-    report = evaluate(result.cascade, composition_task(("obstacle",)), episodes=episodes, seed=EVAL_SEED)
+    report = evaluate(result.cascade, judged, episodes=episodes, seed=EVAL_SEED)
     return time.perf_counter() - start, report.clean_success.rate, result.module.meta.steps
 
 
-def sb3_rate_of(model, task, clean: bool, episodes: int) -> float:
+def sb3_rate_of(model, task, clean: bool, episodes: int, seed: int) -> float:
     from calnet_core.sb3 import CalnetVecEnv
-    venv = CalnetVecEnv(task, num_envs=50, seed=EVAL_SEED)
+    venv = CalnetVecEnv(task, num_envs=50, seed=seed)
     obs = venv.reset()
     outcomes: list[bool] = []
     counted = np.zeros(50, dtype=int)
@@ -78,7 +94,8 @@ def sb3_rate_of(model, task, clean: bool, episodes: int) -> float:
 
 
 def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, episodes: int) -> tuple[float, float, int]:
-    """SB3 PPO trained on ``train_task`` (the reward calnet's module trains on), judged on ``eval_task``."""
+    """SB3 PPO trained on ``train_task`` (the reward calnet's module trains on), judged on ``eval_task``:
+    evaluated every ``chunk`` steps on the stop seed until it passes or reaches ``cap``, then judged."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
 
@@ -87,12 +104,11 @@ def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, epi
     model = PPO("MlpPolicy", CalnetVecEnv(train_task, num_envs=64, seed=seed), n_steps=64, batch_size=1024,
                 device="cpu", seed=seed, verbose=0)
     model.set_logger(Logger(None, []))  # else each learn() leaves a /tmp/SB3-* folder
-    rate = 0.0
     while model.num_timesteps < cap:
         model.learn(chunk, reset_num_timesteps=False)
-        rate = sb3_rate_of(model, eval_task, clean, episodes)
-        if rate >= TARGET:
+        if sb3_rate_of(model, eval_task, clean, episodes, STOP_SEED) >= TARGET:
             break
+    rate = sb3_rate_of(model, eval_task, clean, episodes, EVAL_SEED)
     return time.perf_counter() - start, rate, model.num_timesteps
 
 
@@ -109,7 +125,9 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--obstacle-steps", type=int, default=3_000_000)
     parser.add_argument("--sb3-cap", type=int, default=1_000_000)
-    parser.add_argument("--sb3-chunk", type=int, default=65_536)
+    parser.add_argument("--chunk", type=int, default=65_536, help="environment steps between the evaluations "
+                        "that decide the stop (both learners)")
+    parser.add_argument("--no-stop", action="store_true", help="calnet trains its whole budget (no evaluations)")
     parser.add_argument("--only", choices=["base", "obstacle"], default=None)
     parser.add_argument("--who", choices=["calnet", "sb3", "both"], default="both")
     parser.add_argument("--update", choices=["lean", "reference"], default="lean", help="calnet's PPO update")
@@ -121,21 +139,26 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = range(args.seeds)
+    chunk = 0 if args.no_stop else args.chunk
+    rule = "whole budget" if args.no_stop else f"stop at an evaluation every {args.chunk:,} steps"
     if args.only in (None, "base"):
         print(f"ball2d reaching, >= {TARGET:.0%} success over {args.episodes} episodes (wall clock, training + evaluation):")
         if args.who != "sb3":
-            label = f"{args.base_config}, {args.workers} worker{'s' * (args.workers > 1)}" + "".join(f", {x}" for x in args.sets)
+            label = (f"{args.base_config}, {args.workers} worker{'s' * (args.workers > 1)}, {rule}"
+                     + "".join(f", {x}" for x in args.sets))
             report(f"calnet train base ({label})",
-                   [calnet_base(s, args.update, args.episodes, args.base_config, args.workers, args.sets) for s in seeds])
+                   [calnet_base(s, args.update, args.episodes, args.base_config, args.workers, args.sets, chunk)
+                    for s in seeds])
         if args.who != "calnet":
             report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
-                                                         args.sb3_chunk, False, args.episodes) for s in seeds])
+                                                         args.chunk, False, args.episodes) for s in seeds])
     if args.only in (None, "obstacle"):
         print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {args.episodes} episodes:")
         if args.who != "sb3":
-            label = f"{args.obstacle_steps:,} steps, {args.workers} w." + "".join(f", {x}" for x in args.sets)
+            label = (f"budget {args.obstacle_steps:,} steps, {args.workers} w., {rule}"
+                     + "".join(f", {x}" for x in args.sets))
             report(f"calnet obstacle module ({label})",
-                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes, args.workers, args.sets)
+                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes, args.workers, args.sets, chunk)
                     for s in seeds])
         # the reward of the module's training: shaped reaching, a collision ends the episode
         train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
@@ -143,7 +166,7 @@ def main() -> None:
             {"name": "obstacle", "params": {"terminate_on_collision": True}}]})
         if args.who != "calnet":
             report("SB3 PPO from scratch, 64 envs", [sb3(train, composition_task(("obstacle",)), s, args.sb3_cap,
-                                                     args.sb3_chunk, True, args.episodes) for s in seeds])
+                                                     args.chunk, True, args.episodes) for s in seeds])
 
 
 if __name__ == "__main__":
