@@ -4,7 +4,11 @@ each against the cascade as it is (`--order auto`, 400 episodes, seed 1000):
 - *parallel inputs*: every compensate module sees the base's action a_0 (what it saw in
   training, where it came right after the base) instead of a_{i-1}; the corrections still add up;
 - *stochastic*: actions sampled from each module's Gaussian instead of its mean (noise might
-  shake a cascade out of a standstill).
+  shake a cascade out of a standstill);
+- *nearest acts*: of the instances that one obstacle module serves, only the one whose obstacle
+  is nearest to the robot adds its correction (per environment and step), so that corrections
+  of one module for different obstacles do not cancel; *soft*: each adds its correction weighted
+  by softmax(-gap / t) over the instances (the weights sum to one).
 
     python examples/test_time_variants.py
 
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from calnet_core.cascade import Cascade
@@ -41,6 +46,53 @@ class ParallelInputs(Cascade):
         return action
 
 
+def state_slice(meta, name: str) -> slice:
+    at = 0
+    for field, size in meta.state_fields:
+        if field == name:
+            return slice(at, at + size)
+        at += size
+    raise KeyError(name)
+
+
+class NearestActs(Cascade):
+    """Of the instances one obstacle module serves, only the nearest obstacle's adds its
+    correction (``soft`` > 0: all, weighted by softmax(-gap / soft), weights summing to one)."""
+
+    def __init__(self, *args, soft: float = 0.0, **kwargs):  # type: ignore[no-untyped-def]
+        super().__init__(*args, **kwargs)
+        self.soft = soft
+
+    def shares(self, obs) -> dict[str, torch.Tensor]:  # type: ignore[no-untyped-def]
+        groups: dict[int, list[str]] = {}
+        for b in self.bindings[1:]:
+            groups.setdefault(b.module, []).append(b.instance)
+        out: dict[str, torch.Tensor] = {}
+        for k, instances in groups.items():
+            meta = self.modules[k].meta
+            if len(instances) < 2 or meta.attribute != "obstacle":
+                continue
+            rel, radius = state_slice(meta, "obstacle_rel"), state_slice(meta, "obstacle_radius")
+            gap = np.stack([np.linalg.norm(obs[i][:, rel], axis=1) - obs[i][:, radius.start] for i in instances])
+            if self.soft > 0:
+                w = np.exp(-(gap - gap.min(0)) / self.soft)
+                w = w / w.sum(0)
+            else:
+                w = (gap == gap.min(0)).astype(float)
+            out.update({i: torch.as_tensor(w[j], dtype=torch.float32)[:, None] for j, i in enumerate(instances)})
+        return out
+
+    def act(self, obs, deterministic=True, generator=None, upto=None):  # type: ignore[no-untyped-def]
+        share = self.shares(obs)
+        action = None
+        for b in self.bindings[:upto]:
+            module = self.modules[b.module]
+            out = module.act(torch.as_tensor(obs[b.instance]), action, deterministic, generator)
+            action = out if action is None else action + module.meta.weight * out * share.get(b.instance, 1.0)
+            action = action.clamp(-1.0, 1.0)
+        return action
+
+
 def row(label: str, names: tuple[str, ...], cascade: Cascade, deterministic: bool = True) -> str:
     rep = evaluate(cascade, episodes=400, seed=1000, deterministic=deterministic)
     rates = ", ".join(f"{k} {r.rate:.1%}" for k, r in rep.violations.items())
@@ -58,6 +110,10 @@ def main() -> None:
         print(row("parallel inputs", names, parallel), flush=True)
         if names in (("obstacle",) * 3, ("obstacle", "door")):
             print(row("stochastic", names, cascade, deterministic=False), flush=True)
+        if names[0] == "obstacle" and set(names) == {"obstacle"}:
+            for label, soft in (("nearest acts", 0.0), ("soft, t = 0.05", 0.05), ("soft, t = 0.1", 0.1)):
+                variant = NearestActs(cascade.task, cascade.modules, cascade.bindings, cascade.order, soft=soft)
+                print(row(label, names, variant), flush=True)
 
 
 if __name__ == "__main__":
