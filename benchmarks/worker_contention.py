@@ -7,7 +7,8 @@ a rollout, 10 epochs), in the same process, round by round:
 - *alone*: one process training the worker's share (32 envs, minibatch 512), the other core idle;
 - *side by side*: two such processes at once, independent (no exchange);
 - *2 workers*: the data-parallel run (64 envs, minibatch 1024), with rank 0's time spent waiting
-  for the other process at the exchanges (the normalizers' pipeline, the gradients, the episodes).
+  for the other process at the exchanges (the normalizers' pipeline, the gradients, the episodes);
+- *one process, 64 envs*: what the two workers replace (64 envs, minibatch 1024).
 
 If the workers' iteration is the side-by-side one and rank 0 hardly waits, the cost is the
 machine's (two busy cores are each slower than one), not the exchanges'.
@@ -45,9 +46,9 @@ def medians(rows: list[dict], waits: list[float] | None = None) -> tuple[float, 
     return rollout * 1e3, update * 1e3, waited * 1e3
 
 
-def alone(steps: int, out: mp.Queue | None = None) -> tuple[float, float, float]:
+def alone(steps: int, out: mp.Queue | None = None, envs: int = 32) -> tuple[float, float, float]:
     torch.set_num_threads(1)
-    result = medians(train_base(config(32, 512, 1, steps), progress=False).metrics)
+    result = medians(train_base(config(envs, 16 * envs, 1, steps), progress=False).metrics)
     if out is not None:
         out.put(result)
     return result
@@ -112,6 +113,7 @@ def main() -> None:
         for i, r in enumerate(side_by_side(args.steps)):
             show(f"side by side, process {i}", r)
         show("2 workers, rank 0 (64 envs, mb 1024)", two_workers(args.steps))
+        show("one process, 64 envs, mb 1024", alone(args.steps, envs=64))
 
 
 if __name__ == "__main__":
