@@ -86,8 +86,10 @@ def rich_progress(total: int, description: str, enabled: bool = True) -> Iterato
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TextColumn("{task.fields[status]}"), TimeElapsedColumn(), transient=False) as bar:
         task = bar.add_task(description, total=total, status="")
+        evaluated = ""  # the last evaluation during training (eval.every), kept on the bar
 
         def hook(row: dict[str, Any]) -> None:
+            nonlocal evaluated
             status = f"level {row['random_level']:.2f}"
             if "success_rate" in row:
                 status += f"  success {row['success_rate']:.0%}"
@@ -95,6 +97,10 @@ def rich_progress(total: int, description: str, enabled: bool = True) -> Iterato
                 status += f"  return {row['episode_return']:.2f}"
             if row.get("weight", 1.0) < 1.0:
                 status += f"  w {row['weight']:.2f}"
-            bar.update(task, completed=min(row["steps"], total), status=status)
+            if "eval_clean_success" in row:
+                evaluated = f"  eval: clean {row['eval_clean_success']:.0%}"
+            elif "eval_return" in row:
+                evaluated = f"  eval: return {row['eval_return']:.2f}"
+            bar.update(task, completed=min(row["steps"], total), status=status + evaluated)
 
         yield hook
