@@ -4,8 +4,8 @@
 - obstacle: reaching + obstacle, >= 95% clean success (reached, no collision).
 
 Both learners follow one protocol. While training, the policy is evaluated every ``--chunk``
-steps on 200 deterministic episodes (random level 1, seed 2000) and training stops at the first
-evaluation that passes (calnet: ``eval.every`` / ``eval.stop_at`` in its config; SB3: ``learn``
+steps on ``--stop-episodes`` deterministic episodes (random level 1, seed 2000) and training stops
+at the first evaluation that passes (calnet: ``eval.every`` / ``eval.stop_at`` in its config; SB3: ``learn``
 in chunks); the policy it stopped with is then judged on 200 other episodes (seed 1000), and only
 that result counts. The time is training plus every evaluation. ``--no-stop`` trains calnet for
 its whole budget instead and judges the end (the earlier protocol for calnet).
@@ -40,18 +40,19 @@ HERE = Path(__file__).parent.parent
 EPISODES, EVAL_SEED, STOP_SEED, TARGET = 200, 1000, 2000, 0.95
 
 
-def stop_rule(chunk: int, episodes: int, metric: str) -> list[str]:
+def stop_rule(chunk: int, episodes: int, metric: str) -> list[str]:  # episodes: the stop's evaluation
     """calnet's config for the protocol's stop: evaluate every ``chunk`` steps on seed 2000."""
     return [f"eval.every={chunk}", f"eval.episodes={episodes}", f"eval.seed={STOP_SEED}", f"eval.metric='{metric}'",
             f"eval.stop_at={TARGET}"]
 
 
 def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml",
-                workers: int = 1, sets: list[str] | None = None, chunk: int = 0) -> tuple[float, float, int]:
+                workers: int = 1, sets: list[str] | None = None, chunk: int = 0,
+                stop_episodes: int = EPISODES) -> tuple[float, float, int]:
     start = time.perf_counter()
     cfg = TrainConfig.load(HERE / "examples" / "configs" / config, [f"seed={seed}", "checkpoint_every=0",
                                                                     f"ppo.update={update}", f"workers={workers}",
-                                                                    *(stop_rule(chunk, episodes, "success") if chunk else []),
+                                                                    *(stop_rule(chunk, stop_episodes, "success") if chunk else []),
                                                                     *(sets or [])],
                            defaults_for("base"))
     result = train_base(cfg, progress=False)
@@ -60,13 +61,14 @@ def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml"
 
 
 def calnet_obstacle(seed: int, steps: int, update: str, episodes: int, workers: int = 1,
-                    sets: list[str] | None = None, chunk: int = 0) -> tuple[float, float, int]:
+                    sets: list[str] | None = None, chunk: int = 0,
+                    stop_episodes: int = EPISODES) -> tuple[float, float, int]:
     start = time.perf_counter()
     judged = composition_task(("obstacle",))  # the evaluation's task: a collision does not end the episode
     cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
                            [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}",
                             f"min_steps={steps}", f"ppo.update={update}", f"workers={workers}",
-                            *(stop_rule(chunk, episodes, "clean_success") if chunk else []), *(sets or [])],
+                            *(stop_rule(chunk, stop_episodes, "clean_success") if chunk else []), *(sets or [])],
                            defaults_for("attribute"))
     if chunk:
         cfg = cfg.model_copy(update={"eval": cfg.eval.model_copy(update={"task": judged})})
@@ -93,7 +95,8 @@ def sb3_rate_of(model, task, clean: bool, episodes: int, seed: int) -> float:
     return float(np.mean(outcomes))
 
 
-def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, episodes: int) -> tuple[float, float, int]:
+def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, episodes: int,
+        stop_episodes: int = EPISODES) -> tuple[float, float, int]:
     """SB3 PPO trained on ``train_task`` (the reward calnet's module trains on), judged on ``eval_task``:
     evaluated every ``chunk`` steps on the stop seed until it passes or reaches ``cap``, then judged."""
     from stable_baselines3 import PPO
@@ -106,7 +109,7 @@ def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, epi
     model.set_logger(Logger(None, []))  # else each learn() leaves a /tmp/SB3-* folder
     while model.num_timesteps < cap:
         model.learn(chunk, reset_num_timesteps=False)
-        if sb3_rate_of(model, eval_task, clean, episodes, STOP_SEED) >= TARGET:
+        if sb3_rate_of(model, eval_task, clean, stop_episodes, STOP_SEED) >= TARGET:
             break
     rate = sb3_rate_of(model, eval_task, clean, episodes, EVAL_SEED)
     return time.perf_counter() - start, rate, model.num_timesteps
@@ -127,6 +130,8 @@ def main() -> None:
     parser.add_argument("--sb3-cap", type=int, default=1_000_000)
     parser.add_argument("--chunk", type=int, default=65_536, help="environment steps between the evaluations "
                         "that decide the stop (both learners)")
+    parser.add_argument("--stop-episodes", type=int, default=EPISODES, help="episodes of each evaluation that "
+                        "decides the stop (more: fewer stops on a lucky evaluation)")
     parser.add_argument("--no-stop", action="store_true", help="calnet trains its whole budget (no evaluations)")
     parser.add_argument("--only", choices=["base", "obstacle"], default=None)
     parser.add_argument("--who", choices=["calnet", "sb3", "both"], default="both")
@@ -140,25 +145,27 @@ def main() -> None:
     torch.set_num_threads(1)
     seeds = range(args.seeds)
     chunk = 0 if args.no_stop else args.chunk
-    rule = "whole budget" if args.no_stop else f"stop at an evaluation every {args.chunk:,} steps"
+    rule = "whole budget" if args.no_stop else \
+        f"stop at an evaluation of {args.stop_episodes} episodes every {args.chunk:,} steps"
+    stop = args.stop_episodes
     if args.only in (None, "base"):
         print(f"ball2d reaching, >= {TARGET:.0%} success over {args.episodes} episodes (wall clock, training + evaluation):")
         if args.who != "sb3":
             label = (f"{args.base_config}, {args.workers} worker{'s' * (args.workers > 1)}, {rule}"
                      + "".join(f", {x}" for x in args.sets))
             report(f"calnet train base ({label})",
-                   [calnet_base(s, args.update, args.episodes, args.base_config, args.workers, args.sets, chunk)
+                   [calnet_base(s, args.update, args.episodes, args.base_config, args.workers, args.sets, chunk, stop)
                     for s in seeds])
         if args.who != "calnet":
             report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
-                                                         args.chunk, False, args.episodes) for s in seeds])
+                                                         args.chunk, False, args.episodes, stop) for s in seeds])
     if args.only in (None, "obstacle"):
         print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {args.episodes} episodes:")
         if args.who != "sb3":
             label = (f"budget {args.obstacle_steps:,} steps, {args.workers} w., {rule}"
                      + "".join(f", {x}" for x in args.sets))
             report(f"calnet obstacle module ({label})",
-                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes, args.workers, args.sets, chunk)
+                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes, args.workers, args.sets, chunk, stop)
                     for s in seeds])
         # the reward of the module's training: shaped reaching, a collision ends the episode
         train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
@@ -166,7 +173,7 @@ def main() -> None:
             {"name": "obstacle", "params": {"terminate_on_collision": True}}]})
         if args.who != "calnet":
             report("SB3 PPO from scratch, 64 envs", [sb3(train, composition_task(("obstacle",)), s, args.sb3_cap,
-                                                     args.chunk, True, args.episodes) for s in seeds])
+                                                     args.chunk, True, args.episodes, stop) for s in seeds])
 
 
 if __name__ == "__main__":
