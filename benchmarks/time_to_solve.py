@@ -3,18 +3,24 @@
 - base: ball2d reaching from the whole workspace, >= 95% success;
 - obstacle: reaching + obstacle, >= 95% clean success (reached, no collision).
 
-Both learners follow one protocol. While training, the policy is evaluated every ``--chunk``
-steps on ``--stop-episodes`` deterministic episodes (random level 1, seed 2000) and training stops
-at the first evaluation that passes (calnet: ``eval.every`` / ``eval.stop_at`` in its config; SB3: ``learn``
-in chunks); the policy it stopped with is then judged on 200 other episodes (seed 1000), and only
-that result counts. The time is training plus every evaluation. ``--no-stop`` trains calnet for
-its whole budget instead and judges the end (the earlier protocol for calnet).
+The evaluation: 200 deterministic episodes at random level 1, seed 1000. Both learners follow the
+same protocol, one of two (``--protocol``):
 
-calnet trains with its defaults (the base: examples/configs/base.toml, or ``--base-config``; the
-obstacle module on the shipped base: examples/configs/obstacle.toml, ``--obstacle-steps`` its
-budget). SB3 PPO (its defaults but 64 envs of calnet's batched env, the strongest fair setup)
-learns from scratch on the same training reward (for the obstacle: shaped reaching, a collision
-ends the episode), up to ``--sb3-cap`` steps. Median over the seeds.
+- ``first-pass`` (the default): the policy is evaluated every ``--chunk`` steps, and training stops
+  at the first evaluation that passes (calnet: ``eval.every`` / ``eval.stop_at`` in its config;
+  SB3: ``learn`` in chunks, as with its EvalCallback); the time is training plus those
+  evaluations. Choosing the first pass favours a lucky evaluation, so the module it stopped with
+  is also checked on 400 fresh episodes (seed 3000), printed beside it and not counted in the time;
+- ``held-out``: the evaluations that decide the stop use ``--stop-episodes`` episodes of seed
+  2000, and the module it stopped with is then judged on the evaluation above; only that
+  judgement counts, and the time includes it.
+
+``--no-stop`` trains calnet for its whole budget instead and judges the end. calnet trains with
+its defaults (the base: examples/configs/base.toml, or ``--base-config``; the obstacle module on
+the shipped base: examples/configs/obstacle.toml, ``--obstacle-steps`` its budget). SB3 PPO (its
+defaults but 64 envs of calnet's batched env, the strongest fair setup) learns from scratch on the
+same training reward (for the obstacle: shaped reaching, a collision ends the episode), up to
+``--sb3-cap`` steps. Median over the seeds.
 
     pip install ".[bench]"; python benchmarks/time_to_solve.py [--seeds 3] [--obstacle-steps 3000000]
 """
@@ -37,45 +43,67 @@ from calnet_core.task import TaskSpec
 from calnet_core.train import train_attribute, train_base
 
 HERE = Path(__file__).parent.parent
-EPISODES, EVAL_SEED, STOP_SEED, TARGET = 200, 1000, 2000, 0.95
+EPISODES, EVAL_SEED, STOP_SEED, FRESH_SEED, FRESH_EPISODES, TARGET = 200, 1000, 2000, 3000, 400, 0.95
+Run = tuple[float, float, int, float | None]  # seconds, the evaluation's rate, steps, the fresh check
 
 
-def stop_rule(chunk: int, episodes: int, metric: str) -> list[str]:  # episodes: the stop's evaluation
-    """calnet's config for the protocol's stop: evaluate every ``chunk`` steps on seed 2000."""
-    return [f"eval.every={chunk}", f"eval.episodes={episodes}", f"eval.seed={STOP_SEED}", f"eval.metric='{metric}'",
+def stop_rule(chunk: int, episodes: int, seed: int, metric: str) -> list[str]:
+    """calnet's config for the protocol's stop: evaluate every ``chunk`` steps."""
+    return [f"eval.every={chunk}", f"eval.episodes={episodes}", f"eval.seed={seed}", f"eval.metric='{metric}'",
             f"eval.stop_at={TARGET}"]
 
 
-def calnet_base(seed: int, update: str, episodes: int, config: str = "base.toml",
-                workers: int = 1, sets: list[str] | None = None, chunk: int = 0,
-                stop_episodes: int = EPISODES) -> tuple[float, float, int]:
+def stop_of(first_pass: bool, stop_episodes: int) -> tuple[int, int]:
+    """The episodes and seed of the evaluations that decide the stop."""
+    return (EPISODES, EVAL_SEED) if first_pass else (stop_episodes, STOP_SEED)
+
+
+def finish(start: float, first_pass: bool, stopped_at: float | None, judge) -> Run:  # type: ignore[no-untyped-def]
+    """The run's time and result: first pass, the stopping evaluation (or, not stopped, the
+    evaluation of the end) and a fresh check outside the time; held out, the judgement."""
+    if first_pass:
+        rate = stopped_at if stopped_at is not None and stopped_at >= TARGET else judge(EPISODES, EVAL_SEED)
+        seconds = time.perf_counter() - start
+        return seconds, rate, 0, judge(FRESH_EPISODES, FRESH_SEED)
+    rate = judge(EPISODES, EVAL_SEED)
+    return time.perf_counter() - start, rate, 0, None
+
+
+def calnet_base(seed: int, update: str, config: str = "base.toml", workers: int = 1,
+                sets: list[str] | None = None, chunk: int = 0, stop_episodes: int = EPISODES,
+                first_pass: bool = True) -> Run:
     start = time.perf_counter()
-    cfg = TrainConfig.load(HERE / "examples" / "configs" / config, [f"seed={seed}", "checkpoint_every=0",
-                                                                    f"ppo.update={update}", f"workers={workers}",
-                                                                    *(stop_rule(chunk, stop_episodes, "success") if chunk else []),
-                                                                    *(sets or [])],
+    episodes, stop_seed = stop_of(first_pass, stop_episodes)
+    cfg = TrainConfig.load(HERE / "examples" / "configs" / config,
+                           [f"seed={seed}", "checkpoint_every=0", f"ppo.update={update}", f"workers={workers}",
+                            *(stop_rule(chunk, episodes, stop_seed, "success") if chunk else []), *(sets or [])],
                            defaults_for("base"))
     result = train_base(cfg, progress=False)
-    report = evaluate(Cascade.of_base(result.module), episodes=episodes, seed=EVAL_SEED)
-    return time.perf_counter() - start, report.success.rate, result.module.meta.steps
+    found = result.module.meta.evaluation
+    run = finish(start, first_pass, found["success"] if found else None,
+                 lambda n, s: evaluate(Cascade.of_base(result.module), episodes=n, seed=s).success.rate)
+    return run[0], run[1], result.module.meta.steps, run[3]
 
 
-def calnet_obstacle(seed: int, steps: int, update: str, episodes: int, workers: int = 1,
-                    sets: list[str] | None = None, chunk: int = 0,
-                    stop_episodes: int = EPISODES) -> tuple[float, float, int]:
+def calnet_obstacle(seed: int, steps: int, update: str, workers: int = 1, sets: list[str] | None = None,
+                    chunk: int = 0, stop_episodes: int = EPISODES, first_pass: bool = True) -> Run:
     start = time.perf_counter()
     judged = composition_task(("obstacle",))  # the evaluation's task: a collision does not end the episode
+    episodes, stop_seed = stop_of(first_pass, stop_episodes)
     cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
                            [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}",
                             f"min_steps={steps}", f"ppo.update={update}", f"workers={workers}",
-                            *(stop_rule(chunk, stop_episodes, "clean_success") if chunk else []), *(sets or [])],
+                            *(stop_rule(chunk, episodes, stop_seed, "clean_success") if chunk else []), *(sets or [])],
                            defaults_for("attribute"))
     if chunk:
         cfg = cfg.model_copy(update={"eval": cfg.eval.model_copy(update={"task": judged})})
     result = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", progress=False)
-    assert result.cascade is not None
-    report = evaluate(result.cascade, judged, episodes=episodes, seed=EVAL_SEED)
-    return time.perf_counter() - start, report.clean_success.rate, result.module.meta.steps
+    cascade = result.cascade
+    assert cascade is not None
+    found = result.module.meta.evaluation
+    run = finish(start, first_pass, found["clean_success"] if found else None,
+                 lambda n, s: evaluate(cascade, judged, episodes=n, seed=s).clean_success.rate)
+    return run[0], run[1], result.module.meta.steps, run[3]
 
 
 def sb3_rate_of(model, task, clean: bool, episodes: int, seed: int) -> float:
@@ -95,10 +123,10 @@ def sb3_rate_of(model, task, clean: bool, episodes: int, seed: int) -> float:
     return float(np.mean(outcomes))
 
 
-def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, episodes: int,
-        stop_episodes: int = EPISODES) -> tuple[float, float, int]:
-    """SB3 PPO trained on ``train_task`` (the reward calnet's module trains on), judged on ``eval_task``:
-    evaluated every ``chunk`` steps on the stop seed until it passes or reaches ``cap``, then judged."""
+def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, stop_episodes: int = EPISODES,
+        first_pass: bool = True) -> Run:
+    """SB3 PPO trained on ``train_task`` (the reward calnet's module trains on), evaluated on
+    ``eval_task`` every ``chunk`` steps until it passes or reaches ``cap``."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
 
@@ -107,18 +135,22 @@ def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, epi
     model = PPO("MlpPolicy", CalnetVecEnv(train_task, num_envs=64, seed=seed), n_steps=64, batch_size=1024,
                 device="cpu", seed=seed, verbose=0)
     model.set_logger(Logger(None, []))  # else each learn() leaves a /tmp/SB3-* folder
+    episodes, stop_seed = stop_of(first_pass, stop_episodes)
+    rate = None
     while model.num_timesteps < cap:
         model.learn(chunk, reset_num_timesteps=False)
-        if sb3_rate_of(model, eval_task, clean, stop_episodes, STOP_SEED) >= TARGET:
+        rate = sb3_rate_of(model, eval_task, clean, episodes, stop_seed)
+        if rate >= TARGET:
             break
-    rate = sb3_rate_of(model, eval_task, clean, episodes, EVAL_SEED)
-    return time.perf_counter() - start, rate, model.num_timesteps
+    run = finish(start, first_pass, rate, lambda n, s: sb3_rate_of(model, eval_task, clean, n, s))
+    return run[0], run[1], model.num_timesteps, run[3]
 
 
-def report(name: str, runs: list[tuple[float, float, int]]) -> None:
+def report(name: str, runs: list[Run]) -> None:
     solved = [r for r in runs if r[1] >= TARGET]
-    rows = ", ".join(f"{t:.0f} s / {s:,} steps / {rate:.1%}" for t, rate, s in runs)
-    med = f"median {statistics.median(t for t, _, _ in solved):.0f} s" if len(solved) == len(runs) else \
+    rows = ", ".join(f"{t:.0f} s / {s:,} steps / {rate:.1%}" + (f" (fresh {fresh:.1%})" if fresh is not None else "")
+                     for t, rate, s, fresh in runs)
+    med = f"median {statistics.median(r[0] for r in solved):.0f} s" if len(solved) == len(runs) else \
         f"{len(solved)}/{len(runs)} seeds solved"
     print(f"  {name:34} {med:16} ({rows})", flush=True)
 
@@ -136,7 +168,8 @@ def main() -> None:
     parser.add_argument("--only", choices=["base", "obstacle"], default=None)
     parser.add_argument("--who", choices=["calnet", "sb3", "both"], default="both")
     parser.add_argument("--update", choices=["lean", "reference"], default="lean", help="calnet's PPO update")
-    parser.add_argument("--episodes", type=int, default=EPISODES, help="evaluation episodes")
+    parser.add_argument("--protocol", choices=["first-pass", "held-out"], default="first-pass",
+                        help="what decides the stop and what is reported (module docstring)")
     parser.add_argument("--workers", type=int, default=1, help="calnet's training processes (workers = N)")
     parser.add_argument("--set", dest="sets", action="append", default=[],
                         help="KEY=VALUE for calnet's configs (base and obstacle module), e.g. ppo.num_envs=128 (repeatable)")
@@ -145,27 +178,28 @@ def main() -> None:
     torch.set_num_threads(1)
     seeds = range(args.seeds)
     chunk = 0 if args.no_stop else args.chunk
-    rule = "whole budget" if args.no_stop else \
-        f"stop at an evaluation of {args.stop_episodes} episodes every {args.chunk:,} steps"
+    first = args.protocol == "first-pass"
+    rule = "whole budget" if args.no_stop else (f"{args.protocol}, evaluated every {args.chunk:,} steps"
+                                                + ("" if first else f" on {args.stop_episodes} episodes"))
     stop = args.stop_episodes
     if args.only in (None, "base"):
-        print(f"ball2d reaching, >= {TARGET:.0%} success over {args.episodes} episodes (wall clock, training + evaluation):")
+        print(f"ball2d reaching, >= {TARGET:.0%} success over {EPISODES} episodes (wall clock, training + evaluation):")
         if args.who != "sb3":
             label = (f"{args.base_config}, {args.workers} worker{'s' * (args.workers > 1)}, {rule}"
                      + "".join(f", {x}" for x in args.sets))
             report(f"calnet train base ({label})",
-                   [calnet_base(s, args.update, args.episodes, args.base_config, args.workers, args.sets, chunk, stop)
+                   [calnet_base(s, args.update, args.base_config, args.workers, args.sets, chunk, stop, first)
                     for s in seeds])
         if args.who != "calnet":
             report("SB3 PPO, 64 envs of CalnetVecEnv", [sb3(default_base_task(), default_base_task(), s, args.sb3_cap,
-                                                         args.chunk, False, args.episodes, stop) for s in seeds])
+                                                         args.chunk, False, stop, first) for s in seeds])
     if args.only in (None, "obstacle"):
-        print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {args.episodes} episodes:")
+        print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {EPISODES} episodes:")
         if args.who != "sb3":
             label = (f"budget {args.obstacle_steps:,} steps, {args.workers} w., {rule}"
                      + "".join(f", {x}" for x in args.sets))
             report(f"calnet obstacle module ({label})",
-                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.episodes, args.workers, args.sets, chunk, stop)
+                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.workers, args.sets, chunk, stop, first)
                     for s in seeds])
         # the reward of the module's training: shaped reaching, a collision ends the episode
         train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
@@ -173,7 +207,7 @@ def main() -> None:
             {"name": "obstacle", "params": {"terminate_on_collision": True}}]})
         if args.who != "calnet":
             report("SB3 PPO from scratch, 64 envs", [sb3(train, composition_task(("obstacle",)), s, args.sb3_cap,
-                                                     args.chunk, True, args.episodes, stop) for s in seeds])
+                                                     args.chunk, True, stop, first) for s in seeds])
 
 
 if __name__ == "__main__":
