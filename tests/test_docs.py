@@ -107,3 +107,11 @@ def test_the_config_and_the_commands_run(registry, tmp_path, monkeypatch):
         assert result.exit_code == 0, f"{command}: {result.output}"
     assert (tmp_path / "wall_training.png").stat().st_size > 1000
     assert (tmp_path / "wall_obstacle.safetensors").is_file()
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "examples" / "configs").glob("*.toml")), ids=lambda p: p.name)
+def test_every_example_config_validates(path):
+    """The configs the docs cite load as they are (a renamed field would break a documented command)."""
+    kind = "attribute" if "attribute" in tomllib.loads(path.read_text()) else "base"
+    config = TrainConfig.load(path, None, defaults_for(kind))
+    assert (config.attribute is not None) == (kind == "attribute")
