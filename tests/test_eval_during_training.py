@@ -99,6 +99,17 @@ def test_an_evaluation_task_that_does_not_fit_is_refused_before_training(tmp_pat
     assert not (tmp_path / "run" / "metrics.jsonl").exists() or not (tmp_path / "run" / "metrics.jsonl").read_text()
 
 
+def test_the_monolithic_baseline_is_evaluated_as_a_flat_policy(tmp_path):
+    from calnet_core.train import train_flat
+    task = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]},
+                              where="test")
+    cfg = base_config("total_steps=4096", "eval.every=2048", "eval.episodes=10").model_copy(update={"task": task})
+    result = train_flat(cfg, tmp_path / "run", progress=False)
+    rows = [r for r in result.metrics if "eval_clean_success" in r]
+    assert [r["steps"] for r in rows] == [2048, 4096]
+    assert PolicyModule.load(tmp_path / "run" / "best.safetensors").meta.scope == "task"
+
+
 def test_a_gymnasium_id_is_evaluated_on_its_return_only():
     cfg = TrainConfig.load(None, ["env_id='InvertedPendulum-v5'", "total_steps=4096", "checkpoint_every=0",
                                   "eval.every=2048", "eval.episodes=2"], defaults_for("ppo"))
