@@ -62,8 +62,11 @@ def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
                       "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=8192"]
     if kind == "attribute":
         # a collision ends a training episode: a sharper signal than its per-step penalty alone;
-        # the whole budget is used so that the learning rate anneals (examples/configs/obstacle.toml)
+        # the whole budget is used so that the learning rate anneals; GAE lambda 0.8 learns the
+        # obstacle in about half the steps (examples/configs/obstacle_fast.toml, docs/results.md)
         overrides += ['attribute={name="obstacle", params={terminate_on_collision=true}}', f"min_steps={budget}"]
+        if not quick:
+            overrides += ["ppo.gae_lambda=0.8"]
     return TrainConfig.load(None, overrides, defaults_for(kind))  # type: ignore[arg-type]
 
 
