@@ -58,15 +58,15 @@ def stop_of(first_pass: bool, stop_episodes: int) -> tuple[int, int]:
     return (EPISODES, EVAL_SEED) if first_pass else (stop_episodes, STOP_SEED)
 
 
-def finish(start: float, first_pass: bool, stopped_at: float | None, judge) -> Run:  # type: ignore[no-untyped-def]
+def finish(start: float, steps: int, first_pass: bool, stopped_at: float | None, judge) -> Run:  # type: ignore[no-untyped-def]
     """The run's time and result: first pass, the stopping evaluation (or, not stopped, the
     evaluation of the end) and a fresh check outside the time; held out, the judgement."""
     if first_pass:
         rate = stopped_at if stopped_at is not None and stopped_at >= TARGET else judge(EPISODES, EVAL_SEED)
         seconds = time.perf_counter() - start
-        return seconds, rate, 0, judge(FRESH_EPISODES, FRESH_SEED)
+        return seconds, rate, steps, judge(FRESH_EPISODES, FRESH_SEED)
     rate = judge(EPISODES, EVAL_SEED)
-    return time.perf_counter() - start, rate, 0, None
+    return time.perf_counter() - start, rate, steps, None
 
 
 def calnet_base(seed: int, update: str, config: str = "base.toml", workers: int = 1,
@@ -80,9 +80,8 @@ def calnet_base(seed: int, update: str, config: str = "base.toml", workers: int 
                            defaults_for("base"))
     result = train_base(cfg, progress=False)
     found = result.module.meta.evaluation
-    run = finish(start, first_pass, found["success"] if found else None,
-                 lambda n, s: evaluate(Cascade.of_base(result.module), episodes=n, seed=s).success.rate)
-    return run[0], run[1], result.module.meta.steps, run[3]
+    return finish(start, result.module.meta.steps, first_pass, found["success"] if found else None,
+                  lambda n, s: evaluate(Cascade.of_base(result.module), episodes=n, seed=s).success.rate)
 
 
 def calnet_obstacle(seed: int, steps: int, update: str, workers: int = 1, sets: list[str] | None = None,
@@ -101,9 +100,8 @@ def calnet_obstacle(seed: int, steps: int, update: str, workers: int = 1, sets: 
     cascade = result.cascade
     assert cascade is not None
     found = result.module.meta.evaluation
-    run = finish(start, first_pass, found["clean_success"] if found else None,
-                 lambda n, s: evaluate(cascade, judged, episodes=n, seed=s).clean_success.rate)
-    return run[0], run[1], result.module.meta.steps, run[3]
+    return finish(start, result.module.meta.steps, first_pass, found["clean_success"] if found else None,
+                  lambda n, s: evaluate(cascade, judged, episodes=n, seed=s).clean_success.rate)
 
 
 def sb3_rate_of(model, task, clean: bool, episodes: int, seed: int) -> float:
@@ -142,8 +140,7 @@ def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, sto
         rate = sb3_rate_of(model, eval_task, clean, episodes, stop_seed)
         if rate >= TARGET:
             break
-    run = finish(start, first_pass, rate, lambda n, s: sb3_rate_of(model, eval_task, clean, n, s))
-    return run[0], run[1], model.num_timesteps, run[3]
+    return finish(start, model.num_timesteps, first_pass, rate, lambda n, s: sb3_rate_of(model, eval_task, clean, n, s))
 
 
 def report(name: str, runs: list[Run]) -> None:

@@ -105,7 +105,9 @@ class EvalReport(BaseModel):
         return out
 
 
-def _check(policy: Cascade | FlatPolicy, composed) -> None:
+def check_policy(policy: Cascade | FlatPolicy, composed) -> None:
+    """``policy`` fits the composed task (its modules' state spaces, robot and order), or an
+    IncompatibleError says how not."""
     if isinstance(policy, FlatPolicy):
         check_flat(policy, composed)
     else:
@@ -124,7 +126,7 @@ def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episod
     if random_level is not None:  # validated like a task file's (model_copy would skip the checks)
         task = TaskSpec.from_dict({**task.to_dict(), "random_level": random_level}, where="--random-level")
     composed = compose(task, registry)
-    _check(cascade, composed)
+    check_policy(cascade, composed)
     num_envs = min(num_envs, episodes)  # never more environments than episodes
     quota = math.ceil(episodes / num_envs)
     env = BatchEnv(composed, num_envs, seed=seed, nthread=nthread)
@@ -173,7 +175,7 @@ def record_video(cascade: Cascade | FlatPolicy, path: str | Path, task: TaskSpec
 
     task = task or cascade.task
     composed = compose(task, registry)
-    _check(cascade, composed)
+    check_policy(cascade, composed)
     env = BatchEnv(composed, 1, seed=seed, autoreset=False)
     generator = torch.Generator().manual_seed(seed)
     fps = fps or round(1.0 / task.control_dt)

@@ -30,7 +30,7 @@ from calnet_core.compose import ComposedTask, compose
 from calnet_core.config import TrainConfig, default_base_task
 from calnet_core.env import BatchEnv
 from calnet_core.errors import CalnetError, ConfigError, IncompatibleError, ModuleFileError
-from calnet_core.evaluate import TrainingEval, evaluate, evaluate_gym, report_numbers
+from calnet_core.evaluate import TrainingEval, check_policy, evaluate, evaluate_gym, report_numbers
 from calnet_core.files import atomic_write_text
 from calnet_core.loop import Checkpoint, run_ppo, seed_everything
 from calnet_core.module import ModuleMeta, PolicyModule, ProviderInfo
@@ -171,27 +171,26 @@ def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, 
 
         def play() -> dict[str, float]:
             return {"return": evaluate_gym(module, spec.episodes, spec.seed).mean}
-        keep = [("best.safetensors", None)]
     else:
-        task = spec.task or policy().task
-        _check_eval_task(policy(), task, registry)
+        built = policy()
+        task = spec.task or built.task
+        check_policy(built, compose(task, registry))
+        module.train()  # building the policy froze it
+        module.requires_grad_(True)
 
         def play() -> dict[str, float]:
             return report_numbers(evaluate(policy(), task, spec.episodes, seed=spec.seed,
                                            random_level=spec.random_level, registry=registry))
-        keep = [("best.safetensors", None)]
-        if module.meta.kind == "compensate":
-            keep.append(("best_cascade.safetensors", policy))
-    module.train()  # building the policy froze it
-    module.requires_grad_(True)
+    whole_cascade = policy is not None and module.meta.kind == "compensate"
 
     def keep_best(last: dict[str, float]) -> None:
         if run_dir is None:
             return
         module.meta.status, module.meta.evaluation = "checkpoint", dict(last)
         try:
-            for name, whole in keep:
-                (whole() if whole is not None else module).save(run_dir / name)  # type: ignore[union-attr]
+            module.save(run_dir / "best.safetensors")
+            if whole_cascade:
+                policy().save(run_dir / "best_cascade.safetensors")  # type: ignore[misc]
         finally:
             module.meta.status, module.meta.evaluation = "complete", None
     after, best = 0, -math.inf
@@ -201,15 +200,6 @@ def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, 
             earlier = PolicyModule.load(run_dir / "best.safetensors").meta.evaluation or {}
             best = earlier.get(spec.metric, best)
     return TrainingEval(spec, play, keep_best, after, best)
-
-
-def _check_eval_task(policy: Cascade | FlatPolicy, task: TaskSpec, registry: Registry | None) -> None:
-    from calnet_core.cascade import check_flat
-    composed = compose(task, registry)
-    if isinstance(policy, FlatPolicy):
-        check_flat(policy, composed)
-    else:
-        validate(policy, composed)
 
 
 def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None, label: str, progress: bool,
