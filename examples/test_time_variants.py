@@ -110,7 +110,7 @@ def main() -> None:
         print(row("parallel inputs", names, parallel), flush=True)
         if names in (("obstacle",) * 3, ("obstacle", "door")):
             print(row("stochastic", names, cascade, deterministic=False), flush=True)
-        if names[0] == "obstacle" and set(names) == {"obstacle"}:
+        if set(names) == {"obstacle"}:  # repeated instances of one obstacle module
             for label, soft in (("nearest acts", 0.0), ("soft, t = 0.05", 0.05), ("soft, t = 0.1", 0.1)):
                 variant = NearestActs(cascade.task, cascade.modules, cascade.bindings, cascade.order, soft=soft)
                 print(row(label, names, variant), flush=True)
