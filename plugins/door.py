@@ -20,6 +20,7 @@ from calnet_plugins.schedule import cycle_position, random_phase
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
 
 OPEN_LIFT = 5.0  # an open door is moved this far up, out of every robot's reach
+DOORWAY = 0.02  # the robot is in the doorway when its surface comes within this of the box (m)
 
 
 class DoorParams(AttributeParams):
@@ -36,6 +37,9 @@ class DoorParams(AttributeParams):
     sees_nearest: bool = Field(False, description="add the door's position relative to the nearest point of the "
                                "robot's surface and that point's distance to the box (an arm's links, not only "
                                "its end effector, can touch the closed door)")
+    clear_start: bool = Field(True, description="an episode whose robot starts in the doorway (touching or inside "
+                              "the box) starts with the door just opened: closed on the robot at t = 0, it is a hit "
+                              "no policy can avoid")
 
     @model_validator(mode="after")
     def _fits(self) -> DoorParams:
@@ -84,7 +88,14 @@ class Door(Attribute):
     def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
         self.home[ids] = sim.goal[ids]
         self.phase[ids] = random_phase(sim.rng, len(ids), self.params.randomize_phase)
+        if self.params.clear_start:
+            self.phase[ids[self.in_doorway(ids)]] = 0.0  # the start of an opening
         self.mocap[ids] = self.home[ids] + self.is_open(sim)[ids, None] * self.lift  # where it is at t = 0
+
+    def in_doorway(self, ids: np.ndarray) -> np.ndarray:
+        """(k,) whether the robot's surface nearest the box's centre is in the box (or within DOORWAY of it)."""
+        _, nearest = self.robot.nearest_surface(ids, self.home[ids])
+        return np.abs(nearest - self.home[ids]).max(axis=1) < self.params.half_size + DOORWAY
 
     def seconds_into_period(self, sim: Sim) -> np.ndarray:
         return cycle_position(sim.time, self.params.period, self.phase) * self.params.period

@@ -285,6 +285,25 @@ def test_door_blocks_the_target_until_it_opens():
     assert terminated[0] and not reached_while_closed  # reached only once the door opened
 
 
+@pytest.mark.parametrize("clear_start", [True, False])
+def test_a_door_never_starts_closed_on_the_robot(clear_start):
+    # the target 0.1 m from the ball's start: the ball starts inside the door's box
+    home = BatchEnv(TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching")]), num_envs=1).robot.home_ee()
+    spec = TaskSpec(robot="ball2d", random_level=0.0, attributes=[
+        AttributeSpec(name="reaching", params={"target": tuple(home + np.array([0.1, 0.0, 0.0]))}),
+        AttributeSpec(name="door", params={"clear_start": clear_start})])
+    env = BatchEnv(spec, num_envs=64, seed=0)
+    obs, _ = env.reset(seed=0)
+    _, _, _, _, info = env.step(np.zeros((64, 2)))
+    if clear_start:  # every door just opened: 1.5 s to go
+        np.testing.assert_array_equal(obs["door"][:, -2], 1.0)
+        np.testing.assert_allclose(obs["door"][:, -1], 1.5)
+        assert not info["violation"]["door"].any()
+    else:  # closed on the ball in about 5 / 8 of the episodes: a hit at the first step
+        assert 0.4 < info["violation"]["door"].mean() < 0.85
+        np.testing.assert_array_equal(info["violation"]["door"], obs["door"][:, -2] == 0.0)
+
+
 @pytest.mark.parametrize("margin", [0.0, 0.9])
 def test_door_margin_penalizes_being_inside_as_it_is_about_to_close(margin):
     spec = TaskSpec(robot="ball2d", random_level=0.0, attributes=[
@@ -469,3 +488,4 @@ def test_way_placement_is_the_same_at_every_random_level():
         assert (env.attributes[1].pos[:, 2] < 1.0).all()  # never moved aside (z + 10)
     np.testing.assert_array_equal(placed[0], placed[1])
     np.testing.assert_array_equal(placed[0], placed[2])
+
