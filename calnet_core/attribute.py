@@ -109,6 +109,12 @@ class Attribute:
         """(n, sum of state_fields sizes) float array."""
         return np.zeros((sim.n, 0))
 
+    def present(self, sim: Sim) -> np.ndarray | None:
+        """(n,) whether this instance is in each environment's current episode, or None: always. An
+        instance that is not (an obstacle that found no place) has nothing for its module to do, and
+        an assembled cascade skips that module there (``Cascade.act``'s ``present``)."""
+        return None
+
     def goal_clearance(self) -> float:
         """For a base attribute: the distance from the goal within which an episode starts already
         solved. The reverse curriculum starts beyond it (a start on the target is no start)."""

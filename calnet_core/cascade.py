@@ -9,6 +9,7 @@ and ``obstacle_1`` avoids two obstacles, a task it never saw in training.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,17 +56,26 @@ class Cascade:
         return self.modules[0].meta.action_size
 
     def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
-                 generator: torch.Generator | None = None) -> np.ndarray:
-        return self.act(obs, deterministic, generator).numpy()
+                 generator: torch.Generator | None = None,
+                 present: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        return self.act(obs, deterministic, generator, present=present).numpy()
 
     def act(self, obs: dict[str, np.ndarray], deterministic: bool = True,
-            generator: torch.Generator | None = None, upto: int | None = None) -> torch.Tensor:
-        """Action of the first ``upto`` bindings (all by default), clipped to [-1, 1]."""
+            generator: torch.Generator | None = None, upto: int | None = None,
+            present: Mapping[str, np.ndarray] | None = None) -> torch.Tensor:
+        """Action of the first ``upto`` bindings (all by default), clipped to [-1, 1]. ``present``
+        (``BatchEnv.presence()``) says where an instance is not in the episode: there its module
+        adds nothing."""
         action: torch.Tensor | None = None
         for b in self.bindings[:upto]:
             module = self.modules[b.module]
             out = module.act(torch.as_tensor(obs[b.instance]), action, deterministic, generator)
-            action = out if action is None else action + module.meta.weight * out
+            if action is None:
+                action = out
+            else:
+                if present is not None and b.instance in present:
+                    out = out * torch.as_tensor(present[b.instance], dtype=out.dtype)[:, None]
+                action = action + module.meta.weight * out
             action = action.clamp(-1.0, 1.0)
         assert action is not None
         return action
@@ -98,7 +108,9 @@ class FlatPolicy:
         module.requires_grad_(False)
 
     def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
-                 generator: torch.Generator | None = None) -> np.ndarray:
+                 generator: torch.Generator | None = None,
+                 present: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        """``present`` is ignored: one network sees every instance's state."""
         flat = torch.as_tensor(np.concatenate([obs[i] for i in self.ids], axis=1))
         return self.module.act(flat, None, deterministic, generator).clamp(-1.0, 1.0).numpy()
 

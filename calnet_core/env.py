@@ -253,6 +253,17 @@ class BatchEnv:
                         ", ".join(str(i) for i in np.flatnonzero(diverged)[:5]))
         return diverged
 
+    def presence(self) -> dict[str, np.ndarray]:
+        """Of each instance that can be absent from an episode (``Attribute.present``), whether it is
+        in each environment's current one: what ``Cascade.act`` takes as ``present``."""
+        out = {}
+        for attribute in self.attributes:
+            with self._blame(attribute, "present"):
+                here = attribute.present(self.sim)
+            if here is not None:
+                out[attribute.instance] = np.array(here, dtype=bool).reshape(self.num_envs)
+        return out
+
     def _observe(self) -> dict[str, np.ndarray]:
         agent = self.robot.agent_state()
         out = {}

@@ -136,7 +136,7 @@ def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episod
     obs, _ = env.reset(seed=seed)
     counted = np.zeros(num_envs, dtype=np.int64)
     while (counted < quota).any():
-        action = cascade(obs, deterministic=deterministic, generator=generator)
+        action = cascade(obs, deterministic=deterministic, generator=generator, present=env.presence())
         obs, reward, terminated, truncated, info = env.step(action)
         ended = terminated | truncated
         before = len(tracker.done)
@@ -187,7 +187,7 @@ def record_video(cascade: Cascade | FlatPolicy, path: str | Path, task: TaskSpec
             obs, _ = env.reset(seed=seed + k)
             frames.append(env.render(0, size, size, shadows))
             for _ in range(task.max_episode_steps):
-                obs, _, terminated, truncated, _ = env.step(cascade(obs, deterministic, generator))
+                obs, _, terminated, truncated, _ = env.step(cascade(obs, deterministic, generator, env.presence()))
                 frames.append(env.render(0, size, size, shadows))
                 if terminated[0] or truncated[0]:
                     break

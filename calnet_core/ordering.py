@@ -14,6 +14,7 @@ task itself.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -42,8 +43,9 @@ class _Offset(Cascade):
         self.offset: np.ndarray | None = None
 
     def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
-                 generator: torch.Generator | None = None) -> np.ndarray:
-        action = super().__call__(obs, deterministic, generator)
+                 generator: torch.Generator | None = None,
+                 present: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+        action = super().__call__(obs, deterministic, generator, present)
         if self.offset is None or self.offset.shape != action.shape:
             self.offset = self.rng.normal(0.0, self.std, action.shape)
         else:

@@ -19,6 +19,7 @@ from calnet_core.sim import Sim
 
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
 
+ASIDE = 10.0  # an obstacle with no place in an episode is put this far above its target, out of reach (m)
 SOLVABLE_TOUCH = 0.05  # solvable: the end effector counts as at the target within this of its surface (m)
 Fraction = Annotated[float, Field(ge=0, le=1)]
 
@@ -133,7 +134,7 @@ class Obstacle(Attribute):
                 break
         absent = np.flatnonzero(sim.rng.random(k) >= p.presence) if p.presence < 1 else np.zeros(0, dtype=int)
         aside = np.union1d(todo, absent)  # and where start and target are too close for the obstacle between them
-        placed[aside] = goal[aside] + np.array([0.0, 0.0, 10.0])
+        placed[aside] = goal[aside] + np.array([0.0, 0.0, ASIDE])
         self.pos[ids] = placed
 
     def after_step(self, sim: Sim) -> AttributeStep:
@@ -152,6 +153,10 @@ class Obstacle(Attribute):
             rewards=rewards,
             terminated=near if self.params.terminate_on_collision else None,
             violation=touching)
+
+    def present(self, sim: Sim) -> np.ndarray:
+        """Put aside (no place found, or absent by ``presence``), the obstacle is not in the episode."""
+        return self.pos[:, 2] < ASIDE / 2
 
     def observe(self, sim: Sim) -> np.ndarray:
         d = self.robot.dim

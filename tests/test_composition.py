@@ -259,3 +259,27 @@ def test_search_order_tries_every_order_and_keeps_the_best(tiny_set):
     assert searched.order["rule"].startswith("search") and set(searched.order["clean_success"]) == set(scores)
     with pytest.raises(IncompatibleError, match="order must be"):
         assemble(base, [obstacle, speed], task, order="random")
+
+
+def test_a_cascade_skips_the_module_of_an_obstacle_that_is_not_in_the_episode():
+    # presence 0.5: about half the environments put the obstacle aside, out of reach
+    from calnet_core import BatchEnv
+    from calnet_core.cascade import Cascade, assemble
+    from calnet_core.task import AttributeSpec, TaskSpec
+    root = "examples/modules/ball2d_"
+    base, obstacle = PolicyModule.load(root + "base.safetensors"), PolicyModule.load(root + "obstacle.safetensors")
+    task = TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"),
+                                                AttributeSpec(name="obstacle", params={"presence": 0.5})])
+    cascade = assemble(base, [obstacle], task)
+    env = BatchEnv(task, num_envs=64, seed=0)
+    obs, _ = env.reset(seed=0)
+    present = env.presence()
+    here = present["obstacle"]
+    np.testing.assert_array_equal(here, env.attributes[1].pos[:, 2] < 5)
+    assert 10 < here.sum() < 54
+    alone = Cascade.of_base(base)(obs)
+    full, skipped = cascade(obs), cascade(obs, present=present)
+    np.testing.assert_array_equal(skipped[~here], alone[~here])  # the base alone where it is aside
+    np.testing.assert_array_equal(skipped[here], full[here])
+    assert np.abs(full[~here] - alone[~here]).max() > 1e-3  # the module acts on an obstacle put aside
+    assert set(present) == {"obstacle"}  # reaching is always in the episode
