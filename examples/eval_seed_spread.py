@@ -2,7 +2,7 @@
 and each module alone (the bars are built on those), on the shipped ball2d modules (`--order
 auto`), each over several evaluation seeds of 400 episodes, and pooled.
 
-    python examples/eval_seed_spread.py [--seeds 8] [--first 1000]
+    python examples/eval_seed_spread.py [--seeds 8] [--first 1000] [--pattern 'DIR/{attr}.safetensors']
 """
 
 from __future__ import annotations
@@ -25,9 +25,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=8)
     parser.add_argument("--first", type=int, default=1000, help="the first evaluation seed (the matrix uses 1000)")
+    parser.add_argument("--pattern", default=PATTERN, help="the module set, {attr} for each file (default: the shipped)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    modules = ModuleSet.from_pattern("shipped", PATTERN, ("obstacle", "door", "speed_limit", "force_disturbance"))
+    modules = ModuleSet.from_pattern("set", args.pattern, ("obstacle", "door", "speed_limit", "force_disturbance"))
     seeds = range(args.first, args.first + args.seeds)
     print(f"| task | clean success, seed {args.first} | clean, mean [min, max] over {args.seeds} seeds | "
           "violations by attribute, mean [min, max] |\n|---|---|---|---|")
