@@ -31,14 +31,21 @@ TASKS = [("obstacle",) * 2, ("obstacle",) * 3, ("obstacle", "door"), ("door", "o
          ("obstacle", "speed_limit"), ("speed_limit", "door")]
 
 
+def here(present, instance: str):  # type: ignore[no-untyped-def]
+    """1 where the instance is in the episode (as ``Cascade.act`` skips a module where it is not)."""
+    if present is None or instance not in present:
+        return 1.0
+    return torch.as_tensor(present[instance], dtype=torch.float32)[:, None]
+
+
 class ParallelInputs(Cascade):
     """The cascade with every compensate module fed a_0 instead of a_{i-1}."""
 
-    def act(self, obs, deterministic=True, generator=None, upto=None):  # type: ignore[no-untyped-def]
+    def act(self, obs, deterministic=True, generator=None, upto=None, present=None):  # type: ignore[no-untyped-def]
         action = base = None
         for k, b in enumerate(self.bindings[:upto]):
             module = self.modules[b.module]
-            out = module.act(torch.as_tensor(obs[b.instance]), base, deterministic, generator)
+            out = module.act(torch.as_tensor(obs[b.instance]), base, deterministic, generator) * here(present, b.instance)
             if k == 0:
                 action = base = out.clamp(-1.0, 1.0)
             else:
@@ -82,12 +89,12 @@ class NearestActs(Cascade):
             out.update({i: torch.as_tensor(w[j], dtype=torch.float32)[:, None] for j, i in enumerate(instances)})
         return out
 
-    def act(self, obs, deterministic=True, generator=None, upto=None):  # type: ignore[no-untyped-def]
+    def act(self, obs, deterministic=True, generator=None, upto=None, present=None):  # type: ignore[no-untyped-def]
         share = self.shares(obs)
         action = None
         for b in self.bindings[:upto]:
             module = self.modules[b.module]
-            out = module.act(torch.as_tensor(obs[b.instance]), action, deterministic, generator)
+            out = module.act(torch.as_tensor(obs[b.instance]), action, deterministic, generator) * here(present, b.instance)
             action = out if action is None else action + module.meta.weight * out * share.get(b.instance, 1.0)
             action = action.clamp(-1.0, 1.0)
         return action

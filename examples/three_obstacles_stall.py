@@ -54,10 +54,13 @@ def main() -> None:
     last_parts = np.zeros((n, len(cascade.bindings), 2))
     for _ in range(task.max_episode_steps):
         action, parts = None, []
+        present = env.presence()  # a module whose obstacle is not in the episode adds nothing, as in Cascade.act
         with torch.no_grad():
             for b in cascade.bindings:
                 module = cascade.modules[b.module]
                 out = module.act(torch.as_tensor(obs[b.instance]), action, True, None)
+                if action is not None:
+                    out = out * torch.as_tensor(present[b.instance], dtype=out.dtype)[:, None]
                 new = (out if action is None else action + module.meta.weight * out).clamp(-1.0, 1.0)
                 parts.append((new if action is None else new - action).numpy())
                 action = new
