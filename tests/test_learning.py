@@ -438,7 +438,8 @@ def test_shipped_modules_compose_across_attributes():
     """Issue 7: different attributes keep their protection in one cascade. The modules shipped
     before the gate failed the first and last checks (obstacle > speed limit: 19% collisions; three
     obstacles: 60% clean success), those before the speed limit's margin the second (the force
-    disturbance with the speed limit: 42.5% clean success, 57.5% over the limit)."""
+    disturbance with the speed limit: 42.5% clean success, 57.5% over the limit), and the
+    evaluation before this release the third and fourth."""
     from pathlib import Path
 
     from calnet_core.composition import ModuleSet, composition_task
@@ -451,12 +452,14 @@ def test_shipped_modules_compose_across_attributes():
     names = ("speed_limit", "force_disturbance")
     pushed = evaluate(modules.cascade(names, composition_task(names), order="auto"), episodes=100)
     assert pushed.clean_success.rate >= 0.9 and pushed.violations["speed_limit"].rate <= 0.1
-    names = ("obstacle", "door")  # two door modules of the margins round fell to 44-45% here (docs/results.md)
-    bent = evaluate(modules.cascade(names, composition_task(names), order="auto"), episodes=100)
-    assert bent.clean_success.rate >= 0.7
-    names = ("obstacle",) * 3
-    three = evaluate(modules.cascade(names, composition_task(names)), episodes=100)
-    assert three.clean_success.rate >= 0.68
+    # before a cascade skipped the module of an obstacle with no place in the episode, and before
+    # the door stopped closing on a robot starting in the doorway: 83.5% clean, 16% door hits
+    names = ("obstacle", "door")
+    bent = evaluate(modules.cascade(names, composition_task(names), order="auto"), episodes=200)
+    assert bent.clean_success.rate >= 0.86 and bent.violations["door"].rate <= 0.13
+    names = ("obstacle",) * 3  # 77% before
+    three = evaluate(modules.cascade(names, composition_task(names)), episodes=200)
+    assert three.clean_success.rate >= 0.8
 
 
 def test_finetune_a_cascade_on_another_task_rebinds_and_refits(trained, tmp_path):
