@@ -110,7 +110,7 @@ def heatmap(results: dict[str, list[Cell]], path: Path) -> None:
         ax.set_xlabel("second attribute of the task")
         ax.set_ylabel("first attribute of the task")
         three = cells.get(("obstacle", "obstacle", "obstacle"))
-        extra = f"\nobstacle x3: {three.cascade.clean_success.rate:.0%}" if three else ""
+        extra = f"\nobstacle x3: {three.cascade.clean_success.rate:.1%}" if three else ""
         ax.set_title(f"{name}{extra}", fontsize=10)
     fig.suptitle("clean success (reached, no violation) of zero-shot cascades, 400 episodes each\n"
                  "row: the task's first attribute, column: its second; diagonal: the module alone", fontsize=10)
