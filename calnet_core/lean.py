@@ -93,6 +93,14 @@ class LeanUpdater:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
 
+    def release(self) -> None:
+        """Give each parameter its own storage again, as a module loaded from its file has. A view into
+        the flat buffer can sit off the alignment of a fresh tensor, and some CPU kernels then round
+        differently in the last bit: the trained module would act a little unlike its own file."""
+        for p in [*self.policy.parameters(), *self.value.parameters()]:
+            p.data = p.data.clone()
+            p.grad = None
+
     def update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
                generator: torch.Generator, gate_sparsity: float = 0.0, output_l2: float = 0.0) -> dict[str, float]:
         """``config.epochs`` passes of clipped-surrogate minibatch updates, as ``ppo_update``."""

@@ -251,6 +251,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
         sync_normalizers(module, behaviour)
     if group is not None:
         check_identical(group, module)
+    updater.release()  # the module as its file will hold it, to the last bit
     module.eval()
     module.requires_grad_(False)
     record_progress(meta, steps, iteration, curriculum, weight)

@@ -197,6 +197,9 @@ class ReferenceUpdater:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
 
+    def release(self) -> None:
+        """Nothing to give back: the parameters keep their own storage (``LeanUpdater.release``)."""
+
     def update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
                generator: torch.Generator, gate_sparsity: float = 0.0, output_l2: float = 0.0) -> dict[str, float]:
         return ppo_update(self.policy, self.value, self.optimizer, rollout, advantages, returns, config, generator,
