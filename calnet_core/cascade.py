@@ -30,6 +30,14 @@ class Binding:
     instance: str  # attribute instance id of the task
 
 
+def presence_mask(present: Mapping[str, np.ndarray] | None, instance: str) -> torch.Tensor | float:
+    """(n, 1): 1 where ``instance`` is in the episode, 0 where it is not (``BatchEnv.presence()``); 1.0
+    when nothing says it can be absent. A module's output times this is what the cascade adds."""
+    if present is None or instance not in present:
+        return 1.0
+    return torch.as_tensor(present[instance], dtype=torch.float32)[:, None]
+
+
 class Cascade:
     """Modules bound to the instances of a task; ``cascade(obs)`` gives the action."""
 
@@ -73,9 +81,7 @@ class Cascade:
             if action is None:
                 action = out
             else:
-                if present is not None and b.instance in present:
-                    out = out * torch.as_tensor(present[b.instance], dtype=out.dtype)[:, None]
-                action = action + module.meta.weight * out
+                action = action + module.meta.weight * out * presence_mask(present, b.instance)
             action = action.clamp(-1.0, 1.0)
         assert action is not None
         return action

@@ -39,7 +39,7 @@ def run(modules: ModuleSet, names: tuple[str, ...], clear_start: bool, skip: boo
     obs, _ = env.reset(seed=SEED)
     door = next((a for a in env.attributes if a.name == "door"), None)
     out = {"doorway": door.in_doorway(np.arange(N)) if door else np.zeros(N, bool),
-           "aside": ~np.stack([p for p in env.presence().values()] or [np.ones(N, bool)]).all(0)}
+           "aside": ~np.stack(list(env.presence().values()) or [np.ones(N, bool)]).all(0)}
     done, success, bad, first = (np.zeros(N, bool) for _ in range(4))
     hits: dict[str, np.ndarray] = {}
     step = 0

@@ -22,20 +22,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from calnet_core.cascade import Cascade
+from calnet_core.cascade import Cascade, presence_mask
 from calnet_core.composition import ModuleSet
 from calnet_core.evaluate import evaluate
 
 PATTERN = str(Path(__file__).parent / "modules" / "ball2d_{attr}.safetensors")
 TASKS = [("obstacle",) * 2, ("obstacle",) * 3, ("obstacle", "door"), ("door", "obstacle"), ("door", "speed_limit"),
          ("obstacle", "speed_limit"), ("speed_limit", "door")]
-
-
-def here(present, instance: str):  # type: ignore[no-untyped-def]
-    """1 where the instance is in the episode (as ``Cascade.act`` skips a module where it is not)."""
-    if present is None or instance not in present:
-        return 1.0
-    return torch.as_tensor(present[instance], dtype=torch.float32)[:, None]
 
 
 class ParallelInputs(Cascade):
@@ -45,7 +38,7 @@ class ParallelInputs(Cascade):
         action = base = None
         for k, b in enumerate(self.bindings[:upto]):
             module = self.modules[b.module]
-            out = module.act(torch.as_tensor(obs[b.instance]), base, deterministic, generator) * here(present, b.instance)
+            out = module.act(torch.as_tensor(obs[b.instance]), base, deterministic, generator) * presence_mask(present, b.instance)
             if k == 0:
                 action = base = out.clamp(-1.0, 1.0)
             else:
@@ -94,7 +87,7 @@ class NearestActs(Cascade):
         action = None
         for b in self.bindings[:upto]:
             module = self.modules[b.module]
-            out = module.act(torch.as_tensor(obs[b.instance]), action, deterministic, generator) * here(present, b.instance)
+            out = module.act(torch.as_tensor(obs[b.instance]), action, deterministic, generator) * presence_mask(present, b.instance)
             action = out if action is None else action + module.meta.weight * out * share.get(b.instance, 1.0)
             action = action.clamp(-1.0, 1.0)
         return action

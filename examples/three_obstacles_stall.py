@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from calnet_core import BatchEnv
+from calnet_core.cascade import presence_mask
 from calnet_core.composition import ModuleSet, composition_task
 
 PATTERN = str(Path(__file__).parent / "modules" / "ball2d_{attr}.safetensors")
@@ -60,7 +61,7 @@ def main() -> None:
                 module = cascade.modules[b.module]
                 out = module.act(torch.as_tensor(obs[b.instance]), action, True, None)
                 if action is not None:
-                    out = out * torch.as_tensor(present[b.instance], dtype=out.dtype)[:, None]
+                    out = out * presence_mask(present, b.instance)
                 new = (out if action is None else action + module.meta.weight * out).clamp(-1.0, 1.0)
                 parts.append((new if action is None else new - action).numpy())
                 action = new
