@@ -44,9 +44,8 @@ def run(modules: ModuleSet, names: tuple[str, ...], clear_start: bool, skip: boo
     hits: dict[str, np.ndarray] = {}
     step = 0
     while not done.all():
-        with torch.no_grad():
-            action = cascade(obs, present=env.presence() if skip else None)
-        obs, _, terminated, truncated, info = env.step(action.astype(np.float64))
+        action = cascade(obs, present=env.presence() if skip else None)  # frozen modules: no autograd
+        obs, _, terminated, truncated, info = env.step(action)
         live, step = ~done, step + 1
         for name, v in info["violation"].items():
             hits[name] = hits.get(name, np.zeros(N, bool)) | (live & v)

@@ -488,4 +488,3 @@ def test_way_placement_is_the_same_at_every_random_level():
         assert (env.attributes[1].pos[:, 2] < 1.0).all()  # never moved aside (z + 10)
     np.testing.assert_array_equal(placed[0], placed[1])
     np.testing.assert_array_equal(placed[0], placed[2])
-
