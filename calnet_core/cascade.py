@@ -283,9 +283,7 @@ def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | N
         return cascade
     from calnet_core import ordering
     if order == "auto":
-        ordered, fragilities = ordering.auto_order(unique[1:], base, registry)
-        record = {"rule": ordering.AUTO_RULE, "fragility": fragilities}
-        return ordering.reordered(cascade, [index[id(m)] for m in ordered], record)
+        return ordering.reordered(cascade, *ordering.auto_order(cascade, registry))
     chosen, scores = ordering.search_order(cascade, registry=registry)
     record = {"rule": f"search: the best clean success of each order over {ordering.SEARCH_EPISODES} episodes "
                       f"(seed {ordering.SEARCH_SEED})", "clean_success": scores}

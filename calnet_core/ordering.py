@@ -7,8 +7,9 @@ into a closed door, while only a push towards it makes an obstacle collide. A mo
 *fragility* measures this: the rise in its attribute's violation rate, on its own training task
 with its base before it, when a correlated random offset (what later modules would add) is added
 to its output. ``auto`` puts the modules in ascending order of fragility, the most fragile last;
-docs/results.md has the measurements behind the rule. ``search`` instead tries every order on the
-task itself.
+where two fragilities are too close for their measurement to tell apart (FRAGILITY_TIE), it tries
+those modules' orders on the task itself. docs/results.md has the measurements behind the rule.
+``search`` tries every order on the task.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from calnet_core.module import PolicyModule
 from calnet_core.registry import Registry
 from calnet_core.task import TaskSpec
 
-AUTO_RULE = "auto: ascending fragility (violation rise under a later offset), the most fragile last"
+AUTO_RULE = ("auto: ascending fragility (violation rise under a later offset), the most fragile last; "
+             "fragilities less than 0.1 apart ordered by search on the task")
 FRAGILITY_EPISODES = 100
 FRAGILITY_NOISE = 0.3  # std of the offset, as a later module's correction (compensate.prev_noise's scale)
 FRAGILITY_CORR = 0.9
@@ -112,12 +114,44 @@ def module_fragility(module: PolicyModule, base: PolicyModule, registry: Registr
     return recorded if recorded is not None else fragility(module, base, registry)
 
 
-def auto_order(modules: list[PolicyModule], base: PolicyModule,
-               registry: Registry | None = None) -> tuple[list[PolicyModule], dict[str, float]]:
-    """``modules`` sorted for a cascade (ascending fragility; stable for ties) and the fragilities."""
-    keys = {id(m): module_fragility(m, base, registry) for m in modules}
-    ordered = sorted(modules, key=lambda m: keys[id(m)])
-    return ordered, {m.meta.attribute or "": keys[id(m)] for m in modules}
+FRAGILITY_TIE = 0.1  # closer fragilities are within their noise: over FRAGILITY_EPISODES episodes each,
+                     # the difference of two has a standard error of about 0.06
+
+
+def tied_groups(ordered: list[int], keys: Mapping[int, float], tie: float = FRAGILITY_TIE) -> list[list[int]]:
+    """``ordered`` (ascending ``keys``) cut into runs whose neighbours are less than ``tie`` apart."""
+    groups: list[list[int]] = []
+    for k in ordered:
+        if groups and keys[k] - keys[groups[-1][-1]] < tie:
+            groups[-1].append(k)
+        else:
+            groups.append([k])
+    return groups
+
+
+def auto_order(cascade: Cascade, registry: Registry | None = None) -> tuple[list[int], dict[str, Any]]:
+    """The stages after the base (module indices) in ascending fragility, and the record of how.
+    Where neighbouring fragilities are within FRAGILITY_TIE, the measurement cannot tell the
+    modules apart: the orders within such runs are tried on the task (``search_order``) and the
+    best is kept, the fragility order winning ties."""
+    base = cascade.modules[cascade.bindings[0].module]
+    stages = list(dict.fromkeys(b.module for b in cascade.bindings[1:]))
+    keys = {k: module_fragility(cascade.modules[k], base, registry) for k in stages}
+    ordered = sorted(stages, key=lambda k: keys[k])
+    record: dict[str, Any] = {"rule": AUTO_RULE, "fragility": {_name(cascade, k): keys[k] for k in stages}}
+    groups = tied_groups(ordered, keys)
+    if all(len(g) == 1 for g in groups):
+        return ordered, record
+    runs = itertools.product(*(itertools.permutations(g) for g in groups))
+    candidates = [list(itertools.chain.from_iterable(r)) for r in itertools.islice(runs, MAX_ORDERS)]
+    chosen, scores = search_order(cascade, orders=candidates, registry=registry)
+    record["tied"] = [[_name(cascade, k) for k in g] for g in groups if len(g) > 1]
+    record["clean_success"] = scores
+    return chosen, record
+
+
+def _name(cascade: Cascade, module: int) -> str:
+    return cascade.modules[module].meta.attribute or str(module)
 
 
 SEARCH_EPISODES = 100
@@ -126,21 +160,23 @@ MAX_ORDERS = 24
 
 
 def search_order(cascade: Cascade, episodes: int = SEARCH_EPISODES, seed: int = SEARCH_SEED,
-                 registry: Registry | None = None) -> tuple[list[int], dict[str, float]]:
-    """Try every order of the cascade's distinct modules after the base on its own task (at most
-    MAX_ORDERS) and return the best (clean success, then fewer violations, then the given order
-    on ties) as module indices, with each order's clean success."""
+                 registry: Registry | None = None,
+                 orders: list[list[int]] | None = None) -> tuple[list[int], dict[str, float]]:
+    """Try ``orders`` of the cascade's distinct modules after the base (module indices; by default
+    every order, at most MAX_ORDERS) on its own task and return the best (clean success, then fewer
+    violations, then the earlier order on ties), with each order's clean success."""
     from calnet_core.evaluate import evaluate
 
-    stages = list(dict.fromkeys(b.module for b in cascade.bindings[1:]))
-    orders = list(itertools.islice(itertools.permutations(stages), MAX_ORDERS))
+    if orders is None:
+        stages = list(dict.fromkeys(b.module for b in cascade.bindings[1:]))
+        orders = [list(p) for p in itertools.islice(itertools.permutations(stages), MAX_ORDERS)]
     scores: dict[str, float] = {}
     best: tuple[float, float, int] | None = None
-    chosen = stages
+    chosen = orders[0]
     for k, perm in enumerate(orders):
         trial = reordered(cascade, list(perm))
         report = evaluate(trial, episodes=episodes, seed=seed, registry=registry)
-        name = " > ".join(cascade.modules[m].meta.attribute or str(m) for m in perm)
+        name = " > ".join(_name(cascade, m) for m in perm)
         scores[name] = report.clean_success.rate
         violations = sum(r.rate for r in report.violations_by_attribute.values())
         key = (report.clean_success.rate, -violations, -k)

@@ -384,7 +384,8 @@ def assemble(
         help="a task file to bind the modules to (default: the base's task plus one instance per module)")] = None,
     force: Annotated[bool, typer.Option(help="overwrite --out")] = False,
     order: Annotated[str, typer.Option(
-        help="'given': the order of the task (or of MODULES); 'auto': by the rule of docs/results.md; "
+        help="'given': the order of the task (or of MODULES); 'auto': by fragility, the most fragile last, "
+             "near-ties tried on the task (docs/results.md); "
              "'search': try every order on the task, keep the best clean success")] = "given",
 ) -> None:
     """Chain a base and compensate modules into a cascade file; one module may serve several instances."""

@@ -229,6 +229,24 @@ def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragili
     assert assemble(base, [speed, obstacle], task).order == {"rule": "given"}
 
 
+def test_auto_order_tries_the_orders_of_modules_whose_fragilities_it_cannot_tell_apart(tiny_set):
+    from calnet_core import ordering
+    from calnet_core.cascade import assemble
+    assert ordering.tied_groups([3, 1, 2, 4], {3: 0.0, 1: 0.05, 2: 0.3, 4: 0.39}) == [[3, 1], [2, 4]]
+    assert ordering.tied_groups([1, 2, 3], {1: 0.0, 2: 0.08, 3: 0.16}) == [[1, 2, 3]]  # a run, not pairs
+    base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
+    task = composition_task(("speed_limit", "obstacle"))
+    obstacle.meta.fragility, speed.meta.fragility = 0.2, 0.15
+    cascade = assemble(base, [speed, obstacle], task, order="auto")
+    scores = cascade.order["clean_success"]
+    assert cascade.order["tied"] == [["speed_limit", "obstacle"]]
+    assert set(scores) == {"speed_limit > obstacle", "obstacle > speed_limit"}
+    chosen = " > ".join(b.instance for b in cascade.bindings[1:])
+    assert scores[chosen] == max(scores.values())  # the best on the task
+    _, searched = ordering.search_order(assemble(base, [speed, obstacle], task))
+    assert searched == scores  # the same trial as --order search, on these two
+
+
 def test_fragility_of_the_shipped_modules_puts_the_speed_limit_last():
     """Measured on real modules: a later offset breaks a speed limit more than an obstacle."""
     from pathlib import Path
