@@ -45,9 +45,15 @@ class _MLP:
         outs = [x]
         last = len(self.layers) - 1
         for i, lin in enumerate(self.layers):
-            y = torch.addmm(lin.bias, outs[-1], lin.weight.t())
-            if i < last:
-                y = y.tanh_() if self.tanh else y.clamp_(min=0.0)
+            if i < last and self.tanh:
+                # tanh z = 2 sigmoid(2 z) - 1: within 2e-7 of torch.tanh, which took 2.6x as long
+                # at 1024 x 64 (benchmarks/update_speed.py); 2 z comes out of the addmm exactly
+                y = torch.addmm(lin.bias, outs[-1], lin.weight.t(), beta=2.0, alpha=2.0)
+                y = y.sigmoid_().mul_(2.0).sub_(1.0)
+            else:
+                y = torch.addmm(lin.bias, outs[-1], lin.weight.t())
+                if i < last:
+                    y = y.clamp_(min=0.0)
             outs.append(y)
         return outs
 
@@ -55,7 +61,12 @@ class _MLP:
         """``d``: the loss's gradient with respect to the MLP's output."""
         for i in range(len(self.layers) - 1, -1, -1):
             lin = self.layers[i]
-            torch.mm(d.t(), outs[i], out=lin.weight.grad)
+            # dW = d^T x as the product with the wider result: for a first layer's few inputs,
+            # d^T x took 5x as long as (x^T d)^T at 1024 rows (torch.mm on MKL here is slow on narrow products)
+            if lin.in_features < lin.out_features:
+                lin.weight.grad.copy_(torch.mm(outs[i].t(), d).t())
+            else:
+                torch.mm(d.t(), outs[i], out=lin.weight.grad)
             torch.sum(d, 0, out=lin.bias.grad)
             if i:
                 d = d.mm(lin.weight)
