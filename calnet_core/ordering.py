@@ -185,6 +185,22 @@ def search_order(cascade: Cascade, episodes: int = SEARCH_EPISODES, seed: int = 
     return chosen, scores
 
 
+def describe_order(record: Mapping[str, Any]) -> list[str]:
+    """How a cascade's order was picked (its ``order`` record), a line each; none for the given order."""
+    rule = str(record.get("rule", "given"))
+    if rule == "given":
+        return []
+    lines = [f"order: {rule}"]
+    if "fragility" in record:
+        lines.append("fragility: " + ", ".join(f"{k} {v:.2f}" for k, v in record["fragility"].items()))
+    if "tied" in record:
+        lines.append("too close to tell apart, so tried on the task: " + "; ".join(", ".join(g) for g in record["tied"]))
+    if "clean_success" in record:
+        lines.append("clean success of each order tried: "
+                     + ", ".join(f"{k} {v:.1%}" for k, v in record["clean_success"].items()))
+    return lines
+
+
 def reordered(cascade: Cascade, module_order: list[int], record: dict[str, Any] | None = None) -> Cascade:
     """The cascade with its stages after the base sorted by ``module_order`` (module indices);
     the instances one module serves keep their order."""

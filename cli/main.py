@@ -392,6 +392,7 @@ def assemble(
     from calnet_core.cascade import assemble as build
     from calnet_core.files import refuse_existing
     from calnet_core.module import PolicyModule
+    from calnet_core.ordering import describe_order
     from calnet_core.task import TaskSpec
     refuse_existing(out, force, "cascade file")
     loaded: dict[Path, PolicyModule] = {}
@@ -403,6 +404,8 @@ def assemble(
     cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec, order=order)
     cascade.save(out)
     for line in cascade.describe():
+        console.print(f"  {line}", highlight=False)
+    for line in describe_order(cascade.order):
         console.print(f"  {line}", highlight=False)
     console.print(f"cascade of {len(cascade.bindings)} stages ({len(cascade.modules)} modules) written to {out}")
 

@@ -301,3 +301,23 @@ def test_a_cascade_skips_the_module_of_an_obstacle_that_is_not_in_the_episode():
     np.testing.assert_array_equal(skipped[here], full[here])
     assert np.abs(full[~here] - alone[~here]).max() > 1e-3  # the module acts on an obstacle put aside
     assert set(present) == {"obstacle"}  # reaching is always in the episode
+
+
+def test_calnet_assemble_says_how_auto_ordered_the_shipped_obstacle_and_door(tmp_path):
+    """Their recorded fragilities (0.10, 0.16) are within the tie: the order is tried on the task."""
+    from typer.testing import CliRunner
+
+    from calnet_cli.main import app
+    from calnet_core.cascade import load_cascade
+    modules = "examples/modules/ball2d_{}.safetensors"
+    out = tmp_path / "c.safetensors"
+    r = CliRunner().invoke(app, ["assemble", modules.format("base"), modules.format("door"), modules.format("obstacle"),
+                                 "--order", "auto", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    text = " ".join(r.output.split())
+    assert "fragility: door 0.16, obstacle 0.10" in text and "too close to tell apart" in text
+    order = load_cascade(out).order
+    assert order["tied"] == [["obstacle", "door"]] and set(order["clean_success"]) == {"obstacle > door",
+                                                                                        "door > obstacle"}
+    chosen = " > ".join(b.instance for b in load_cascade(out).bindings[1:])
+    assert order["clean_success"][chosen] == max(order["clean_success"].values())
