@@ -47,7 +47,7 @@ class _MLP:
         for i, lin in enumerate(self.layers):
             if i < last and self.tanh:
                 # tanh z = 2 sigmoid(2 z) - 1: within 2e-7 of torch.tanh, which took 2.6x as long
-                # at 1024 x 64 (benchmarks/update_speed.py); 2 z comes out of the addmm exactly
+                # at 1024 x 64 (benchmarks/lean_kernels.py); 2 z comes out of the addmm exactly
                 y = torch.addmm(lin.bias, outs[-1], lin.weight.t(), beta=2.0, alpha=2.0)
                 y = y.sigmoid_().mul_(2.0).sub_(1.0)
             else:

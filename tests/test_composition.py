@@ -1,6 +1,7 @@
 """Composition: the gate, perturbed previous actions, the penalty options, the composition matrix."""
 
 import itertools
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -309,7 +310,7 @@ def test_calnet_assemble_says_how_auto_ordered_the_shipped_obstacle_and_door(tmp
 
     from calnet_cli.main import app
     from calnet_core.cascade import load_cascade
-    modules = "examples/modules/ball2d_{}.safetensors"
+    modules = str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{}.safetensors")
     out = tmp_path / "c.safetensors"
     r = CliRunner().invoke(app, ["assemble", modules.format("base"), modules.format("door"), modules.format("obstacle"),
                                  "--order", "auto", "--out", str(out)])
