@@ -14,6 +14,7 @@ import statistics
 import time
 
 import torch
+from torch import nn
 
 from calnet_core.lean import _MLP, LeanUpdater
 from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
@@ -23,25 +24,13 @@ from calnet_core.ppo import PPOConfig, Rollout, ppo_update
 class PlainMLP(_MLP):
     """The lean update's MLP with ``torch.tanh`` and d^T x for every layer (the last release's)."""
 
-    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        outs = [x]
-        last = len(self.layers) - 1
-        for i, lin in enumerate(self.layers):
-            y = torch.addmm(lin.bias, outs[-1], lin.weight.t())
-            if i < last:
-                y = y.tanh_() if self.tanh else y.clamp_(min=0.0)
-            outs.append(y)
-        return outs
+    def hidden(self, lin: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+        y = torch.addmm(lin.bias, x, lin.weight.t())
+        return y.tanh_() if self.tanh else y.clamp_(min=0.0)
 
-    def backward(self, outs: list[torch.Tensor], d: torch.Tensor) -> None:
-        for i in range(len(self.layers) - 1, -1, -1):
-            lin = self.layers[i]
-            torch.mm(d.t(), outs[i], out=lin.weight.grad)
-            torch.sum(d, 0, out=lin.bias.grad)
-            if i:
-                d = d.mm(lin.weight)
-                h = outs[i]
-                d = d.mul_(1.0 - h * h) if self.tanh else d.mul_(h > 0)
+    @staticmethod
+    def weight_grad(lin: nn.Linear, x: torch.Tensor, d: torch.Tensor) -> None:
+        torch.mm(d.t(), x, out=lin.weight.grad)
 
 
 def updater(policy: GaussianPolicy, value: ValueNet, plain: bool) -> LeanUpdater:

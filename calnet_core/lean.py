@@ -45,28 +45,31 @@ class _MLP:
         outs = [x]
         last = len(self.layers) - 1
         for i, lin in enumerate(self.layers):
-            if i < last and self.tanh:
-                # tanh z = 2 sigmoid(2 z) - 1: within 2e-7 of torch.tanh, which took 2.6x as long
-                # at 1024 x 64 (benchmarks/lean_kernels.py); 2 z comes out of the addmm exactly
-                y = torch.addmm(lin.bias, outs[-1], lin.weight.t(), beta=2.0, alpha=2.0)
-                y = y.sigmoid_().mul_(2.0).sub_(1.0)
-            else:
-                y = torch.addmm(lin.bias, outs[-1], lin.weight.t())
-                if i < last:
-                    y = y.clamp_(min=0.0)
-            outs.append(y)
+            outs.append(self.hidden(lin, outs[-1]) if i < last else torch.addmm(lin.bias, outs[-1], lin.weight.t()))
         return outs
+
+    def hidden(self, lin: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+        """A hidden layer: its linear map and activation."""
+        if not self.tanh:
+            return torch.addmm(lin.bias, x, lin.weight.t()).clamp_(min=0.0)
+        # tanh z = 2 sigmoid(2 z) - 1: within 2e-7 of torch.tanh, which took 2.6x as long at
+        # 1024 x 64 (benchmarks/lean_kernels.py); 2 z comes out of the addmm exactly
+        return torch.addmm(lin.bias, x, lin.weight.t(), beta=2.0, alpha=2.0).sigmoid_().mul_(2.0).sub_(1.0)
+
+    @staticmethod
+    def weight_grad(lin: nn.Linear, x: torch.Tensor, d: torch.Tensor) -> None:
+        """dW = d^T x, as the product with the wider result: for a first layer's few inputs, d^T x
+        took 5x as long as (x^T d)^T at 1024 rows (torch.mm on MKL here is slow on narrow products)."""
+        if lin.in_features < lin.out_features:
+            lin.weight.grad.copy_(torch.mm(x.t(), d).t())
+        else:
+            torch.mm(d.t(), x, out=lin.weight.grad)
 
     def backward(self, outs: list[torch.Tensor], d: torch.Tensor) -> None:
         """``d``: the loss's gradient with respect to the MLP's output."""
         for i in range(len(self.layers) - 1, -1, -1):
             lin = self.layers[i]
-            # dW = d^T x as the product with the wider result: for a first layer's few inputs,
-            # d^T x took 5x as long as (x^T d)^T at 1024 rows (torch.mm on MKL here is slow on narrow products)
-            if lin.in_features < lin.out_features:
-                lin.weight.grad.copy_(torch.mm(outs[i].t(), d).t())
-            else:
-                torch.mm(d.t(), outs[i], out=lin.weight.grad)
+            self.weight_grad(lin, outs[i], d)
             torch.sum(d, 0, out=lin.bias.grad)
             if i:
                 d = d.mm(lin.weight)
