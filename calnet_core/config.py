@@ -46,9 +46,6 @@ class CompensateConfig(BaseModel):
     gate_sparsity: float = Field(0.02, ge=0, description="loss coefficient of mean g(s_i) for a gated module (net.gate = true)")
     output_l2: float = Field(0.0, ge=0, description="loss coefficient of the mean ||mu(s_i, a_{i-1})||^2 of the policy's "
                              "(gated) mean: a direct pull to zero, unlike the reward penalty seen only through returns")
-    share_instances: bool = Field(False, description="fine-tuning a module that serves several instances (one obstacle "
-                                  "module on several obstacles): train it on the last, with copies of it on the others "
-                                  "that take its weights and normalizers before every rollout (False: refuse)")
 
 
 class EvalConfig(BaseModel):

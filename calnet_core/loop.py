@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
@@ -93,7 +93,7 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             log: RunLog | None = None, progress: ProgressHook | None = None,
             checkpoint: Checkpoint | None = None, resume: TrainState | None = None,
             stop: Callable[[], bool] | None = None, group: Group | None = None,
-            evaluator: TrainingEval | None = None, copies: Sequence[PolicyModule] = ()) -> bool:
+            evaluator: TrainingEval | None = None) -> bool:
     """Train ``module`` (bound to ``module.meta.instance``) on ``source`` until the curriculum is
     done or the step budget is spent. ``prefix`` (frozen) gives a_{i-1}; the module's weight
     ramps unless ``weight_fixed`` is given.
@@ -104,9 +104,6 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     iteration: if true, training ends there with a checkpoint. Returns False if it was stopped.
     ``evaluator`` evaluates the policy when due (``config.eval``); training ends, complete, at
     the first evaluation that passes.
-
-    ``copies`` are modules of ``prefix`` that serve the module's other instances: before every
-    rollout they take its weights and normalizers, so that one module learns to act beside itself.
 
     With ``group`` (``calnet_core.parallel``) this process is one of ``group.size`` that train
     together: ``source`` holds its ``num_envs / size`` environments, each minibatch is
@@ -152,12 +149,6 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
 
     resumable = not ppo.overlap and group is None and hasattr(source, "get_state")
 
-    def sync_copies() -> None:
-        """The copies act as the module does now (the behaviour policy's normalizers, as it collects)."""
-        for c in copies:
-            sync_weights(c, module)
-            sync_normalizers(c, behaviour)
-
     def snapshot() -> TrainState:
         state = TrainState(facts={"steps": steps, "iteration": iteration, "weight": weight, "seed": config.seed,
                                   "elapsed": time.perf_counter() - start, "curriculum": curriculum.get_state()})
@@ -186,7 +177,6 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
 
     completed = True
     pending: Future | None = None
-    sync_copies()
     if executor is not None:
         pending = executor.submit(collector.collect, *schedules(0))
     try:
@@ -196,7 +186,6 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             weight, penalty = schedules(steps)
             rollout_start = time.perf_counter()
             if pending is None:
-                sync_copies()
                 rollout, advantages, returns = collector.collect(weight, penalty)
             else:  # the rollout collected during the last update; start the next with the weights so far
                 rollout, advantages, returns = pending.result()
@@ -210,7 +199,6 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             pending = None
             if executor is not None and steps + ppo.batch_size < config.total_steps:
                 sync_weights(behaviour, module)
-                sync_copies()
                 pending = executor.submit(collector.collect, *schedules(steps + ppo.batch_size))
             update_start = time.perf_counter()
             stats = updater.update(rollout, advantages, returns, local, generator, **regularizers)
@@ -229,8 +217,6 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             if evaluator is not None and evaluator.due(steps):
                 if behaviour is not module:
                     sync_normalizers(module, behaviour)
-                else:  # the cascade evaluated holds the copies (overlapped, a rollout is using them)
-                    sync_copies()
                 record_progress(meta, steps, iteration, curriculum, weight)  # the weight the cascade uses
                 row.update(evaluator(steps))
                 module.train()  # evaluating froze it
@@ -263,9 +249,6 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             executor.shutdown(wait=True)
     if behaviour is not module:
         sync_normalizers(module, behaviour)
-    for c in copies:  # the copies end as the module does
-        sync_weights(c, module)
-        sync_normalizers(c, module)
     if group is not None:
         check_identical(group, module)
     updater.release()  # the module as its file will hold it, to the last bit

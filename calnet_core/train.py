@@ -13,13 +13,12 @@ the uninterrupted run with the same seed ends, bit for bit (``tests/test_resume.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import signal
 import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -206,8 +205,7 @@ def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, 
 def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None, label: str, progress: bool,
          prefix: Cascade | None = None, weight_fixed: float | None = None,
          registry: Registry | None = None, resume: Resume | None = None,
-         group: Group | None = None, evaluator: TrainingEval | None = None,
-         copies: Sequence[PolicyModule] = ()) -> list[dict[str, Any]]:
+         group: Group | None = None, evaluator: TrainingEval | None = None) -> list[dict[str, Any]]:
     """Train with a progress bar and a run log, close the source, save the final module (a
     compensate module with its activity and fragility, measured once training is over)."""
     log = RunLog(run_dir, resume_after=resume.iteration if resume is not None else None,
@@ -218,7 +216,7 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
             completed = run_ppo(source, module, config, prefix=prefix, weight_fixed=weight_fixed, log=log,
                                 progress=hook, checkpoint=_checkpointer(run_dir, module),
                                 resume=resume.state if resume is not None else None, stop=stop, group=group,
-                                evaluator=evaluator, copies=copies)
+                                evaluator=evaluator)
     except KeyboardInterrupt:  # stopped at once: the module as it is, no new checkpoint
         if run_dir is not None:
             module.meta.status = "interrupted"
@@ -258,11 +256,8 @@ def _one_worker(config: TrainConfig, what: str) -> None:
 def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig, run_dir: Path | None,
                    progress: bool, prefix: Cascade | None, registry: Registry | None,
                    module: PolicyModule | None = None, weight_fixed: float | None = None,
-                   resume: Resume | None = None, copies: Sequence[PolicyModule] = ()) -> TrainResult:
+                   resume: Resume | None = None) -> TrainResult:
     if config.workers > 1:
-        if copies:
-            raise ConfigError(f"compensate.share_instances trains in one process (the copies are synced in it); "
-                              f"expected workers = 1, found {config.workers}")
         if registry is not None and registry is not get_registry():
             raise ConfigError(f"workers = {config.workers} needs the installed plugins (each worker process loads "
                               "them by entry point); found a registry built in this process: expected workers = 1")
@@ -289,7 +284,7 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
     evaluator = _evaluator(config, module, run_dir, registry, policy, resume)
     if config.workers == 1:
         rows = _run(env, module, config, run_dir, label, progress, prefix, weight_fixed, registry, resume,
-                    evaluator=evaluator, copies=copies)
+                    evaluator=evaluator)
     else:
         grad_size = sum(p.numel() for net in (module.policy, module.value) for p in net.parameters())
         norm_size = 2 * (module.obs_norm.mean.numel() + module.value_norm.mean.numel()) + 2
@@ -354,11 +349,9 @@ def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path 
     earlier ones frozen. The module's weight stays at the value it reached."""
     full = load_cascade(cascade_path, registry)
     last = full.bindings[-1]
-    shared = sum(b.module == last.module for b in full.bindings) > 1
-    if shared and not config.compensate.share_instances:
+    if sum(b.module == last.module for b in full.bindings) > 1:
         raise IncompatibleError("the last module of this cascade is bound to several instances; fine-tuning "
-                                "trains a module bound once: set compensate.share_instances = true to train it "
-                                "with copies of it on the other instances, or train an attribute on the cascade")
+                                "trains a module bound once (train an attribute on the cascade instead)")
     module = full.modules[last.module]
     if resume is not None:  # the checkpoint's module takes the place of the cascade's last
         full.modules[last.module] = module = resume.module
@@ -373,12 +366,6 @@ def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path 
     if len(full.bindings) == 1:
         return _train_on_task(task, last.instance, "base", config, run_dir, progress, None, registry, module,
                               resume=resume)
-    if shared:  # the module's other instances get a copy of it, synced with it during training
-        twin = copy.deepcopy(module)
-        prefix = Cascade(task, [twin if k == last.module else m for k, m in enumerate(full.modules)],
-                         full.bindings[:-1])
-        return _train_on_task(task, last.instance, "compensate", config, run_dir, progress, prefix, registry,
-                              module, weight_fixed=module.meta.weight, resume=resume, copies=[twin])
     prefix = Cascade(task, [m for k, m in enumerate(full.modules) if k != last.module],
                      [Binding(b.module - (b.module > last.module), b.instance) for b in full.bindings[:-1]])
     return _train_on_task(task, last.instance, "compensate", config, run_dir, progress, prefix, registry,

@@ -475,37 +475,6 @@ def test_finetune_a_cascade_on_another_task_rebinds_and_refits(trained, tmp_path
         finetune(tiny("finetune").model_copy(update={"task": arm}), tmp_path / "two.safetensors", progress=False)
 
 
-def test_finetune_one_module_on_several_instances_with_copies_synced_before_every_rollout(trained, tmp_path,
-                                                                                         monkeypatch):
-    from calnet_core.collector import Collector
-    two = assemble(trained["base"].module, [trained["obstacle"].module], TaskSpec.from_dict(TWO_OBSTACLES))
-    two.save(tmp_path / "two.safetensors")  # one obstacle module on both obstacles
-    with pytest.raises(IncompatibleError, match="compensate.share_instances = true"):
-        finetune(tiny("finetune"), tmp_path / "two.safetensors", progress=False)
-    with pytest.raises(ConfigError, match="expected workers = 1"):
-        finetune(tiny("finetune", "compensate.share_instances=true", "workers=2"), tmp_path / "two.safetensors",
-                 progress=False)
-    synced = []
-    collect = Collector.collect
-
-    def checked(self, *args):  # the copy on obstacle_0 acts as the trained module does, at every rollout
-        twin = self.prefix.modules[self.prefix.bindings[-1].module]
-        synced.append(all(torch.equal(a, b) for a, b in zip(twin.tensors().values(), self.module.tensors().values())))
-        return collect(self, *args)
-
-    monkeypatch.setattr(Collector, "collect", checked)
-    result = finetune(tiny("finetune", "compensate.share_instances=true", "total_steps=512"),
-                      tmp_path / "two.safetensors", tmp_path / "run", progress=False)
-    assert len(synced) == 4 and all(synced)
-    cascade = load_cascade(tmp_path / "run" / "cascade.safetensors")
-    assert [b.instance for b in cascade.bindings] == ["reaching", "obstacle_0", "obstacle_1"]
-    twin, module = (cascade.modules[b.module] for b in cascade.bindings[1:])
-    assert all(torch.equal(t, twin.tensors()[k]) for k, t in module.tensors().items())  # they end the same
-    before = trained["obstacle"].module.tensors()
-    assert any(not torch.equal(t, before[k]) for k, t in module.tensors().items() if k.startswith("policy."))
-    assert result.module.meta.instance == "obstacle_1"
-
-
 def test_a_curriculum_on_a_gymnasium_id_is_refused_not_ignored():
     cfg = TrainConfig.load(None, ["env_id=InvertedPendulum-v5", "curriculum.enabled=true"], defaults_for("ppo"))
     with pytest.raises(ConfigError, match="expected curriculum.enabled = false"):
