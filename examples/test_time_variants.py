@@ -8,7 +8,10 @@ each against the cascade as it is (`--order auto`, 400 episodes, seed 1000):
 - *nearest acts*: of the instances that one obstacle module serves, only the one whose obstacle
   is nearest to the robot adds its correction (per environment and step), so that corrections
   of one module for different obstacles do not cancel; *soft*: each adds its correction weighted
-  by softmax(-gap / t) over the instances (the weights sum to one).
+  by softmax(-gap / t) over the instances (the weights sum to one);
+- *nearest last*: the instances one obstacle module serves stay in the chain, each env and step
+  in the order of its obstacles' distance, the farthest first and the nearest last (the last word
+  to the obstacle most at stake); *nearest first*, the reverse.
 
     python examples/test_time_variants.py
 
@@ -93,6 +96,34 @@ class NearestActs(Cascade):
         return action
 
 
+class DistanceOrdered(NearestActs):
+    """Every instance of a repeated obstacle module acts, chained in order of distance (per
+    environment and step): the farthest first and the nearest last, or the reverse."""
+
+    def __init__(self, *args, nearest_last: bool = True, **kwargs):  # type: ignore[no-untyped-def]
+        super().__init__(*args, **kwargs)
+        self.nearest_last = nearest_last
+
+    def act(self, obs, deterministic=True, generator=None, upto=None, present=None):  # type: ignore[no-untyped-def]
+        base, rest = self.bindings[0], self.bindings[1:upto]
+        assert len({b.module for b in rest}) == 1, "one module serving every instance after the base"
+        module = self.modules[rest[0].module]
+        instances = [b.instance for b in rest]
+        rel, radius = state_slice(module.meta, "obstacle_rel"), state_slice(module.meta, "obstacle_radius")
+        here = np.stack([np.ones(len(obs[i])) if present is None or i not in present else present[i] for i in instances])
+        gap = np.stack([np.linalg.norm(obs[i][:, rel], axis=1) - obs[i][:, radius.start] for i in instances])
+        gap = np.where(here > 0, gap, np.inf)  # an obstacle put aside goes first, where it adds nothing
+        order = np.argsort(-gap if self.nearest_last else gap, axis=0, kind="stable")
+        states, envs = np.stack([obs[i] for i in instances]), np.arange(gap.shape[1])
+        action = self.modules[base.module].act(torch.as_tensor(obs[base.instance]), None, deterministic,
+                                               generator).clamp(-1.0, 1.0)
+        for k in range(len(instances)):
+            out = module.act(torch.as_tensor(states[order[k], envs]), action, deterministic, generator)
+            mask = torch.as_tensor(here[order[k], envs], dtype=torch.float32)[:, None]
+            action = (action + module.meta.weight * out * mask).clamp(-1.0, 1.0)
+        return action
+
+
 def row(label: str, names: tuple[str, ...], cascade: Cascade, deterministic: bool = True) -> str:
     rep = evaluate(cascade, episodes=400, seed=1000, deterministic=deterministic)
     rates = ", ".join(f"{k} {r.rate:.1%}" for k, r in rep.violations.items())
@@ -113,6 +144,9 @@ def main() -> None:
         if set(names) == {"obstacle"}:  # repeated instances of one obstacle module
             for label, soft in (("nearest acts", 0.0), ("soft, t = 0.05", 0.05), ("soft, t = 0.1", 0.1)):
                 variant = NearestActs(cascade.task, cascade.modules, cascade.bindings, cascade.order, soft=soft)
+                print(row(label, names, variant), flush=True)
+            for label, last in (("nearest last", True), ("nearest first", False)):
+                variant = DistanceOrdered(cascade.task, cascade.modules, cascade.bindings, cascade.order, nearest_last=last)
                 print(row(label, names, variant), flush=True)
 
 
