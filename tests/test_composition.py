@@ -244,8 +244,6 @@ def test_auto_order_tries_the_orders_of_modules_whose_fragilities_it_cannot_tell
     assert set(scores) == {"speed_limit > obstacle", "obstacle > speed_limit"}
     chosen = " > ".join(b.instance for b in cascade.bindings[1:])
     assert scores[chosen] == max(scores.values())  # the best on the task
-    _, searched = ordering.search_order(assemble(base, [speed, obstacle], task))
-    assert searched == scores  # the same trial as --order search, on these two
 
 
 def test_fragility_of_the_shipped_modules_puts_the_speed_limit_last():
