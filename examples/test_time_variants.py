@@ -96,7 +96,7 @@ class NearestActs(Cascade):
         return action
 
 
-class DistanceOrdered(NearestActs):
+class DistanceOrdered(Cascade):
     """Every instance of a repeated obstacle module acts, chained in order of distance (per
     environment and step): the farthest first and the nearest last, or the reverse."""
 
@@ -110,7 +110,8 @@ class DistanceOrdered(NearestActs):
         module = self.modules[rest[0].module]
         instances = [b.instance for b in rest]
         rel, radius = state_slice(module.meta, "obstacle_rel"), state_slice(module.meta, "obstacle_radius")
-        here = np.stack([np.ones(len(obs[i])) if present is None or i not in present else present[i] for i in instances])
+        here = np.stack([np.broadcast_to(np.asarray(presence_mask(present, i), dtype=float).reshape(-1), len(obs[i]))
+                         for i in instances])
         gap = np.stack([np.linalg.norm(obs[i][:, rel], axis=1) - obs[i][:, radius.start] for i in instances])
         gap = np.where(here > 0, gap, np.inf)  # an obstacle put aside goes first, where it adds nothing
         order = np.argsort(-gap if self.nearest_last else gap, axis=0, kind="stable")
