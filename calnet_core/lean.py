@@ -1,6 +1,6 @@
 """A lean PPO update: the same update as ``calnet_core.ppo.ppo_update``, with the backward pass
 written out for the MLPs instead of autograd's, every parameter a view into one flat buffer (one
-fused Adam step, one gradient norm), and no host synchronisation per minibatch.
+Adam step over it, one gradient norm), and no host synchronisation per minibatch.
 
 For the small MLPs of this project on a CPU, the reference update is bound by per-op dispatch and
 autograd bookkeeping, not by arithmetic; this one issues a few large ops per layer. It computes
@@ -11,6 +11,7 @@ float32 tolerance), so it is a drop-in choice (``ppo.update = "lean"``).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import nn
@@ -77,6 +78,45 @@ class _MLP:
                 d = d.mul_(1.0 - h * h) if self.tanh else d.mul_(h > 0)
 
 
+class FlatAdam:
+    """Adam (PyTorch's formula, betas 0.9 and 0.999) over one flat parameter buffer: five in-place
+    ops a step. It stands in for ``torch.optim.Adam``, whose first construction in a process
+    imports TorchDynamo (about 1.3 s of every training's and every worker's start-up here), and
+    whose fused step on this buffer takes twice as long. ``state_dict`` and ``load_state_dict``
+    keep ``torch.optim.Adam``'s layout, so a checkpoint of either resumes with this one."""
+
+    def __init__(self, param: torch.Tensor, lr: float, eps: float = 1e-5, betas: tuple[float, float] = (0.9, 0.999)):
+        self.param, self.lr, self.eps, self.betas = param, lr, eps, betas
+        self.steps = 0
+        self.exp_avg, self.exp_avg_sq = torch.zeros_like(param), torch.zeros_like(param)
+        self._denom = torch.empty_like(param)
+
+    def step(self) -> None:
+        assert self.param.grad is not None
+        grad, (beta1, beta2) = self.param.grad, self.betas
+        self.steps += 1
+        self.exp_avg.lerp_(grad, 1 - beta1)
+        self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        correction1, correction2 = 1 - beta1 ** self.steps, 1 - beta2 ** self.steps
+        torch.sqrt(self.exp_avg_sq, out=self._denom).div_(math.sqrt(correction2)).add_(self.eps)
+        self.param.data.addcdiv_(self.exp_avg, self._denom, value=-self.lr / correction1)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"state": {0: {"step": torch.tensor(float(self.steps)), "exp_avg": self.exp_avg.clone(),
+                              "exp_avg_sq": self.exp_avg_sq.clone()}},
+                "param_groups": [{"lr": self.lr, "betas": list(self.betas), "eps": self.eps, "params": [0]}]}
+
+    def load_state_dict(self, saved: dict[str, Any]) -> None:
+        group, state = saved["param_groups"][0], saved["state"].get(0)
+        self.lr, self.eps, self.betas = float(group["lr"]), float(group["eps"]), tuple(group["betas"])
+        if state is None:  # saved before its first step
+            self.steps = 0
+            self.exp_avg.zero_(), self.exp_avg_sq.zero_()
+            return
+        self.steps = int(state["step"])
+        self.exp_avg.copy_(state["exp_avg"]), self.exp_avg_sq.copy_(state["exp_avg_sq"])
+
+
 class LeanUpdater:
     """Owns the flat parameter and gradient buffers of one module's policy and value networks
     and the Adam state over them. Build it once per training run; the networks' parameters
@@ -96,7 +136,7 @@ class LeanUpdater:
             p.data = self.flat.data[offset:offset + n].view_as(p)
             p.grad = self.flat.grad[offset:offset + n].view_as(p)
             offset += n
-        self.optimizer = torch.optim.Adam([self.flat], lr=learning_rate, eps=1e-5, fused=True)
+        self.optimizer = FlatAdam(self.flat, learning_rate)
         # data parallel: each minibatch's gradient (and KL) is averaged over the processes
         self.group = group
         self.shared = torch.zeros(self.flat.numel() + 1) if group is not None else None
@@ -104,8 +144,7 @@ class LeanUpdater:
         self.gate_mlp = _MLP(policy.gate) if policy.gate is not None else None
 
     def set_learning_rate(self, lr: float) -> None:
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        self.optimizer.lr = lr
 
     def release(self) -> None:
         """Give each parameter its own storage again, as a module loaded from its file has. A view into
@@ -200,7 +239,7 @@ class LeanUpdater:
                     self.group.mean_("grad", self.shared)
                     self.flat.grad.copy_(self.shared[:-1])
                     approx_kl = self.shared[-1].clone()
-                # the update: global-norm clip over the flat gradient, one fused Adam step
+                # the update: global-norm clip over the flat gradient, one Adam step
                 norm = torch.linalg.vector_norm(self.flat.grad)
                 self.flat.grad.mul_(torch.clamp(config.max_grad_norm / (norm + 1e-6), max=1.0))
                 self.optimizer.step()

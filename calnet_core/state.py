@@ -16,7 +16,7 @@ methods of their own returning and taking a dict of arrays.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
@@ -94,7 +94,16 @@ class TrainState:
         return cls({k: v.numpy() for k, v in tensors.items()}, facts)
 
 
-def optimizer_state(optimizer: torch.optim.Optimizer) -> tuple[Arrays, dict[str, Any]]:
+class Optimizer(Protocol):
+    """What a checkpoint needs of an optimizer: ``torch.optim.Adam``, or ``calnet_core.lean.FlatAdam``
+    (the same layout)."""
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+def optimizer_state(optimizer: Optimizer) -> tuple[Arrays, dict[str, Any]]:
     """Adam's moments and step counts as arrays; its hyperparameters as JSON."""
     sd = optimizer.state_dict()
     arrays: Arrays = {}
@@ -104,7 +113,7 @@ def optimizer_state(optimizer: torch.optim.Optimizer) -> tuple[Arrays, dict[str,
     return arrays, {"param_groups": sd["param_groups"], "dtypes": {k: str(v.dtype) for k, v in arrays.items()}}
 
 
-def load_optimizer_state(optimizer: torch.optim.Optimizer, arrays: Arrays, facts: dict[str, Any]) -> None:
+def load_optimizer_state(optimizer: Optimizer, arrays: Arrays, facts: dict[str, Any]) -> None:
     state: dict[int, dict[str, torch.Tensor]] = {}
     for key, value in arrays.items():
         index, name = key.split(".", 1)

@@ -76,3 +76,31 @@ def test_lean_update_refuses_an_activation_it_does_not_know():
     policy, value, *_ = make_case(NetConfig(activation="elu"))
     with pytest.raises(ConfigError, match="set ppo.update = 'reference'"):
         LeanUpdater(policy, value, 1e-3)
+
+
+def test_flat_adam_takes_torch_adams_steps_and_resumes_from_either_state():
+    from calnet_core.lean import FlatAdam
+    torch.manual_seed(0)
+    grads = [0.01 * torch.randn(500) for _ in range(60)]
+    start = torch.randn(500)
+    mine, theirs = torch.nn.Parameter(start.clone()), torch.nn.Parameter(start.clone())
+    flat = FlatAdam(mine, 3e-3)
+    adam = torch.optim.Adam([theirs], lr=3e-3, eps=1e-5, fused=True)
+    for g in grads[:30]:
+        mine.grad, theirs.grad = g.clone(), g.clone()
+        flat.step(), adam.step()
+    assert (mine.detach() - start).abs().min() > 1e-5  # every parameter moved ...
+    torch.testing.assert_close(mine.detach(), theirs.detach(), rtol=0, atol=1e-6)  # ... as torch's did, to rounding
+    # a state saved by torch's Adam (an old checkpoint) resumes here; ours resumes bit for bit
+    resumed, again = FlatAdam(theirs.detach().clone().requires_grad_(), 1.0), FlatAdam(mine.detach().clone().requires_grad_(), 1.0)
+    resumed.load_state_dict(adam.state_dict())
+    again.load_state_dict(flat.state_dict())
+    assert (resumed.steps, resumed.lr, again.steps, again.lr) == (30, 3e-3, 30, 3e-3)
+    for g in grads[30:]:
+        for opt in (flat, adam, resumed, again):
+            opt_param = opt.param if isinstance(opt, FlatAdam) else theirs
+            opt_param.grad = g.clone()
+            opt.step()
+    assert torch.equal(again.param.detach(), mine.detach())
+    torch.testing.assert_close(resumed.param.detach(), theirs.detach(), rtol=0, atol=1e-6)
+    torch.testing.assert_close(mine.detach(), theirs.detach(), rtol=0, atol=1e-6)
