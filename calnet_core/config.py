@@ -123,6 +123,13 @@ class TrainConfig(BaseModel):
             raise ValueError(f"workers > 1 expects ppo.update = 'lean', found {ppo.update!r}")
         return self
 
+    @property
+    def eval_threads(self) -> int:
+        """Physics threads for the run's own evaluations (during training, and the fragility and
+        activity at its end): the cores the run trains on, ``nthread`` for each worker (0: all).
+        They run in rank 0 while the other workers wait, and threads do not change a result."""
+        return 0 if self.nthread == 0 else self.nthread * self.workers
+
     # --- files ---------------------------------------------------------------------------
     def to_toml(self) -> str:
         return toml_text(self.model_dump(mode="json", exclude_none=True))

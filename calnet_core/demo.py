@@ -35,7 +35,7 @@ ONE_OBSTACLE = {"robot": "ball2d", "control": "position", "max_episode_steps": 2
                 "attributes": [{"name": "reaching", "params": {"shaping": 2.0}}, {"name": "obstacle"}]}
 
 # Budgets of the default demo and of --quick (a smoke run: it finishes, its numbers mean little).
-BUDGETS = {"full": {"base": 1_000_000, "obstacle": 1_500_000, "episodes": 200},
+BUDGETS = {"full": {"base": 1_000_000, "obstacle": 1_200_000, "episodes": 200},
            "quick": {"base": 16_384, "obstacle": 16_384, "episodes": 20}}
 
 
@@ -52,9 +52,10 @@ def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
     # the full demo trains in two processes (calnet_core.parallel), one per core of a 2-core
     # machine; the quick one in one (starting a worker costs about 2 s), its physics on 2 threads
     overrides += ["nthread=2"] if quick else ["workers=2"]
-    if not quick:  # 128 envs x 32 steps: the same 4,096 steps a rollout, the env's per-step cost over
-        # twice the envs: about 1.2x faster, at the same clean success (docs/results.md, time to solve)
-        overrides += ["ppo.num_envs=128", "ppo.rollout_steps=32"]
+    if not quick:  # the same 4,096 steps a rollout over more envs, the env's per-step cost shared by more
+        # of them: 128 x 32 for the base, 256 x 16 for the obstacle module, about 1.2x and 1.35x faster
+        # than 64 x 64 at the same clean success (docs/results.md, "Time to solve" and "The demo")
+        overrides += ["ppo.num_envs=128", "ppo.rollout_steps=32"] if kind == "base" else ["ppo.num_envs=256", "ppo.rollout_steps=16"]
     if kind == "base" and not quick:  # examples/configs/base_fast.toml: the same base, in two thirds of the steps
         overrides += ["curriculum.initial_level=0.3", "curriculum.rate=0.5", "curriculum.hold_iterations=80"]
     if quick:
@@ -111,11 +112,12 @@ def run_demo(out_dir: str | Path = "calnet-demo", quick: bool = False, seed: int
     assert obstacle.cascade is not None
     one_task = TaskSpec.from_dict(ONE_OBSTACLE, where="demo task")
     base_only = Cascade.of_base(base.module)
-    reports = {"base (reaching)": evaluate(base_only, episodes=n, seed=seed + 1000),
-               "base + obstacle": evaluate(obstacle.cascade, one_task, episodes=n, seed=seed + 1000),
-               "base alone, one obstacle": evaluate(base_only, one_task, episodes=n, seed=seed + 1000),
-               "base + obstacle x2, two obstacles (zero-shot)": evaluate(two, episodes=n, seed=seed + 1000),
-               "base alone, two obstacles": evaluate(base_only, two_task, episodes=n, seed=seed + 1000)}
+    on = {"episodes": n, "seed": seed + 1000, "nthread": 2}  # the demo trains on two cores; it evaluates on them
+    reports = {"base (reaching)": evaluate(base_only, **on),
+               "base + obstacle": evaluate(obstacle.cascade, one_task, **on),
+               "base alone, one obstacle": evaluate(base_only, one_task, **on),
+               "base + obstacle x2, two obstacles (zero-shot)": evaluate(two, **on),
+               "base alone, two obstacles": evaluate(base_only, two_task, **on)}
     timings["evaluate"] = time.perf_counter() - t
     plot = plot_runs([out / "base", out / "obstacle"], out / "training.png", labels=["base (reaching)", "obstacle module"])
     video_path: Path | None = None

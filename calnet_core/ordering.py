@@ -65,19 +65,19 @@ def _own_task(module: PolicyModule, what: str) -> TaskSpec:
 
 
 def fragility(module: PolicyModule, base: PolicyModule, registry: Registry | None = None,
-              episodes: int = FRAGILITY_EPISODES, seed: int = FRAGILITY_SEED) -> float:
+              episodes: int = FRAGILITY_EPISODES, seed: int = FRAGILITY_SEED, nthread: int = 1) -> float:
     """Violation rate of base + ``module`` on the module's training task (random level 1) with
     an offset of std FRAGILITY_NOISE added to its action, minus the rate without; 0 for an
-    attribute without violations."""
+    attribute without violations. ``nthread``: physics threads (they do not change the result)."""
     from calnet_core.evaluate import evaluate
 
     task = _own_task(module, "fragility")
     cascade = Cascade(task, [base, module], [Binding(0, task.attributes[0].id or ""), Binding(1, module.meta.instance)])
-    clean = evaluate(cascade, episodes=episodes, seed=seed, registry=registry)
+    clean = evaluate(cascade, episodes=episodes, seed=seed, registry=registry, nthread=nthread)
     if module.meta.instance not in clean.violations:
         return 0.0
     noisy = evaluate(_Offset(cascade, FRAGILITY_NOISE, FRAGILITY_CORR, seed), episodes=episodes, seed=seed,
-                     registry=registry)
+                     registry=registry, nthread=nthread)
     return noisy.violations[module.meta.instance].rate - clean.violations[module.meta.instance].rate
 
 
@@ -86,14 +86,15 @@ ACTIVITY_ENVS = 32
 
 
 @torch.no_grad()
-def activity(module: PolicyModule, base: PolicyModule, registry: Registry | None = None, seed: int = 0) -> float:
+def activity(module: PolicyModule, base: PolicyModule, registry: Registry | None = None, seed: int = 0,
+             nthread: int = 1) -> float:
     """How much a module acts: the mean ||w a^c|| of ``module`` on its training task with ``base``
     before it (deterministic; ACTIVITY_ENVS environments for ACTIVITY_STEPS steps from the whole
     workspace). A quiet module keeps it low where its attribute is not at stake."""
     from calnet_core.env import BatchEnv
 
     task = _own_task(module, "activity")
-    env = BatchEnv(task, ACTIVITY_ENVS, seed=seed, nthread=1, registry=registry)
+    env = BatchEnv(task, ACTIVITY_ENVS, seed=seed, nthread=nthread, registry=registry)
     base_instance = task.attributes[0].id or ""
     obs, _ = env.reset(seed=seed)
     total = 0.0

@@ -179,8 +179,8 @@ def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, 
         module.requires_grad_(True)
 
         def play() -> dict[str, float]:
-            return report_numbers(evaluate(policy(), task, spec.episodes, seed=spec.seed,
-                                           random_level=spec.random_level, registry=registry))
+            return report_numbers(evaluate(policy(), task, spec.episodes, seed=spec.seed, random_level=spec.random_level,
+                                           registry=registry, nthread=config.eval_threads))
     whole_cascade = policy is not None and module.meta.kind == "compensate"
 
     def keep_best(last: dict[str, float]) -> None:
@@ -239,8 +239,8 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
     if prefix is not None:
         from calnet_core.ordering import activity, fragility
         base = prefix.modules[prefix.bindings[0].module]
-        module.meta.activity = activity(module, base, registry)
-        module.meta.fragility = fragility(module, base, registry)
+        module.meta.activity = activity(module, base, registry, nthread=config.eval_threads)
+        module.meta.fragility = fragility(module, base, registry, nthread=config.eval_threads)
     if evaluator is not None:
         module.meta.evaluation = evaluator.last
     if run_dir is not None:

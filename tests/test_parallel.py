@@ -153,6 +153,9 @@ def test_the_full_demo_trains_in_two_workers_and_the_quick_one_in_one():
         full = _config(kind, BUDGETS["full"][kind if kind == "base" else "obstacle"], 0, quick=False)
         quick = _config(kind, 16_384, 0, quick=True)
         assert (full.workers, full.nthread) == (2, 1) and (quick.workers, quick.nthread) == (1, 2)
+        assert full.eval_threads == quick.eval_threads == 2  # its evaluations use both cores too
+        envs = (full.ppo.num_envs, full.ppo.rollout_steps)
+        assert envs == ((128, 32) if kind == "base" else (256, 16))  # 4,096 steps a rollout either way
 
 
 def test_the_cli_takes_workers_and_refuses_a_count_that_does_not_divide_the_envs(tmp_path):
