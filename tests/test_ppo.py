@@ -32,6 +32,26 @@ def test_gae_by_hand_one_step():
     assert ret.item() == pytest.approx(1.0 + 0.9 * 2.0)
 
 
+def test_gae_in_float32_is_a_loop_of_torch_ops_bit_for_bit():
+    """compute_gae's vectorised deltas and numpy recursion give what a loop of per-step torch ops
+    gives (the implementation of earlier releases), so trainings did not move."""
+    def torch_loop(rewards, values, dones, last, gamma, lam):
+        advantages, running = torch.zeros_like(rewards), torch.zeros_like(last)
+        for t in reversed(range(rewards.shape[0])):
+            next_value = last if t == rewards.shape[0] - 1 else values[t + 1]
+            keep = 1.0 - dones[t]
+            running = rewards[t] + gamma * next_value * keep - values[t] + gamma * lam * keep * running
+            advantages[t] = running
+        return advantages
+    g = torch.Generator().manual_seed(0)
+    for steps, envs in ((64, 32), (8, 512), (200, 3)):
+        rewards, values, last = torch.randn(steps, envs, generator=g), torch.randn(steps, envs, generator=g), torch.randn(envs, generator=g)
+        dones = (torch.rand(steps, envs, generator=g) < 0.1).float()
+        adv, ret = compute_gae(rewards, values, dones, last, 0.99, 0.95)
+        assert adv.dtype == torch.float32 and torch.equal(adv, torch_loop(rewards, values, dones, last, 0.99, 0.95))
+        assert torch.equal(ret, adv + values)
+
+
 def test_gae_stops_at_episode_ends_and_matches_the_reference():
     rng = np.random.default_rng(0)
     rewards, values = rng.normal(size=(7, 3)), rng.normal(size=(7, 3))
