@@ -16,7 +16,7 @@ from calnet_core.cascade import Cascade
 from calnet_core.config import TrainConfig
 from calnet_core.episodes import Episodes
 from calnet_core.module import PolicyModule
-from calnet_core.nets import gaussian_log_prob
+from calnet_core.nets import RunningNorm, gaussian_log_prob
 from calnet_core.parallel import Group
 from calnet_core.perturbation import PrevActionPerturbation
 from calnet_core.ppo import Rollout, compute_gae
@@ -47,6 +47,10 @@ def braking(out: torch.Tensor, prev: torch.Tensor) -> torch.Tensor:
     return (-(out * prev).sum(-1) / prev.norm(dim=-1).clamp_min(1e-6)).clamp_min(0.0)
 
 
+def same_moments(a: RunningNorm, b: RunningNorm) -> bool:
+    return all(torch.equal(getattr(a, k), getattr(b, k)) for k in ("mean", "var", "count"))
+
+
 def value_obs(obs: Obs, instances: list[str]) -> np.ndarray:
     """The value network's observation: the instances' states side by side (no copy for one)."""
     return obs[instances[0]] if len(instances) == 1 else np.concatenate([obs[i] for i in instances], axis=1)
@@ -66,6 +70,10 @@ class Collector:
         perturb = PrevActionPerturbation(comp, source.num_envs, module.meta.action_size, config.seed)
         self.perturb = perturb if prefix is not None and perturb.enabled else None
         self.mode = comp.prev_noise_mode
+        # the value network sees the module's own state and its normalizer holds the policy's
+        # moments (as it does from the start: both take every step's): the policy's normalizer
+        # then stands for both, merged and applied once a step, and the value's copies its moments
+        self.one_norm = module.meta.value_inputs == [module.meta.instance] and same_moments(module.obs_norm, module.value_norm)
 
     # --- resumable state ------------------------------------------------------------------
     def save_state(self, state: TrainState) -> None:
@@ -117,18 +125,23 @@ class Collector:
         if update and self.config.ppo.normalize_obs:
             self.update_norms(s, vs)
         seen, prev = self.previous(obs)
-        return module.policy_input(torch.from_numpy(s), seen), module.value_input(torch.from_numpy(vs), seen), prev
+        p_in = module.policy_input(torch.from_numpy(s), seen)
+        return p_in, p_in if self.one_norm else module.value_input(torch.from_numpy(vs), seen), prev
 
     def update_norms(self, s: np.ndarray, vs: np.ndarray) -> None:
         """Fold this step's observations into the normalizers (the value's are the policy's when
         the value network sees the module's own state: their moments are taken once)."""
-        norms = (self.module.obs_norm, self.module.value_norm)
+        module = self.module
+        norms = (module.obs_norm,) if self.one_norm else (module.obs_norm, module.value_norm)
         first = norms[0].moments(s)
-        mine = [first, first if vs is s else norms[1].moments(vs)]
+        mine = [first] if self.one_norm else [first, first if vs is s else norms[1].moments(vs)]
         batches = self.moments_together(mine) if self.group is not None else [[m] for m in mine]
         for norm, parts in zip(norms, batches, strict=True):
             for m, v, c in parts:
                 norm.merge(m, v, c)
+        if self.one_norm:  # the same merges would give the same moments
+            for name in ("mean", "var", "count"):
+                getattr(module.value_norm, name).copy_(getattr(module.obs_norm, name))
 
     def moments_together(self, mine: list[tuple[np.ndarray, np.ndarray, int]]) -> list[list[tuple[np.ndarray, np.ndarray, float]]]:
         """Every process's batch moments of the last step, in rank order, for each normalizer:
@@ -137,7 +150,7 @@ class Collector:
         assert self.group is not None
         packed = np.concatenate([np.concatenate([m, v, [c]]) for m, v, c in mine])
         previous = self.group.pipeline("norm", packed)
-        out: list[list[tuple[np.ndarray, np.ndarray, float]]] = [[], []]
+        out: list[list[tuple[np.ndarray, np.ndarray, float]]] = [[] for _ in mine]
         for row in previous if previous is not None else []:
             at = 0
             for k, (m, _, _) in enumerate(mine):

@@ -223,3 +223,44 @@ def test_gaussian_log_prob_matches_torch_distributions():
 def test_minibatch_larger_than_the_batch_is_refused():
     with pytest.raises(ValueError, match="minibatch_size"):
         PPOConfig(num_envs=2, rollout_steps=4, minibatch_size=64)
+
+
+def test_one_normalizer_standing_for_both_collects_what_two_do():
+    """Where the value network sees the module's own state (a base), the collector merges and
+    applies the policy's normalizer once a step and copies its moments into the value's: the
+    rollouts and both normalizers come out as with the two merged and applied apart, bit for bit."""
+    from calnet_core.cascade import load_cascade
+    from calnet_core.collector import Collector
+    from calnet_core.config import TrainConfig, default_base_task, defaults_for
+    from calnet_core.env import BatchEnv
+    from calnet_core.registry import load_registry
+    from calnet_core.task import TaskSpec
+    from calnet_core.train import new_module
+
+    registry = load_registry()
+    cfg = TrainConfig.load(None, ["ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=32"], defaults_for("base"))
+    runs = []
+    for one in (True, False):
+        env = BatchEnv(default_base_task("ball2d"), num_envs=8, seed=0, registry=registry)
+        torch.manual_seed(0)
+        module = new_module(env, "reaching", "base", cfg, registry)
+        collector = Collector(env, module, cfg, None, torch.Generator().manual_seed(0))
+        assert collector.one_norm  # a new base: the value sees its own state, the moments agree
+        collector.one_norm = one
+        runs.append(([collector.collect(1.0, 0.0) for _ in range(3)], module))
+    (mine, one_module), (theirs, two_module) = runs
+    for (a, adv_a, ret_a), (b, adv_b, ret_b) in zip(mine, theirs, strict=True):
+        for name in ("policy_in", "value_in", "actions", "log_probs", "values", "rewards", "dones"):
+            assert torch.equal(getattr(a, name), getattr(b, name)), name
+        assert torch.equal(adv_a, adv_b) and torch.equal(ret_a, ret_b)
+    for norm in ("obs_norm", "value_norm"):
+        for k in ("mean", "var", "count"):
+            assert torch.equal(getattr(getattr(one_module, norm), k), getattr(getattr(two_module, norm), k)), (norm, k)
+    assert float(one_module.value_norm.count) > 100  # the value's normalizer did take the steps
+    # a compensate module's value sees the whole task (value_sees = "task"): two normalizers
+    task = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]})
+    cfg = TrainConfig.load(None, ["ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=32"], defaults_for("attribute"))
+    env = BatchEnv(task, num_envs=8, seed=0, registry=registry)
+    module = new_module(env, env.attributes[1].instance, "compensate", cfg, registry)
+    prefix = load_cascade("examples/modules/ball2d_base.safetensors", registry)
+    assert not Collector(env, module, cfg, prefix, torch.Generator().manual_seed(0)).one_norm
