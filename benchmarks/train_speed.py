@@ -143,6 +143,8 @@ def main() -> None:
             print(f"  calnet / SB3 on DummyVecEnv       {spread(per_round('calnet', 'SB3 on DummyVecEnv'))}")
         print(f"  calnet, 2 workers / SB3 on CalnetVecEnv  {spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv'))}"
               "  (target >= 2x)")
+        print(f"  calnet overlapped / SB3 on CalnetVecEnv  {spread(per_round('calnet overlapped', 'SB3 on CalnetVecEnv'))}"
+              "  (steps/s only: the one-iteration lag costs samples)")
         print(f"  calnet overlapped / synchronous   {spread(per_round('calnet overlapped', 'calnet'))}")
         print(f"  calnet, 2 workers / one process   {spread(per_round('calnet, 2 workers', 'calnet'))}"
               f"  (start-up of the workers, not counted: {statistics.median(STARTUP):.1f} s)")
