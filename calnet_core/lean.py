@@ -111,10 +111,12 @@ class FlatAdam:
         self.lr, self.eps, self.betas = float(group["lr"]), float(group["eps"]), tuple(group["betas"])
         if state is None:  # saved before its first step
             self.steps = 0
-            self.exp_avg.zero_(), self.exp_avg_sq.zero_()
+            self.exp_avg.zero_()
+            self.exp_avg_sq.zero_()
             return
         self.steps = int(state["step"])
-        self.exp_avg.copy_(state["exp_avg"]), self.exp_avg_sq.copy_(state["exp_avg_sq"])
+        self.exp_avg.copy_(state["exp_avg"])
+        self.exp_avg_sq.copy_(state["exp_avg_sq"])
 
 
 class LeanUpdater:
