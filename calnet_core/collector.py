@@ -140,8 +140,7 @@ class Collector:
             for m, v, c in parts:
                 norm.merge(m, v, c)
         if self.one_norm:  # the same merges would give the same moments
-            for name in ("mean", "var", "count"):
-                getattr(module.value_norm, name).copy_(getattr(module.obs_norm, name))
+            module.value_norm.copy_moments(module.obs_norm)
 
     def moments_together(self, mine: list[tuple[np.ndarray, np.ndarray, int]]) -> list[list[tuple[np.ndarray, np.ndarray, float]]]:
         """Every process's batch moments of the last step, in rank order, for each normalizer:
@@ -177,16 +176,23 @@ class Collector:
                                 module.meta.action_size)
         means = torch.empty_like(rollout.actions)  # log-probs and values are taken once, for the whole rollout
         std = module.policy.log_std.exp()  # the weights do not change during a rollout
+        policy_mean = module.policy.frozen_mean()  # so the layers are looked up once
+        # each step is stored through numpy views of the buffers: a numpy copy costs a fraction of
+        # a torch index-and-copy, and the values are the same
+        policy_in, value_in, actions, means_np, rewards, dones = (
+            x.numpy() for x in (rollout.policy_in, rollout.value_in, rollout.actions, means, rollout.rewards,
+                                rollout.dones))
         for t in range(ppo.rollout_steps):
             p_in, v_in, prev = self.inputs(self.obs, update=True)
-            mean = module.policy.mean_and_gate(p_in)[0]  # not through nn.Module's call: the same, cheaper
+            mean = policy_mean(p_in)
             out = mean + std * torch.randn(mean.shape, generator=self.generator)
             action = out if prev is None else prev + weight * out
             self.obs, reward, terminated, truncated, info = self.source.step(
                 action.clamp(-1.0, 1.0).numpy().astype(np.float64))
             ended = terminated | truncated
             self.episodes.add(reward, ended, info)
-            train_reward = torch.as_tensor(reward, dtype=torch.float32)
+            rewards[t] = reward  # float32, as torch.as_tensor(reward, dtype=torch.float32) casts it
+            train_reward = torch.from_numpy(rewards[t])  # a view: the penalties and bootstraps go in place
             if compensate:
                 scale = weight if comp.penalty_on == "weighted" else 1.0
                 train_reward -= penalty * (scale * out).square().sum(-1)
@@ -195,9 +201,9 @@ class Collector:
             cut = np.flatnonzero(truncated & ~terminated)
             if len(cut):  # time limit: the episode did not end, so bootstrap V(final_obs)
                 train_reward[cut] += ppo.gamma * self.final_values(info, cut)
-            rollout.policy_in[t], rollout.value_in[t], rollout.actions[t], means[t] = p_in, v_in, out, mean
-            rollout.rewards[t] = train_reward
-            rollout.dones[t] = torch.as_tensor(ended, dtype=torch.float32)
+            policy_in[t], actions[t], means_np[t] = p_in.numpy(), out.numpy(), mean.numpy()
+            value_in[t] = v_in.numpy()
+            dones[t] = ended
             if self.perturb is not None:
                 self.perturb.step()
                 self.perturb.new_episodes(np.flatnonzero(ended))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
 from typing import Annotated, Literal
 
 import numpy as np
@@ -63,6 +64,29 @@ def run_mlp(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     return x
 
 
+class FrozenMLP:
+    """``run_mlp(seq, x)`` on a batch of vectors, with each layer's bias, transposed weight and
+    activation looked up once: for a rollout, whose weights do not change while it runs. The same
+    ``addmm`` calls, so the same values bit for bit. It holds views of the parameters, so it stays
+    right while they change in place and must be made again if they are replaced."""
+
+    def __init__(self, seq: nn.Sequential):
+        self.layers: list[tuple[torch.Tensor, torch.Tensor, object]] = []
+        for layer in seq:
+            if isinstance(layer, nn.Linear):
+                self.layers.append((layer.bias, layer.weight.t(), None))
+            else:
+                bias, weight_t, _ = self.layers[-1]
+                self.layers[-1] = (bias, weight_t, _ACTIVATION_FNS[type(layer)])
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        for bias, weight_t, activation in self.layers:
+            x = torch.addmm(bias, x, weight_t)
+            if activation is not None:
+                x = activation(x)  # type: ignore[operator]
+        return x
+
+
 class RunningNorm(nn.Module):
     """Running mean and variance of inputs (parallel Welford), saved as buffers with the module."""
 
@@ -83,16 +107,23 @@ class RunningNorm(nn.Module):
         batch = np.asarray(x, dtype=np.float64).reshape(-1, self.mean.shape[0])
         return batch.mean(0), batch.var(0), batch.shape[0]
 
-    @torch.no_grad()
     def merge(self, b_mean: np.ndarray, b_var: np.ndarray, b_count: float) -> None:
-        """Fold a batch's moments into the running ones (Chan et al.'s parallel update)."""
-        mean, var, count = self.mean.numpy(), self.var.numpy(), float(self.count)
+        """Fold a batch's moments into the running ones (Chan et al.'s parallel update), in numpy
+        on views of the buffers: a rollout merges at every step, and a torch op costs several
+        numpy ones on arrays this small."""
+        mean, var, cnt = self.mean.numpy(), self.var.numpy(), self.count.numpy()
+        count = float(cnt)
         delta = b_mean - mean
         total = count + b_count
         m2 = var * count + b_var * b_count + delta**2 * count * b_count / total
         mean += delta * b_count / total  # in place: numpy views of the buffers
         var[:] = m2 / total
-        self.count.fill_(total)
+        cnt[...] = total
+
+    def copy_moments(self, other: RunningNorm) -> None:
+        """Take ``other``'s mean, variance and count (numpy copies into the buffers)."""
+        for name in ("mean", "var", "count"):
+            np.copyto(getattr(self, name).numpy(), getattr(other, name).numpy())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dtype == torch.float32 and x.device.type == "cpu" and not x.requires_grad:
@@ -100,16 +131,20 @@ class RunningNorm(nn.Module):
         z = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.eps)
         return z.clamp(-self.clip, self.clip)
 
-    def normalize_np(self, x: np.ndarray) -> np.ndarray:
+    def normalize_np(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """The torch arithmetic of ``forward`` on a float32 array, with numpy for the per-row part:
         the same values bit for bit, at a fraction of the per-call cost (a rollout normalizes at
         every step). The square root stays torch's, which differs from numpy's by an ulp for some
-        values."""
+        values; the variance's cast and the epsilon are numpy's, the same float32 operations.
+        ``out``: a float32 array of x's shape to write into."""
         mean = self.mean.numpy().astype(np.float32)
-        std = torch.sqrt(self.var.to(torch.float32) + self.eps).numpy()
-        z = np.asarray(x, dtype=np.float32) - mean
+        var = self.var.numpy().astype(np.float32)
+        var += np.float32(self.eps)
+        std = torch.sqrt_(torch.from_numpy(var)).numpy()
+        z = np.subtract(x, mean, out=out, dtype=np.float32)
         z /= std
-        return np.clip(z, -self.clip, self.clip, out=z)
+        np.maximum(z, -self.clip, out=z)
+        return np.minimum(z, self.clip, out=z)
 
 
 class GaussianPolicy(nn.Module):
@@ -134,6 +169,15 @@ class GaussianPolicy(nn.Module):
     def mean_and_gate(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         mean, gate = run_mlp(self.mean, x), self.gate_value(x)
         return (mean if gate is None else gate * mean), gate
+
+    def frozen_mean(self) -> Callable[[torch.Tensor], torch.Tensor]:
+        """``mean_and_gate(x)[0]`` for batches of vectors while the weights stay as they are (a
+        rollout): the layers are looked up once (``FrozenMLP``), the values are the same."""
+        mean = FrozenMLP(self.mean)
+        if self.gate is None:
+            return mean
+        gate, k = FrozenMLP(self.gate), self.gate_inputs
+        return lambda x: torch.sigmoid(gate(x[..., :k])) * mean(x)
 
     def log_prob(self, x: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """log pi(action | x), summed over action dimensions, and the mean it came from."""

@@ -161,6 +161,29 @@ def test_the_numpy_normalization_is_the_torch_one_bit_for_bit():
     assert norm(needs_grad).requires_grad and torch.equal(norm(needs_grad).detach(), torch_way)
 
 
+def test_the_rollout_mean_is_mean_and_gate_bit_for_bit_and_follows_in_place_updates():
+    # the rollout looks the layers up once (FrozenMLP); its values must be mean_and_gate's, with
+    # and without the gate, also after the parameters change in place (as an update changes them)
+    torch.manual_seed(0)
+    x = torch.randn(32, 8)
+    for gate in (False, True):
+        policy = GaussianPolicy(8, 2, NetConfig(gate=gate, out_init_scale=1.0), gate_inputs=6 if gate else None)
+        frozen = policy.frozen_mean()
+        with torch.no_grad():
+            assert torch.equal(frozen(x), policy.mean_and_gate(x)[0])
+            for p in policy.parameters():
+                p.add_(0.1 * torch.randn_like(p))
+            assert torch.equal(frozen(x), policy.mean_and_gate(x)[0])
+
+
+def test_copy_moments_takes_the_other_normalizers_moments():
+    a, b = RunningNorm(3), RunningNorm(3)
+    a.update(np.random.default_rng(0).normal(2.0, 3.0, (50, 3)))
+    b.copy_moments(a)
+    assert all(torch.equal(getattr(a, k), getattr(b, k)) for k in ("mean", "var", "count"))
+    assert float(b.count) == pytest.approx(50.0001)
+
+
 def test_curriculum_disabled_starts_at_terminal():
     cur = Curriculum(CurriculumConfig(enabled=False, hold_iterations=0))
     assert cur.level == 1.0 and cur.finished
