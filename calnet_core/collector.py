@@ -175,7 +175,9 @@ class Collector:
         rollout = Rollout.empty(ppo.rollout_steps, n, module.meta.policy_input_size, module.value_input_width,
                                 module.meta.action_size)
         means = torch.empty_like(rollout.actions)  # log-probs and values are taken once, for the whole rollout
-        std = module.policy.log_std.exp()  # the weights do not change during a rollout
+        # the action noise of the whole rollout in one draw: the same numbers as a draw per step
+        # (torch fills them in the same order) for a fraction of the calls
+        noise = (module.policy.log_std.exp() * torch.randn(rollout.actions.shape, generator=self.generator)).unbind(0)
         policy_mean = module.policy.frozen_mean()  # so the layers are looked up once
         # each step is stored through numpy views of the buffers: a numpy copy costs a fraction of
         # a torch index-and-copy, and the values are the same
@@ -185,7 +187,7 @@ class Collector:
         for t in range(ppo.rollout_steps):
             p_in, v_in, prev = self.inputs(self.obs, update=True)
             mean = policy_mean(p_in)
-            out = mean + std * torch.randn(mean.shape, generator=self.generator)
+            out = mean + noise[t]
             action = out if prev is None else prev + weight * out
             self.obs, reward, terminated, truncated, info = self.source.step(
                 action.clamp(-1.0, 1.0).numpy().astype(np.float64))

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import logging
 import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import gymnasium as gym
@@ -74,6 +72,25 @@ def _physics_fields(batch: mjbatch.Batch) -> list[str]:
         except (KeyError, ValueError, AttributeError):
             continue
     return out
+
+
+class _Blame:
+    """``with env._blame(attribute, hook):`` turns a plugin's exception into a PluginError naming
+    the plugin (a class, not a generator: the env enters several at every step)."""
+
+    __slots__ = ("hook", "who")
+
+    def __init__(self, who: str, hook: str):
+        self.who, self.hook = who, hook
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: Any) -> bool:
+        if exc is None or isinstance(exc, CalnetError) or not isinstance(exc, Exception):
+            return False
+        raise PluginError(f"{self.who}: {self.hook} raised "
+                          f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
 
 
 def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -278,16 +295,9 @@ class BatchEnv:
         return out
 
     # --- plugin contracts -----------------------------------------------------------------
-    @contextmanager
-    def _blame(self, attribute: Any, hook: str) -> Iterator[None]:
+    def _blame(self, attribute: Any, hook: str) -> _Blame:
         """An exception inside a plugin's hook names the instance, the plugin and its distribution."""
-        try:
-            yield
-        except CalnetError:
-            raise
-        except Exception as exc:
-            raise PluginError(f"{self._who[attribute.instance]}: {hook} raised "
-                              f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
+        return _Blame(self._who[attribute.instance], hook)
 
     def _check_observe(self, attribute: Any, own: Any) -> None:
         width = sum(f.size for f in attribute.state_fields())

@@ -105,7 +105,13 @@ class RunningNorm(nn.Module):
     def moments(self, x: np.ndarray | torch.Tensor) -> tuple[np.ndarray, np.ndarray, int]:
         """A batch's mean, variance and count, the part of ``update`` that sees the data."""
         batch = np.asarray(x, dtype=np.float64).reshape(-1, self.mean.shape[0])
-        return batch.mean(0), batch.var(0), batch.shape[0]
+        # batch.mean(0) and batch.var(0) as numpy computes them (the same reductions, so the same
+        # values), without their wrappers' cost, paid at every step of a rollout
+        n = batch.shape[0]
+        mean = np.add.reduce(batch, axis=0) / n
+        deviation = batch - mean
+        np.multiply(deviation, deviation, out=deviation)
+        return mean, np.add.reduce(deviation, axis=0) / n, n
 
     def merge(self, b_mean: np.ndarray, b_var: np.ndarray, b_count: float) -> None:
         """Fold a batch's moments into the running ones (Chan et al.'s parallel update), in numpy
