@@ -5,7 +5,8 @@ share. The rollout's own cost (policy, normalizers, bookkeeping) is the rollout 
 
     python benchmarks/step_costs.py [--envs 32 64] [--repeats 5]
 
-A worker of ``workers = 2`` at 64 envs steps 32. Each figure is the fastest of the repeats.
+A worker of ``workers = 2`` at 64 envs steps 32. The physics runs on one thread, as in a training
+(``nthread = 1``). Each figure is the fastest of the repeats.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ def costs(envs: int, repeats: int) -> dict[str, float]:
     minibatch = min(1024, envs * steps // 4)
     cfg = TrainConfig.load(None, ["curriculum.enabled=false", f"ppo.num_envs={envs}", f"ppo.rollout_steps={steps}",
                                   f"ppo.minibatch_size={minibatch}"], defaults_for("base"))
-    env = BatchEnv(default_base_task("ball2d"), num_envs=envs, seed=0)
+    env = BatchEnv(default_base_task("ball2d"), num_envs=envs, seed=0, nthread=cfg.nthread)
     module = new_module(env, "reaching", "base", cfg, load_registry())
     generator = torch.Generator().manual_seed(0)
     collector = Collector(env, module, cfg, None, generator)

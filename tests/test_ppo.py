@@ -208,6 +208,19 @@ def test_running_norm_matches_numpy():
     np.testing.assert_allclose(z.std(0), 1.0, atol=1e-3)
 
 
+def test_a_batchs_moments_are_numpys_mean_and_var_bit_for_bit():
+    # moments() calls numpy's reductions directly (a rollout takes them every step): the values
+    # must stay np.mean's and np.var's, for float32 and float64 batches of any size
+    rng = np.random.default_rng(2)
+    for rows, cols, dtype in [(1, 3, np.float32), (32, 6, np.float32), (257, 11, np.float64), (64, 40, np.float32)]:
+        x = (rng.normal(5.0, 3.0, (rows, cols)) * 10.0 ** rng.uniform(-3, 3, cols)).astype(dtype)
+        mean, var, count = RunningNorm(cols).moments(x)
+        wide = x.astype(np.float64)
+        np.testing.assert_array_equal(mean, wide.mean(0))
+        np.testing.assert_array_equal(var, wide.var(0))
+        assert count == rows
+
+
 def test_ppo_update_moves_the_mean_toward_advantaged_actions():
     torch.manual_seed(0)
     cfg = PPOConfig(num_envs=4, rollout_steps=64, minibatch_size=64, epochs=4, learning_rate=1e-2)
