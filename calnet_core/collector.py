@@ -175,8 +175,8 @@ class Collector:
         rollout = Rollout.empty(ppo.rollout_steps, n, module.meta.policy_input_size, module.value_input_width,
                                 module.meta.action_size)
         means = torch.empty_like(rollout.actions)  # log-probs and values are taken once, for the whole rollout
-        # the action noise of the whole rollout in one draw: the same numbers as a draw per step
-        # (torch fills them in the same order) for a fraction of the calls
+        # the action noise of the whole rollout in one draw, a fraction of the calls of a draw per
+        # step; torch gives the same numbers when envs x action size is a multiple of 16
         noise = (module.policy.log_std.exp() * torch.randn(rollout.actions.shape, generator=self.generator)).unbind(0)
         policy_mean = module.policy.frozen_mean()  # so the layers are looked up once
         # each step is stored through numpy views of the buffers: a numpy copy costs a fraction of

@@ -137,17 +137,16 @@ class RunningNorm(nn.Module):
         z = (x - self.mean.to(x.dtype)) / torch.sqrt(self.var.to(x.dtype) + self.eps)
         return z.clamp(-self.clip, self.clip)
 
-    def normalize_np(self, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def normalize_np(self, x: np.ndarray) -> np.ndarray:
         """The torch arithmetic of ``forward`` on a float32 array, with numpy for the per-row part:
         the same values bit for bit, at a fraction of the per-call cost (a rollout normalizes at
         every step). The square root stays torch's, which differs from numpy's by an ulp for some
-        values; the variance's cast and the epsilon are numpy's, the same float32 operations.
-        ``out``: a float32 array of x's shape to write into."""
+        values; the variance's cast and the epsilon are numpy's, the same float32 operations."""
         mean = self.mean.numpy().astype(np.float32)
         var = self.var.numpy().astype(np.float32)
         var += np.float32(self.eps)
         std = torch.sqrt_(torch.from_numpy(var)).numpy()
-        z = np.subtract(x, mean, out=out, dtype=np.float32)
+        z = np.subtract(x, mean, dtype=np.float32)
         z /= std
         np.maximum(z, -self.clip, out=z)
         return np.minimum(z, self.clip, out=z)
