@@ -55,20 +55,14 @@ _ACTIVATION_FNS = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu, nn.ELU: nn.function
 def run_mlp(seq: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
     """``seq(x)`` without a module call per layer: the same ops (``F.linear`` is ``addmm`` for a
     batch of vectors), a fraction of the dispatch cost, which dominates for these small nets."""
-    for layer in seq:
-        if isinstance(layer, nn.Linear):
-            x = (torch.addmm(layer.bias, x, layer.weight.t()) if x.dim() == 2
-                 else nn.functional.linear(x, layer.weight, layer.bias))
-        else:
-            x = _ACTIVATION_FNS[type(layer)](x)
-    return x
+    return FrozenMLP(seq)(x)
 
 
 class FrozenMLP:
-    """``run_mlp(seq, x)`` on a batch of vectors, with each layer's bias, transposed weight and
-    activation looked up once: for a rollout, whose weights do not change while it runs. The same
-    ``addmm`` calls, so the same values bit for bit. It holds views of the parameters, so it stays
-    right while they change in place and must be made again if they are replaced."""
+    """``run_mlp(seq, ·)`` with each layer's bias, transposed weight and activation looked up once,
+    for a rollout, whose weights do not change while it runs (``run_mlp`` makes one per call). It
+    holds views of the parameters, so it stays right while they change in place and must be made
+    again if they are replaced."""
 
     def __init__(self, seq: nn.Sequential):
         self.layers: list[tuple[torch.Tensor, torch.Tensor, object]] = []
@@ -81,7 +75,7 @@ class FrozenMLP:
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         for bias, weight_t, activation in self.layers:
-            x = torch.addmm(bias, x, weight_t)
+            x = torch.addmm(bias, x, weight_t) if x.dim() == 2 else nn.functional.linear(x, weight_t.t(), bias)
             if activation is not None:
                 x = activation(x)  # type: ignore[operator]
         return x
