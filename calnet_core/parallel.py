@@ -14,7 +14,8 @@ lockstep, and they exchange three things through shared memory:
   decision, and rank 0's stop flag (Ctrl-C).
 
 Rank 0 is the calling process: it logs, shows progress and saves checkpoints. The others are
-started with the ``spawn`` method and given the run's config, task and modules as JSON and
+started by a ``forkserver`` with calnet already imported (``spawn`` where the platform has no
+forkserver: each worker then imports torch and calnet itself, about 3 s) and given the run's config, task and modules as JSON and
 safetensors files in a temporary directory (nothing pickled of ours beyond the primitives of
 ``multiprocessing``). A seed fixes the result for a given number of workers; a different number
 of workers is a different (equally valid) run, as a different seed is.
@@ -191,6 +192,23 @@ class Group:
                 p.kill()
 
 
+# what a worker imports: the forkserver imports it once, and every worker it forks has it already
+WORKER_IMPORTS = ["calnet_core.cascade", "calnet_core.config", "calnet_core.env", "calnet_core.loop",
+                  "calnet_core.module", "calnet_core.registry", "calnet_core.task"]
+
+
+def context() -> Any:
+    """The start method of the worker processes: a ``forkserver`` that has imported calnet, so that
+    only the first run of a process pays for the imports (about 3 s, torch's mostly); ``spawn``
+    where there is no forkserver. Both start a worker from a clean process, never from a fork of
+    the caller and its threads."""
+    if "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(WORKER_IMPORTS)  # no effect once this process's forkserver runs
+    return ctx
+
+
 def channel_sizes(grad_size: int, norm_size: int, episodes_bytes: int) -> dict[str, int]:
     """Bytes per rank and slot of each exchange."""
     return {"grad": 4 * (grad_size + 1), "norm": 8 * norm_size, "episodes": episodes_bytes, "flag": 8,
@@ -199,7 +217,7 @@ def channel_sizes(grad_size: int, norm_size: int, episodes_bytes: int) -> dict[s
 
 def make_group(size: int, sizes: dict[str, int]) -> tuple[Group, dict[str, Any]]:
     """Rank 0's group, and the handles a worker process needs to join it."""
-    ctx = mp.get_context("spawn")
+    ctx = context()
     channels, offset = {}, 0
     for name, slot in sizes.items():
         slot = (slot + 63) // 64 * 64
@@ -227,7 +245,7 @@ def worker_seed(seed: int, rank: int) -> int:
 # --- the worker process --------------------------------------------------------------------
 def start_workers(group: Group, handles: dict[str, Any], payload: dict[str, Any], files: Path) -> None:
     """Start ranks 1..size-1, each running ``worker_main`` on ``payload`` (JSON) and ``files``."""
-    ctx = mp.get_context("spawn")
+    ctx = context()
     text = json.dumps(payload)
     for rank in range(1, group.size):
         p = ctx.Process(target=worker_main, args=(rank, group.size, handles, text, str(files)),
@@ -239,7 +257,7 @@ def start_workers(group: Group, handles: dict[str, Any], payload: dict[str, Any]
 
 @contextmanager
 def _main_hidden() -> Iterator[None]:
-    """Start a spawned process without it importing the caller's ``__main__`` first: the worker
+    """Start a worker process without it importing the caller's ``__main__`` first: the worker
     needs only calnet, and a user's script without an ``if __name__ == "__main__"`` guard would
     otherwise run again in it (and start its own workers)."""
     main = sys.modules["__main__"]

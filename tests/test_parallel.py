@@ -41,6 +41,17 @@ def test_two_workers_learn_reaching_and_a_seed_fixes_the_result():
     assert first.module.meta.train_config["workers"] == 2
 
 
+def test_the_start_method_does_not_change_a_training(monkeypatch):
+    """Workers from the forkserver (calnet imported once) train what spawned ones do, bit for bit."""
+    import calnet_core.parallel as parallel
+    cfg = small_config("total_steps=4096", "workers=2")
+    forked = tensors(train_base(cfg, progress=False))
+    assert parallel.context().get_start_method() == "forkserver"  # Linux has one
+    monkeypatch.setattr(parallel, "context", lambda: mp.get_context("spawn"))
+    spawned = tensors(train_base(cfg, progress=False))
+    assert forked.keys() == spawned.keys() and all(torch.equal(forked[k], spawned[k]) for k in forked)
+
+
 def _updated(policy: GaussianPolicy, value: ValueNet, rollout: Rollout, adv, ret, cfg: PPOConfig, group=None):
     updater = LeanUpdater(policy, value, 1e-3, group)
     updater.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(0))
