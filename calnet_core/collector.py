@@ -56,6 +56,40 @@ def value_obs(obs: Obs, instances: list[str]) -> np.ndarray:
     return obs[instances[0]] if len(instances) == 1 else np.concatenate([obs[i] for i in instances], axis=1)
 
 
+class RewardScaler:
+    """Training rewards divided by the running standard deviation of each environment's discounted
+    return, then clipped: Stable-Baselines3's ``VecNormalize`` (``norm_reward``), step for step.
+    The return of an environment restarts at zero when its episode ends."""
+
+    EPSILON = 1e-8
+
+    def __init__(self, num_envs: int, gamma: float, clip: float):
+        self.gamma, self.clip = gamma, clip
+        self.returns = np.zeros(num_envs)
+        self.mean, self.var, self.count = np.zeros(()), np.ones(()), np.array(1e-4)
+
+    def __call__(self, reward: np.ndarray, ended: np.ndarray) -> np.ndarray:
+        self.returns = self.returns * self.gamma + reward
+        self._update(self.returns)
+        scaled = np.clip(reward / np.sqrt(self.var + self.EPSILON), -self.clip, self.clip)
+        self.returns[ended] = 0.0
+        return scaled
+
+    def _update(self, x: np.ndarray) -> None:
+        """Chan et al.'s parallel update of the mean and variance (SB3's RunningMeanStd)."""
+        batch_mean, batch_var, n = x.mean(), x.var(), x.shape[0]
+        delta, total = batch_mean - self.mean, self.count + n
+        m2 = self.var * self.count + batch_var * n + delta ** 2 * self.count * n / total
+        self.mean, self.var, self.count = self.mean + delta * n / total, m2 / total, np.asarray(total)
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {"returns": self.returns, "mean": self.mean, "var": self.var, "count": self.count}
+
+    def set_state(self, saved: dict[str, np.ndarray]) -> None:
+        self.returns = np.array(saved["returns"], dtype=np.float64)
+        self.mean, self.var, self.count = (np.array(saved[k], dtype=np.float64) for k in ("mean", "var", "count"))
+
+
 class Collector:
     """Keeps the source's current observation and the episodes in progress between rollouts."""
 
@@ -74,6 +108,8 @@ class Collector:
         # moments (as it does from the start: both take every step's): the policy's normalizer
         # then stands for both, merged and applied once a step, and the value's copies its moments
         self.one_norm = module.meta.value_inputs == [module.meta.instance] and same_moments(module.obs_norm, module.value_norm)
+        ppo = config.ppo
+        self.reward_scaler = RewardScaler(source.num_envs, ppo.gamma, ppo.reward_clip) if ppo.normalize_rewards else None
 
     # --- resumable state ------------------------------------------------------------------
     def save_state(self, state: TrainState) -> None:
@@ -90,6 +126,8 @@ class Collector:
             p = self.perturb
             state.put("perturb.", {"offset": p.offset, "scale": p.scale, "active": p.active})
             state.facts["perturb_rng"] = rng_state(p.rng)
+        if self.reward_scaler is not None:
+            state.put("reward_scaler.", self.reward_scaler.state())
 
     def load_state(self, state: TrainState) -> None:
         self.source.set_state(state.take("source."), state.facts["source"])  # type: ignore[attr-defined]
@@ -103,6 +141,8 @@ class Collector:
             p, saved = self.perturb, state.take("perturb.")
             p.offset, p.scale, p.active = saved["offset"].copy(), saved["scale"].copy(), saved["active"].copy()
             set_rng_state(p.rng, state.facts["perturb_rng"])
+        if self.reward_scaler is not None:
+            self.reward_scaler.set_state(state.take("reward_scaler."))
 
     def previous(self, obs: Obs, rows: np.ndarray | None = None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """a_{i-1} as the module sees it, and as the robot gets it ('input' perturbs the first,
@@ -200,6 +240,8 @@ class Collector:
                 train_reward -= penalty * (scale * out).square().sum(-1)
                 if comp.brake_penalty > 0 and prev is not None:
                     train_reward -= comp.brake_penalty * (scale * braking(out, prev)).square()
+            if self.reward_scaler is not None:  # before the bootstrap, which is in the values' (scaled) units
+                rewards[t] = self.reward_scaler(rewards[t], ended)
             cut = np.flatnonzero(truncated & ~terminated)
             if len(cut):  # time limit: the episode did not end, so bootstrap V(final_obs)
                 train_reward[cut] += ppo.gamma * self.final_values(info, cut)

@@ -119,6 +119,9 @@ class TrainConfig(BaseModel):
                 raise ValueError(f"{name} must be a multiple of workers = {self.workers}, found {value}")
         if ppo.overlap:
             raise ValueError("workers > 1 and ppo.overlap = true do not go together; expected one of them")
+        if ppo.normalize_rewards:
+            raise ValueError("workers > 1 and ppo.normalize_rewards = true do not go together yet (each process "
+                             "would scale by its own returns); expected one of them")
         if ppo.update != "lean":
             raise ValueError(f"workers > 1 expects ppo.update = 'lean', found {ppo.update!r}")
         return self

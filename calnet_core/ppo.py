@@ -37,6 +37,10 @@ class PPOConfig(BaseModel):
     learning_rate: float = Field(3e-4, gt=0, le=1)
     lr_schedule: Literal["constant", "linear"] = Field("linear", description="'linear': anneal to 0 over the step budget")
     normalize_obs: bool = True
+    normalize_rewards: bool = Field(False, description="divide each training reward by the running standard "
+                                    "deviation of the discounted return, then clip it to +-reward_clip "
+                                    "(Stable-Baselines3's VecNormalize, Gymnasium's NormalizeReward)")
+    reward_clip: float = Field(10.0, gt=0, description="the clip of normalized rewards (normalize_rewards)")
     normalize_advantages: bool = True
     target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early past this KL")
     update: Literal["lean", "reference"] = Field(

@@ -500,3 +500,11 @@ def test_overlapped_collection_is_deterministic_and_keeps_the_collectors_normali
     sync = train_base(TrainConfig.load(None, [*TINY, "total_steps=512", "checkpoint_every=0"], defaults_for("base")),
                       progress=False)
     assert not torch.equal(sync.module.policy.mean[0].weight, a.module.policy.mean[0].weight)  # its own noise, one update behind
+
+
+def test_ppo_with_scaled_rewards_learns_reaching():
+    cfg = TrainConfig.load(None, ["curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=16",
+                                  "ppo.rollout_steps=32", "ppo.minibatch_size=256", "total_steps=49152",
+                                  "ppo.lr_schedule='constant'", "ppo.normalize_rewards=true"], defaults_for("base"))
+    late = [row["success_rate"] for row in train_base(cfg, progress=False).metrics[-10:] if "success_rate" in row]
+    assert late and sum(late) / len(late) >= 0.8, late

@@ -205,3 +205,4 @@ def test_ctrl_c_stops_both_workers_at_the_same_iteration_with_an_interrupted_mod
     assert meta["status"] == "interrupted" and 4 <= meta["iterations"] < 1000
     assert len((run / "metrics.jsonl").read_text().splitlines()) == meta["iterations"]
     assert json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["iteration"] == meta["iterations"]
+

@@ -300,3 +300,51 @@ def test_one_normalizer_standing_for_both_collects_what_two_do():
     module = new_module(env, env.attributes[1].instance, "compensate", cfg, registry)
     prefix = load_cascade("examples/modules/ball2d_base.safetensors", registry)
     assert not Collector(env, module, cfg, prefix, torch.Generator().manual_seed(0)).one_norm
+
+
+def _returns_seen(rewards: np.ndarray, ends: np.ndarray, gamma: float) -> np.ndarray:
+    """Every discounted return the scaler sees, by hand: r_t + gamma * R_{t-1}, restarted after an end."""
+    ret, seen = np.zeros(rewards.shape[1]), []
+    for r, end in zip(rewards, ends, strict=True):
+        ret = ret * gamma + r
+        seen.append(ret.copy())
+        ret[end] = 0.0
+    return np.concatenate(seen)
+
+
+def test_reward_scaling_divides_by_the_std_of_the_discounted_returns_and_clips():
+    from calnet_core.collector import RewardScaler
+    rng = np.random.default_rng(0)
+    rewards, ends = rng.normal(3.0, 2.0, size=(60, 8)), rng.random((60, 8)) < 0.1
+    scaler = RewardScaler(8, 0.9, clip=10.0)
+    out = [scaler(r, e) for r, e in zip(rewards, ends, strict=True)]
+    seen = _returns_seen(rewards, ends, 0.9)
+    assert np.isclose(scaler.var, seen.var(), rtol=1e-5) and np.isclose(scaler.mean, seen.mean(), rtol=1e-5)
+    # each step is scaled by the std of the returns up to and including it
+    assert np.allclose(out[-1], rewards[-1] / np.sqrt(seen.var() + RewardScaler.EPSILON), rtol=1e-5)
+    assert np.allclose(out[9], rewards[9] / np.sqrt(_returns_seen(rewards[:10], ends[:10], 0.9).var() + 1e-8), rtol=1e-3)
+    tight = RewardScaler(8, 0.9, clip=0.5)
+    assert max(np.abs(tight(r, e)).max() for r, e in zip(rewards, ends, strict=True)) == pytest.approx(0.5)
+
+
+def test_reward_scaling_is_sb3_vecnormalize_step_for_step():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    from calnet_core.collector import RewardScaler
+    rng = np.random.default_rng(1)
+    scaler, rms, ret = RewardScaler(4, 0.99, clip=10.0), RunningMeanStd(shape=()), np.zeros(4)
+    for _ in range(100):
+        r, end = rng.normal(0.0, 5.0, size=4), rng.random(4) < 0.05
+        ret = ret * 0.99 + r  # VecNormalize.step_wait: _update_reward, normalize_reward, returns[dones] = 0
+        rms.update(ret)
+        expected = np.clip(r / np.sqrt(rms.var + 1e-8), -10.0, 10.0)
+        ret[end] = 0.0
+        assert np.allclose(scaler(r, end), expected, rtol=1e-12)
+
+
+def test_reward_scaling_with_workers_is_refused():
+    from calnet_core.config import TrainConfig, defaults_for
+    from calnet_core.errors import ConfigError
+    with pytest.raises(ConfigError, match="workers > 1 and ppo.normalize_rewards = true do not go together"):
+        TrainConfig.load(None, ["workers=2", "ppo.normalize_rewards=true"], defaults_for("base"))

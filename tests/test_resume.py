@@ -19,7 +19,8 @@ SMALL = ["-q", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32", "-s", "ppo
          "-s", "checkpoint_every=2"]
 # the level rises every few iterations, so that the curriculum's state is part of what is resumed
 RISING = ["-s", "curriculum.threshold=-1000", "-s", "curriculum.min_episodes=8", "-s", "curriculum.queue_size=8"]
-BASE = ["train", "base", "--steps", "16384", *SMALL, *RISING]
+# with rewards scaled, so that the scaler's running returns are part of what is resumed too
+BASE = ["train", "base", "--steps", "16384", *SMALL, *RISING, "-s", "ppo.normalize_rewards=true"]
 ATTRIBUTE = ["train", "attribute", "obstacle", "--on", "examples/modules/ball2d_base.safetensors", "--steps", "8192",
              *SMALL, "-s", "compensate.prev_noise=0.3", "-s", "compensate.prev_noise_prob=0.5",
              "-s", "compensate.weight_ramp_steps=4096"]
