@@ -13,12 +13,12 @@ lockstep, and they exchange three things through shared memory:
 - each iteration, the episodes that finished, so that every process takes the same curriculum
   decision, and rank 0's stop flag (Ctrl-C).
 
-Rank 0 is the calling process: it logs, shows progress and saves checkpoints. The others are
-started by a ``forkserver`` with calnet already imported (``spawn`` where the platform has no
-forkserver: each worker then imports torch and calnet itself, about 3 s) and given the run's config, task and modules as JSON and
-safetensors files in a temporary directory (nothing pickled of ours beyond the primitives of
-``multiprocessing``). A seed fixes the result for a given number of workers; a different number
-of workers is a different (equally valid) run, as a different seed is.
+Rank 0 is the calling process: it logs, shows progress and saves checkpoints. The others come
+from a ``forkserver`` that has imported calnet (``spawn`` where the platform has none; each
+worker then imports torch and calnet itself, about 3 s) and are given the run's config, task and
+modules as JSON and safetensors files in a temporary directory (nothing pickled of ours beyond
+the primitives of ``multiprocessing``). A seed fixes the result for a given number of workers; a
+different number of workers is a different (equally valid) run, as a different seed is.
 
 The barrier is one semaphore per ordered pair of processes (about 15 us a round on Linux,
 a tenth of ``multiprocessing.Barrier``'s), spinning up to 5 ms before it sleeps, and every wait
@@ -283,7 +283,7 @@ def worker_main(rank: int, size: int, handles: dict[str, Any], text: str, files:
 
 
 def _worker(rank: int, size: int, handles: dict[str, Any], text: str, files: str) -> None:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")  # spawned: before torch loads; forked: set_num_threads below
     from calnet_core.cascade import load_cascade
     from calnet_core.config import TrainConfig
     from calnet_core.env import BatchEnv
