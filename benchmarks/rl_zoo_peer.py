@@ -4,7 +4,7 @@ Hopper-v3 entry), each trained for the budget and then evaluated on the same det
 episodes. RL Zoo's published number (benchmark.md, one run on Hopper-v3 with mujoco-py) is the
 context, not the baseline: the baseline is SB3 on the same env, machine and evaluation.
 
-    python benchmarks/rl_zoo_peer.py calnet [--seed 0] [--steps 1000000]
+    python benchmarks/rl_zoo_peer.py calnet [--seed 0] [--steps 1000000] [--set net.init=torch]
     python benchmarks/rl_zoo_peer.py sb3 [--seed 0] [--steps 1000000]
 
 Each prints one JSON line: the learner, the seed, steps, training seconds and the evaluation's
@@ -30,10 +30,10 @@ EVAL_SEED = 10_000
 RL_ZOO = {"Hopper-v3": 2410.435}  # RL Zoo benchmark.md, PPO, 1M steps, one run
 
 
-def calnet(env_id: str, seed: int, steps: int, episodes: int, out: Path) -> tuple[float, list[float]]:
+def calnet(env_id: str, seed: int, steps: int, episodes: int, out: Path, sets: list[str]) -> tuple[float, list[float]]:
     from calnet_core.config import TrainConfig, defaults_for
     from calnet_core.train import train_gym
-    cfg = TrainConfig.load(CONFIG, [f"seed={seed}", f"total_steps={steps}", "checkpoint_every=0", f"env_id='{env_id}'"],
+    cfg = TrainConfig.load(CONFIG, [f"seed={seed}", f"total_steps={steps}", "checkpoint_every=0", f"env_id='{env_id}'", *sets],
                            defaults_for("ppo"))
     start = time.perf_counter()
     module = train_gym(cfg, out, progress=False).module
@@ -85,13 +85,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1_000_000)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--out", default="runs/rl_zoo_peer", help="calnet's run folder")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a change to calnet's config, as `calnet train --set` (e.g. net.init=torch, SB3's ortho_init=False)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.who == "calnet":
-        seconds, returns = calnet(args.env, args.seed, args.steps, args.episodes, Path(args.out) / f"seed_{args.seed}")
+        seconds, returns = calnet(args.env, args.seed, args.steps, args.episodes, Path(args.out) / f"seed_{args.seed}", args.set)
     else:
         seconds, returns = sb3(args.env, args.seed, args.steps, args.episodes)
-    print(json.dumps({"who": args.who, "env": args.env, "seed": args.seed, "steps": args.steps,
+    print(json.dumps({"who": args.who, "env": args.env, "seed": args.seed, "steps": args.steps, "set": args.set,
                       "train_seconds": round(seconds, 1), "episodes": args.episodes,
                       "mean_return": round(statistics.mean(returns), 1), "std_return": round(statistics.pstdev(returns), 1),
                       "min_return": round(min(returns), 1), "rl_zoo_v3": RL_ZOO.get(args.env.replace("-v5", "-v3"))}))

@@ -19,6 +19,7 @@ from torch import nn
 from calnet_core.checks import MAX_LAYERS, MAX_WIDTH, STRICT
 
 Activation = Literal["tanh", "relu", "elu"]
+Init = Literal["orthogonal", "torch"]
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
@@ -32,17 +33,22 @@ class NetConfig(BaseModel):
     activation: Activation = "tanh"
     init_log_std: float = Field(-0.5, ge=-20, le=5, description="initial log standard deviation of the Gaussian policy")
     out_init_scale: float = Field(0.01, ge=0, description="scale of the policy's last layer at init (0: start at a zero action)")
+    init: Init = Field("orthogonal", description=(
+        "weight init: orthogonal (CleanRL, SB3's default; hidden gain sqrt(2), the last layer out_init_scale), or "
+        "torch, PyTorch's own nn.Linear init for every layer (SB3's ortho_init=False; out_init_scale does not apply)"))
     gate: bool = Field(False, description="a learned relevance gate g(s) in [0, 1] multiplies the mean (compensate modules)")
 
 
-def mlp(sizes: list[int], activation: Activation, out_scale: float) -> nn.Sequential:
-    """Orthogonally initialized MLP (CleanRL, SB3): hidden gain sqrt(2), last layer ``out_scale``."""
+def mlp(sizes: list[int], activation: Activation, out_scale: float, init: Init = "orthogonal") -> nn.Sequential:
+    """An MLP, orthogonally initialized (CleanRL, SB3: hidden gain sqrt(2), last layer ``out_scale``,
+    zero biases) or, with ``init="torch"``, as ``nn.Linear`` initializes itself."""
     layers: list[nn.Module] = []
     for i, (fan_in, fan_out) in enumerate(itertools.pairwise(sizes)):
         linear = nn.Linear(fan_in, fan_out)
         last = i == len(sizes) - 2
-        nn.init.orthogonal_(linear.weight, out_scale if last else math.sqrt(2))
-        nn.init.zeros_(linear.bias)
+        if init == "orthogonal":
+            nn.init.orthogonal_(linear.weight, out_scale if last else math.sqrt(2))
+            nn.init.zeros_(linear.bias)
         layers.append(linear)
         if not last:
             layers.append(_ACTIVATIONS[activation]())
@@ -156,10 +162,10 @@ class GaussianPolicy(nn.Module):
 
     def __init__(self, in_size: int, action_size: int, config: NetConfig, gate_inputs: int | None = None):
         super().__init__()
-        self.mean = mlp([in_size, *config.hidden, action_size], config.activation, config.out_init_scale)
+        self.mean = mlp([in_size, *config.hidden, action_size], config.activation, config.out_init_scale, config.init)
         self.log_std = nn.Parameter(torch.full((action_size,), float(config.init_log_std)))
         self.gate_inputs = gate_inputs if gate_inputs is not None else in_size
-        self.gate = mlp([self.gate_inputs, *config.hidden, 1], config.activation, 0.01) if config.gate else None
+        self.gate = mlp([self.gate_inputs, *config.hidden, 1], config.activation, 0.01, config.init) if config.gate else None
 
     def gate_value(self, x: torch.Tensor) -> torch.Tensor | None:
         """g(s) in [0, 1], shape (..., 1), or None for an ungated policy."""
@@ -194,7 +200,7 @@ class GaussianPolicy(nn.Module):
 class ValueNet(nn.Module):
     def __init__(self, in_size: int, config: NetConfig):
         super().__init__()
-        self.net = mlp([in_size, *config.hidden, 1], config.activation, 1.0)
+        self.net = mlp([in_size, *config.hidden, 1], config.activation, 1.0, config.init)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return run_mlp(self.net, x).squeeze(-1)

@@ -348,3 +348,19 @@ def test_reward_scaling_with_workers_is_refused():
     from calnet_core.errors import ConfigError
     with pytest.raises(ConfigError, match="workers > 1 and ppo.normalize_rewards = true do not go together"):
         TrainConfig.load(None, ["workers=2", "ppo.normalize_rewards=true"], defaults_for("base"))
+
+
+def test_torch_init_is_nn_linears_own_and_orthogonal_is_the_default():
+    torch.manual_seed(3)
+    expected = [torch.nn.Linear(4, 16), torch.nn.Linear(16, 2)]
+    torch.manual_seed(3)
+    policy = GaussianPolicy(4, 2, NetConfig(hidden=(16,), init="torch"))
+    linears = [m for m in policy.mean if isinstance(m, torch.nn.Linear)]
+    for got, want in zip(linears, expected, strict=True):
+        assert torch.equal(got.weight, want.weight) and torch.equal(got.bias, want.bias)
+    ortho = GaussianPolicy(4, 2, NetConfig(hidden=(16,)))
+    first = ortho.mean[0]
+    assert torch.count_nonzero(first.bias) == 0
+    assert torch.allclose(first.weight.T @ first.weight, 2.0 * torch.eye(4), atol=1e-5)  # gain sqrt(2)
+    with pytest.raises(ValueError, match="init"):
+        NetConfig(init="xavier")
