@@ -1,8 +1,9 @@
 """The PPO loop: collect a rollout, update, and apply Algorithm 1, once per iteration.
 
-The rollout is ``calnet_core.collector``'s; the update ``calnet_core.ppo``'s. This file holds the
-schedules of one iteration (learning rate, compensate weight, action penalty), the curriculum
-step, the per-iteration metrics row, and the stopping rule.
+The rollout is ``calnet_core.collector``'s; the update ``calnet_core.ppo``'s (or ``lean``'s). This
+file holds ``Training``, one training between its iterations (the schedules of an iteration:
+learning rate, compensate weight, action penalty; the curriculum step; the metrics row; the
+stopping rule), and ``run_ppo``, the loop around it: evaluations, logging, checkpoints, Ctrl-C.
 
 With ``ppo.overlap`` the next rollout is collected in a thread while the learner updates on the
 last one (the physics and torch's kernels release the GIL, so on two cores both run at once).
@@ -39,7 +40,7 @@ from calnet_core.ppo import ReferenceUpdater, learning_rate_at, ramp
 from calnet_core.runlog import ProgressHook, RunLog
 from calnet_core.state import TrainState, load_optimizer_state, optimizer_state
 
-__all__ = ["run_ppo", "seed_everything"]
+__all__ = ["Training", "run_ppo", "seed_everything"]
 
 
 def seed_everything(seed: int, torch_threads: int) -> None:
@@ -88,6 +89,180 @@ def check_identical(group: Group, module: PolicyModule) -> None:
 Checkpoint = Callable[[int, Callable[[], TrainState] | None], None]
 
 
+class Training:
+    """One PPO training between its iterations: the schedules, the curriculum, the collector and
+    the updater, and the counts (steps, iterations, the compensate weight) that a checkpoint and
+    the module file record.
+
+    Its lifecycle: built on a source and a module (or a checkpoint's state, ``resume``), then
+    ``iterate()`` until ``over()``, each call one rollout, one curriculum step and one update,
+    returning the iteration's metrics row; then ``close()`` (always, it stops the collector's
+    thread) and ``finish()``, which leaves the module as its file will hold it. After each
+    iteration the module holds the weights of the update and the normalizers of the rollout it
+    learned from, so that an evaluation or a checkpoint then sees one defined state."""
+
+    def __init__(self, source: Source, module: PolicyModule, config: TrainConfig, prefix: Cascade | None = None,
+                 weight_fixed: float | None = None, group: Group | None = None, resume: TrainState | None = None):
+        ppo = config.ppo
+        self.local = ppo  # this process's share of the minibatch
+        if group is not None:
+            self.local = ppo.model_copy(update={"num_envs": ppo.num_envs // group.size,
+                                                "minibatch_size": ppo.minibatch_size // group.size})
+            if source.num_envs != self.local.num_envs:
+                raise ConfigError(f"rank {group.rank} of {group.size} expected {self.local.num_envs} environments, "
+                                  f"found {source.num_envs}")
+        if resume is not None and ppo.overlap:
+            raise ConfigError("resuming a run with ppo.overlap = true is not supported (the rollout under way "
+                              "is not saved); expected a synchronous run")
+        self.source, self.module, self.config, self.group = source, module, config, group
+        self.weight_fixed = weight_fixed
+        self.compensate = module.meta.kind == "compensate"
+        self.curriculum = Curriculum(config.curriculum)
+        source.set_random_level(self.curriculum.level, config.curriculum.init_mode)
+        module.train()
+        module.requires_grad_(True)
+        if ppo.update == "lean":
+            self.updater: LeanUpdater | ReferenceUpdater = LeanUpdater(module.policy, module.value, ppo.learning_rate, group)
+        else:
+            self.updater = ReferenceUpdater(module.policy, module.value, ppo.learning_rate)
+        comp = config.compensate
+        self.regularizers = {"gate_sparsity": comp.gate_sparsity if self.compensate else 0.0,
+                             "output_l2": comp.output_l2 if self.compensate else 0.0}
+        self.generator = torch.Generator().manual_seed(config.seed)  # minibatch order (and, synchronous, action noise)
+        self.behaviour = module  # the module the collector acts with
+        if ppo.overlap:
+            self.behaviour = copy.deepcopy(module)
+            self.behaviour.requires_grad_(False)
+        self.collector = Collector(source, self.behaviour, config, prefix,
+                                   torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else self.generator,
+                                   group)
+        self.executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
+        self.steps, self.iteration, self.start = 0, 0, time.perf_counter()
+        self.weight = weight_fixed if weight_fixed is not None else 1.0
+        if resume is not None:
+            self.collector.load_state(resume)
+            self.curriculum.set_state(resume.facts["curriculum"])
+            load_optimizer_state(self.updater.optimizer, resume.take("optimizer."), resume.facts["optimizer"])
+            self.steps, self.iteration = int(resume.facts["steps"]), int(resume.facts["iteration"])
+            self.weight = float(resume.facts["weight"])
+            self.start -= float(resume.facts["elapsed"])
+        self.resumable = not ppo.overlap and group is None and hasattr(source, "get_state")
+        self.pending: Future | None = None
+        if self.executor is not None:
+            self.pending = self.executor.submit(self.collector.collect, *self.schedules(0))
+
+    def schedules(self, at: int) -> tuple[float, float]:
+        """The compensate weight and the action penalty of the rollout that starts at step ``at``."""
+        comp = self.config.compensate
+        if self.compensate and self.weight_fixed is None:
+            return ramp(comp.weight_init, at, comp.weight_ramp_steps), penalty_at(self.config, at)
+        return self.weight, penalty_at(self.config, at)
+
+    def over(self) -> bool:
+        """The budget is spent or, with a curriculum, its terminal level held (and the compensate
+        weight's ramp done, and ``min_steps`` reached)."""
+        if self.steps >= self.config.total_steps:
+            return True
+        weight_done = not self.compensate or self.weight_fixed is not None or self.weight >= 1.0
+        return (self.iteration > 0 and self.config.curriculum.enabled and self.curriculum.finished and weight_done
+                and self.steps >= self.config.min_steps)
+
+    def record(self) -> None:
+        """Write the counts so far into the module's metadata (the weight the cascade uses)."""
+        record_progress(self.module.meta, self.steps, self.iteration, self.curriculum, self.weight)
+
+    def snapshot(self) -> TrainState:
+        """The training state a checkpoint saves to resume from (only where ``resumable``: not with
+        overlap, not with workers, not on a source without ``get_state``)."""
+        state = TrainState(facts={"steps": self.steps, "iteration": self.iteration, "weight": self.weight,
+                                  "seed": self.config.seed, "elapsed": time.perf_counter() - self.start,
+                                  "curriculum": self.curriculum.get_state()})
+        self.collector.save_state(state)
+        arrays, facts = optimizer_state(self.updater.optimizer)
+        state.put("optimizer.", arrays)
+        state.facts["optimizer"] = facts
+        return state
+
+    def _rollout(self) -> tuple[Any, torch.Tensor, torch.Tensor]:
+        """This iteration's rollout: collected now, or (overlapped) the one collected during the
+        last update; then the next one starts, with the weights so far."""
+        if self.pending is None:
+            return self.collector.collect(self.weight, self.penalty)
+        collected = self.pending.result()
+        sync_normalizers(self.module, self.behaviour)  # the moments the rollout was normalized with
+        return collected
+
+    def _finished_episodes(self) -> list[dict[str, Any]]:
+        """The episodes that ended in the rollout (with workers, every process's, so that all take
+        the same curriculum step and log the same row)."""
+        finished = self.collector.episodes.take()
+        if self.group is not None:
+            finished = [e for part in self.group.allgather_json("episodes", finished) for e in part]
+        return finished
+
+    def _curriculum_step(self, finished: list[dict[str, Any]]) -> bool:
+        """Algorithm 1 on the finished episodes; true if it raised the random level."""
+        raised = self.curriculum.update([float(e[self.config.curriculum.metric]) for e in finished])
+        if raised:
+            self.source.set_random_level(self.curriculum.level)
+        return raised
+
+    def iterate(self) -> dict[str, Any]:
+        """One iteration: rollout, curriculum step, update. Returns its metrics row."""
+        ppo = self.config.ppo
+        lr = learning_rate_at(ppo, self.steps, self.config.total_steps)
+        self.updater.set_learning_rate(lr)
+        self.weight, self.penalty = self.schedules(self.steps)
+        rollout_start = time.perf_counter()
+        rollout, advantages, returns = self._rollout()
+        finished = self._finished_episodes()
+        level_before = self.curriculum.level
+        raised = self._curriculum_step(finished)
+        self.pending = None
+        if self.executor is not None and self.steps + ppo.batch_size < self.config.total_steps:
+            sync_weights(self.behaviour, self.module)
+            self.pending = self.executor.submit(self.collector.collect, *self.schedules(self.steps + ppo.batch_size))
+        update_start = time.perf_counter()
+        stats = self.updater.update(rollout, advantages, returns, self.local, self.generator, **self.regularizers)
+        self.steps += ppo.batch_size
+        self.iteration += 1
+        now = time.perf_counter()
+        row: dict[str, Any] = {"iteration": self.iteration, "steps": self.steps, "time": round(now - self.start, 3),
+                               "random_level": level_before, "level_raised": raised, "action_penalty": self.penalty,
+                               "queue_average": self.curriculum.queue_average(), "weight": self.weight,
+                               "learning_rate": lr, "std": float(self.module.policy.log_std.detach().exp().mean()),
+                               "fps": round(ppo.batch_size / (now - rollout_start)),
+                               "rollout_seconds": round(update_start - rollout_start, 4),
+                               "update_seconds": round(now - update_start, 4)}
+        row.update(summarize(finished))
+        row.update(stats)
+        return row
+
+    def close(self) -> None:
+        """Stop the collector's thread; a rollout under way ends first (before the source closes)."""
+        if self.executor is None:
+            return
+        if self.pending is not None:
+            self.pending.cancel()
+            try:
+                self.pending.result()
+            except Exception:
+                pass
+        self.executor.shutdown(wait=True)
+
+    def finish(self) -> None:
+        """The module as its file will hold it, to the last bit, in eval mode; with workers, the
+        same in every process."""
+        if self.group is not None:
+            check_identical(self.group, self.module)
+        self.updater.release()
+        self.module.eval()
+        self.module.requires_grad_(False)
+        self.record()
+        meta = self.module.meta
+        meta.init_mode, meta.seed = self.config.curriculum.init_mode, self.config.seed
+
+
 def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
             prefix: Cascade | None = None, weight_fixed: float | None = None,
             log: RunLog | None = None, progress: ProgressHook | None = None,
@@ -108,117 +283,14 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
     With ``group`` (``calnet_core.parallel``) this process is one of ``group.size`` that train
     together: ``source`` holds its ``num_envs / size`` environments, each minibatch is
     ``minibatch_size / size`` of its samples, and steps count every process's."""
-    ppo, comp, meta = config.ppo, config.compensate, module.meta
-    local = ppo  # this process's share of the minibatch
-    if group is not None:
-        local = ppo.model_copy(update={"num_envs": ppo.num_envs // group.size,
-                                       "minibatch_size": ppo.minibatch_size // group.size})
-        if source.num_envs != local.num_envs:
-            raise ConfigError(f"rank {group.rank} of {group.size} expected {local.num_envs} environments, "
-                              f"found {source.num_envs}")
-    compensate = meta.kind == "compensate"
-    curriculum = Curriculum(config.curriculum)
-    source.set_random_level(curriculum.level, config.curriculum.init_mode)
-    module.train()
-    module.requires_grad_(True)
-    if ppo.update == "lean":
-        updater: LeanUpdater | ReferenceUpdater = LeanUpdater(module.policy, module.value, ppo.learning_rate, group)
-    else:
-        updater = ReferenceUpdater(module.policy, module.value, ppo.learning_rate)
-    regularizers = {"gate_sparsity": comp.gate_sparsity if compensate else 0.0,
-                    "output_l2": comp.output_l2 if compensate else 0.0}
-    generator = torch.Generator().manual_seed(config.seed)  # minibatch order (and, synchronous, action noise)
-    behaviour = module
-    if ppo.overlap:
-        behaviour = copy.deepcopy(module)
-        behaviour.requires_grad_(False)
-    collector = Collector(source, behaviour, config, prefix,
-                          torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else generator, group)
-    executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
-    steps, iteration, start = 0, 0, time.perf_counter()
-    weight = weight_fixed if weight_fixed is not None else 1.0
-    if resume is not None:
-        if ppo.overlap:
-            raise ConfigError("resuming a run with ppo.overlap = true is not supported (the rollout under way "
-                              "is not saved); expected a synchronous run")
-        collector.load_state(resume)
-        curriculum.set_state(resume.facts["curriculum"])
-        load_optimizer_state(updater.optimizer, resume.take("optimizer."), resume.facts["optimizer"])
-        steps, iteration, weight = int(resume.facts["steps"]), int(resume.facts["iteration"]), float(resume.facts["weight"])
-        start -= float(resume.facts["elapsed"])
-
-    resumable = not ppo.overlap and group is None and hasattr(source, "get_state")
-
-    def snapshot() -> TrainState:
-        state = TrainState(facts={"steps": steps, "iteration": iteration, "weight": weight, "seed": config.seed,
-                                  "elapsed": time.perf_counter() - start, "curriculum": curriculum.get_state()})
-        collector.save_state(state)
-        arrays, facts = optimizer_state(updater.optimizer)
-        state.put("optimizer.", arrays)
-        state.facts["optimizer"] = facts
-        return state
-
-    def take_checkpoint() -> None:
-        assert checkpoint is not None
-        if behaviour is not module:
-            sync_normalizers(module, behaviour)
-        record_progress(meta, steps, iteration, curriculum, weight)
-        checkpoint(iteration, snapshot if resumable else None)
-
-    def schedules(at: int) -> tuple[float, float]:
-        w = ramp(comp.weight_init, at, comp.weight_ramp_steps) if compensate and weight_fixed is None else weight
-        return w, penalty_at(config, at)
-
-    def done() -> bool:
-        """Without a curriculum the budget is the only end; with one, its terminal level and hold
-        (and the compensate weight's ramp, and ``min_steps``)."""
-        weight_done = not compensate or weight_fixed is not None or weight >= 1.0
-        return config.curriculum.enabled and curriculum.finished and weight_done and steps >= config.min_steps
-
+    run = Training(source, module, config, prefix, weight_fixed, group, resume)
     completed = True
-    pending: Future | None = None
-    if executor is not None:
-        pending = executor.submit(collector.collect, *schedules(0))
     try:
-        while steps < config.total_steps and not (iteration > 0 and done()):
-            lr = learning_rate_at(ppo, steps, config.total_steps)
-            updater.set_learning_rate(lr)
-            weight, penalty = schedules(steps)
-            rollout_start = time.perf_counter()
-            if pending is None:
-                rollout, advantages, returns = collector.collect(weight, penalty)
-            else:  # the rollout collected during the last update; start the next with the weights so far
-                rollout, advantages, returns = pending.result()
-            finished = collector.episodes.take()
-            if group is not None:  # every process's episodes, so that all take the same curriculum step
-                finished = [e for part in group.allgather_json("episodes", finished) for e in part]
-            level_before = curriculum.level
-            raised = curriculum.update([float(e[config.curriculum.metric]) for e in finished])  # "return", "success" or "clean"
-            if raised:
-                source.set_random_level(curriculum.level)
-            pending = None
-            if executor is not None and steps + ppo.batch_size < config.total_steps:
-                sync_weights(behaviour, module)
-                pending = executor.submit(collector.collect, *schedules(steps + ppo.batch_size))
-            update_start = time.perf_counter()
-            stats = updater.update(rollout, advantages, returns, local, generator, **regularizers)
-            steps += ppo.batch_size
-            iteration += 1
-            now = time.perf_counter()
-            row: dict[str, Any] = {"iteration": iteration, "steps": steps, "time": round(now - start, 3),
-                                   "random_level": level_before, "level_raised": raised, "action_penalty": penalty,
-                                   "queue_average": curriculum.queue_average(), "weight": weight,
-                                   "learning_rate": lr, "std": float(module.policy.log_std.detach().exp().mean()),
-                                   "fps": round(ppo.batch_size / (now - rollout_start)),
-                                   "rollout_seconds": round(update_start - rollout_start, 4),
-                                   "update_seconds": round(now - update_start, 4)}
-            row.update(summarize(finished))
-            row.update(stats)
-            if evaluator is not None and evaluator.due(steps):
-                if behaviour is not module:
-                    sync_normalizers(module, behaviour)
-                record_progress(meta, steps, iteration, curriculum, weight)  # the weight the cascade uses
-                row.update(evaluator(steps))
+        while not run.over():
+            row = run.iterate()
+            if evaluator is not None and evaluator.due(run.steps):
+                run.record()
+                row.update(evaluator(run.steps))
                 module.train()  # evaluating froze it
                 module.requires_grad_(True)
             solved = evaluator is not None and evaluator.passed
@@ -226,34 +298,20 @@ def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
                 log.write(row)
             if progress is not None:
                 progress(row)
-            due = bool(config.checkpoint_every) and iteration % config.checkpoint_every == 0
+            due = bool(config.checkpoint_every) and run.iteration % config.checkpoint_every == 0
             stopping = stop is not None and stop()
             if group is not None:  # rank 0's Ctrl-C (bit 0) and pass (bit 1) stop every process at the same iteration
                 flags = group.allgather("flag", np.array([int(stopping) | 2 * int(solved)], dtype=np.int64))
                 stopping, solved = bool((flags & 1).any()), bool((flags & 2).any())
             if checkpoint is not None and (due or stopping):  # a stop always leaves a checkpoint to resume from
-                take_checkpoint()
+                run.record()
+                checkpoint(run.iteration, run.snapshot if run.resumable else None)
             if stopping:
                 completed = False
                 break
             if solved:
                 break
     finally:
-        if executor is not None:
-            if pending is not None:
-                pending.cancel()
-                try:
-                    pending.result()  # a rollout already under way: let it end before the source closes
-                except Exception:
-                    pass
-            executor.shutdown(wait=True)
-    if behaviour is not module:
-        sync_normalizers(module, behaviour)
-    if group is not None:
-        check_identical(group, module)
-    updater.release()  # the module as its file will hold it, to the last bit
-    module.eval()
-    module.requires_grad_(False)
-    record_progress(meta, steps, iteration, curriculum, weight)
-    meta.init_mode, meta.seed = config.curriculum.init_mode, config.seed
+        run.close()
+    run.finish()
     return completed

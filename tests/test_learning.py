@@ -502,6 +502,27 @@ def test_overlapped_collection_is_deterministic_and_keeps_the_collectors_normali
     assert not torch.equal(sync.module.policy.mean[0].weight, a.module.policy.mean[0].weight)  # its own noise, one update behind
 
 
+def test_overlapped_checkpoints_and_evaluations_hold_the_normalizer_of_the_rollout_learned_from(tmp_path):
+    """While the learner checkpoints or evaluates, the collector is already stepping the next
+    rollout; what is saved and evaluated must not depend on how far it has got."""
+    def run(name):
+        cfg = TrainConfig.load(None, [*TINY, "total_steps=1024", "ppo.overlap=true", "checkpoint_every=2",
+                                      "eval.every=256", "eval.episodes=4"], defaults_for("base"))
+        result = train_base(cfg, tmp_path / name, progress=False)
+        return result, sorted((tmp_path / name / "checkpoints").glob("iter_*.safetensors"))
+    (a, a_files), (b, _) = run("a"), run("b")
+    assert len(a_files) == 4
+    for path in a_files:
+        module = PolicyModule.load(path)
+        assert float(module.obs_norm.count) == pytest.approx(module.meta.steps, abs=1e-3), path.name
+        other = PolicyModule.load(tmp_path / "b" / "checkpoints" / path.name).tensors()
+        assert module.tensors().keys() == other.keys()
+        for name, tensor in module.tensors().items():
+            assert torch.equal(tensor, other[name]), (path.name, name)
+    evals = [[r["eval_success"] for r in result.metrics if "eval_success" in r] for result in (a, b)]
+    assert len(evals[0]) == 4 and evals[0] == evals[1]
+
+
 def test_ppo_with_scaled_rewards_learns_reaching():
     cfg = TrainConfig.load(None, ["curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=16",
                                   "ppo.rollout_steps=32", "ppo.minibatch_size=256", "total_steps=49152",
