@@ -11,6 +11,7 @@ judgement) and whether the judgement passes.
 
     python benchmarks/stop_rules.py record --seeds 0 1 2 --out runs/stop_rules
     python benchmarks/stop_rules.py replay --out runs/stop_rules
+    python benchmarks/stop_rules.py record --seeds 0 4 --set compensate.action_penalty=0.03 --out runs/other
 
 A training's randomness does not depend on its evaluations, so a recorded trajectory is what a
 stopping run with the same seed would have done up to its stop (checked: ``time_to_solve.py``'s
@@ -41,26 +42,29 @@ from calnet_core.train import TrainingInterrupted, train_attribute
 
 HERE = Path(__file__).parent.parent
 BASE = HERE / "examples" / "modules" / "ball2d_base.safetensors"
-CHUNK, ITERATION_STEPS, EPISODES, STOP_SEED, JUDGE_SEED, TARGET = 131_072, 256 * 16, 200, 2000, 1000, 0.95
+CHUNK, EPISODES, STOP_SEED, JUDGE_SEED, TARGET = 131_072, 200, 2000, 1000, 0.95
 HELD_OUT = ["ppo.num_envs=256", "ppo.rollout_steps=16", "ppo.gae_lambda=0.8", "workers=2"]
 
 
-def record(seed: int, out: Path, until: int) -> None:
+def record(seed: int, out: Path, until: int, sets: list[str]) -> None:
     """Train seed ``seed`` with evaluations and checkpoints every CHUNK steps up to ``until`` steps
     (then stop it as Ctrl-C would), and judge each checkpoint once the training has ended."""
     judged = composition_task(("obstacle",))
     run_dir = out / f"seed{seed}"
-    every = CHUNK // ITERATION_STEPS
     cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
-                           [f"seed={seed}", f"checkpoint_every={every}", *HELD_OUT,
-                            f"eval.every={CHUNK}", f"eval.episodes={EPISODES}", f"eval.seed={STOP_SEED}",
-                            "eval.metric='clean_success'"], defaults_for("attribute"))
-    cfg = cfg.model_copy(update={"eval": cfg.eval.model_copy(update={"task": judged})})
+                           [f"seed={seed}", *HELD_OUT, f"eval.every={CHUNK}", f"eval.episodes={EPISODES}",
+                            f"eval.seed={STOP_SEED}", "eval.metric='clean_success'", *sets], defaults_for("attribute"))
+    per_iteration = cfg.ppo.num_envs * cfg.ppo.rollout_steps
+    if CHUNK % per_iteration or until % CHUNK:
+        raise SystemExit(f"expected {CHUNK:,} steps between evaluations to be whole iterations of {per_iteration:,} "
+                         f"and --until a multiple of {CHUNK:,}, found {until:,}")
+    cfg = cfg.model_copy(update={"checkpoint_every": CHUNK // per_iteration,
+                                 "eval": cfg.eval.model_copy(update={"task": judged})})
     stopped = threading.Event()
 
     def watch() -> None:  # stop the training after the checkpoint at ``until`` (as a SIGTERM would)
         while not stopped.wait(0.5):
-            if (run_dir / "checkpoints" / f"iter_{until // ITERATION_STEPS:05d}.safetensors").exists():
+            if (run_dir / "checkpoints" / f"iter_{until // per_iteration:05d}.safetensors").exists():
                 os.kill(os.getpid(), signal.SIGTERM)
                 return
     watcher = threading.Thread(target=watch, daemon=True)
@@ -125,12 +129,14 @@ def main() -> None:
     parser.add_argument("what", choices=["record", "replay"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=Path, default=Path("runs/stop_rules"))
+    parser.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                        help="a change to the held-out config (repeatable), e.g. compensate.action_penalty=0.03")
     parser.add_argument("--until", type=int, default=1_703_936, help="record up to this many steps (13 evaluations)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.what == "record":
         for seed in args.seeds:
-            record(seed, args.out, args.until)
+            record(seed, args.out, args.until, args.sets)
     else:
         replay(args.out)
 
