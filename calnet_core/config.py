@@ -54,8 +54,9 @@ class EvalConfig(BaseModel):
     deterministic episodes of ``task`` at ``random_level`` on its own environments. Each result is
     a row of the run's metrics (``eval_clean_success``, ``eval_success``, ``eval_return``), the best
     module so far is kept as ``best.safetensors``, and with ``stop_at`` training ends at the first
-    evaluation whose ``metric`` reaches it. Training's own randomness is untouched: without a stop,
-    a run ends with the same weights as with no evaluation."""
+    evaluation whose ``metric`` reaches it (with ``stop_after``, at the last of that many in a row).
+    Training's own randomness is untouched: without a stop, a run ends with the same weights as
+    with no evaluation."""
 
     model_config = STRICT
     every: int = Field(0, ge=0, le=MAX_STEPS, description="environment steps between evaluations (0: none)")
@@ -70,9 +71,13 @@ class EvalConfig(BaseModel):
         "violation), 'success' or the mean episode 'return'")
     stop_at: float | None = Field(None, description="end training at the first evaluation whose metric reaches "
                                   "this (a rate in (0, 1] for the success metrics)")
+    stop_after: int = Field(1, ge=1, le=100, description="with stop_at: end when this many evaluations in a row "
+                            "reach it (more: fewer stops on one lucky evaluation; a resumed run counts afresh)")
 
     @model_validator(mode="after")
     def _stop(self) -> EvalConfig:
+        if self.stop_after > 1 and self.stop_at is None:
+            raise ValueError(f"stop_after = {self.stop_after} needs a threshold: expected stop_at, found none")
         if self.stop_at is not None:
             if not self.every:
                 raise ValueError(f"stop_at = {self.stop_at} needs evaluations: expected every > 0, found 0")

@@ -238,6 +238,7 @@ class TrainingEval:
         self.next_at = (after // config.every + 1) * config.every if config.every else 0  # resumed: the next due
         self.best = best
         self.last: dict[str, float] | None = None
+        self.streak = 0  # evaluations in a row that reached stop_at
 
     def due(self, steps: int) -> bool:
         return self.config.every > 0 and steps >= self.next_at
@@ -248,6 +249,8 @@ class TrainingEval:
         while self.next_at <= steps:
             self.next_at += self.config.every
         self.last = {"steps": steps, **found}
+        stop = self.config.stop_at
+        self.streak = self.streak + 1 if stop is not None and found[self.config.metric] >= stop else 0
         if found[self.config.metric] > self.best:
             self.best = found[self.config.metric]
             if self.keep_best is not None:
@@ -256,9 +259,8 @@ class TrainingEval:
 
     @property
     def passed(self) -> bool:
-        """The last evaluation reached ``stop_at``."""
-        stop = self.config.stop_at
-        return stop is not None and self.last is not None and self.last[self.config.metric] >= stop
+        """The last ``stop_after`` evaluations (the last one, by default) reached ``stop_at``."""
+        return self.config.stop_at is not None and self.streak >= self.config.stop_after
 
 
 def report_numbers(report: EvalReport) -> dict[str, float]:

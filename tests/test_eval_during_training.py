@@ -82,6 +82,7 @@ def test_a_compensate_module_is_evaluated_in_its_cascade_and_the_best_cascade_ke
     (["eval.stop_at=0.9"], "needs evaluations: expected every > 0, found 0"),
     (["eval.every=4096", "eval.stop_at=1.5"], "stop_at must be a rate in (0, 1]"),
     (["eval.every=4096", "eval.metric='speed'"], "eval.metric"),
+    (["eval.every=4096", "eval.stop_after=2"], "stop_after = 2 needs a threshold: expected stop_at, found none"),
 ])
 def test_bad_evaluation_settings_are_refused_in_one_line(sets, message):
     with pytest.raises(ConfigError) as info:
@@ -133,3 +134,19 @@ def test_a_resumed_run_evaluates_where_the_first_would_have_and_keeps_a_better_b
     assert not evaluator.due(14_336) and evaluator.due(16_384)
     evaluator(16_384)
     assert [k["clean_success"] for k in kept] == [0.9] and evaluator.passed
+
+
+def test_stop_after_waits_for_that_many_passing_evaluations_in_a_row():
+    from calnet_core.config import EvalConfig
+    from calnet_core.evaluate import TrainingEval
+    found = iter([0.97, 0.94, 0.96, 0.97])
+    spec = EvalConfig(every=4096, stop_at=0.96, stop_after=2)
+    evaluator = TrainingEval(spec, lambda: {"clean_success": next(found), "success": 1.0, "return": 0.0})
+    passed = []
+    for k in range(1, 5):
+        evaluator(4096 * k)
+        passed.append(evaluator.passed)
+    assert passed == [False, False, False, True]  # one pass, broken, then two in a row
+    single = TrainingEval(EvalConfig(every=4096, stop_at=0.96), lambda: {"clean_success": 0.97})
+    single(4096)
+    assert single.passed  # stop_after = 1, the default: the first pass stops
