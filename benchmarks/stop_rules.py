@@ -35,8 +35,8 @@ import torch
 
 from calnet_core.cascade import assemble
 from calnet_core.composition import composition_task
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.evaluate import evaluate
+from calnet_core.config import EvalConfig, TrainConfig, defaults_for
+from calnet_core.evaluate import TrainingEval, evaluate
 from calnet_core.module import PolicyModule
 from calnet_core.train import TrainingInterrupted, train_attribute
 
@@ -102,6 +102,18 @@ RULES = {"first >= 0.95": (0.95, 1), "first >= 0.96": (0.96, 1), "first >= 0.97"
          "two in a row >= 0.95": (0.95, 2), "two in a row >= 0.96": (0.96, 2)}
 
 
+def first_stop(rows: list[dict[str, float]], at: float, times: int) -> dict[str, float] | None:
+    """The row where training's own stop (``TrainingEval``, ``eval.stop_at`` and
+    ``eval.stop_after``) would end the run on these evaluations, or None."""
+    evaluator = TrainingEval(EvalConfig(every=CHUNK, stop_at=at, stop_after=times), play=lambda: {})
+    for r in rows:
+        evaluator.play = lambda r=r: {"clean_success": r["stop_eval"]}
+        evaluator(int(r["steps"]))
+        if evaluator.passed:
+            return r
+    return None
+
+
 def replay(out: Path) -> None:
     runs = {p.name: trajectory(p) for p in sorted(out.glob("seed*")) if (p / "judged.jsonl").exists()}
     for name, rows in runs.items():
@@ -109,12 +121,7 @@ def replay(out: Path) -> None:
     for rule, (at, times) in RULES.items():
         cells = []
         for name, rows in runs.items():
-            streak, stop = 0, None
-            for r in rows:
-                streak = streak + 1 if r["stop_eval"] >= at else 0
-                if streak >= times:
-                    stop = r
-                    break
+            stop = first_stop(rows, at, times)
             if stop is None:
                 cells.append(f"{name}: no stop by {rows[-1]['steps']:,}")
             else:

@@ -183,11 +183,11 @@ class Training:
         state.facts["optimizer"] = facts
         return state
 
-    def _rollout(self) -> tuple[Any, torch.Tensor, torch.Tensor]:
-        """This iteration's rollout: collected now, or (overlapped) the one collected during the
-        last update; then the next one starts, with the weights so far."""
+    def _rollout(self, weight: float, penalty: float) -> tuple[Any, torch.Tensor, torch.Tensor]:
+        """This iteration's rollout: collected now (at ``weight`` and ``penalty``), or, overlapped,
+        the one collected during the last update, with the learner taking its normalizers."""
         if self.pending is None:
-            return self.collector.collect(self.weight, self.penalty)
+            return self.collector.collect(weight, penalty)
         collected = self.pending.result()
         sync_normalizers(self.module, self.behaviour)  # the moments the rollout was normalized with
         return collected
@@ -212,9 +212,9 @@ class Training:
         ppo = self.config.ppo
         lr = learning_rate_at(ppo, self.steps, self.config.total_steps)
         self.updater.set_learning_rate(lr)
-        self.weight, self.penalty = self.schedules(self.steps)
+        self.weight, penalty = self.schedules(self.steps)
         rollout_start = time.perf_counter()
-        rollout, advantages, returns = self._rollout()
+        rollout, advantages, returns = self._rollout(self.weight, penalty)
         finished = self._finished_episodes()
         level_before = self.curriculum.level
         raised = self._curriculum_step(finished)
@@ -228,7 +228,7 @@ class Training:
         self.iteration += 1
         now = time.perf_counter()
         row: dict[str, Any] = {"iteration": self.iteration, "steps": self.steps, "time": round(now - self.start, 3),
-                               "random_level": level_before, "level_raised": raised, "action_penalty": self.penalty,
+                               "random_level": level_before, "level_raised": raised, "action_penalty": penalty,
                                "queue_average": self.curriculum.queue_average(), "weight": self.weight,
                                "learning_rate": lr, "std": float(self.module.policy.log_std.detach().exp().mean()),
                                "fps": round(ppo.batch_size / (now - rollout_start)),
