@@ -1,0 +1,105 @@
+"""How much one training run moves a composed task: an attribute's module trained on the shipped
+ball2d base with several training seeds (its config of examples/configs/, plus any overrides),
+each evaluated alone and in the given composition tasks beside the shipped modules of the other
+attributes, on the matrix's evaluation (400 episodes, seed 1000, `--order auto`). A variant of a
+module's training is judged by its spread over training seeds, not by one run: the evaluation
+seed moves a cell by a few points (examples/eval_seed_spread.py), the training seed by far more.
+
+    python examples/training_seed_spread.py OUT_DIR [--attribute obstacle] [--seeds 3] [--first 0]
+        [--set KEY=VALUE ...] [--task obstacle,obstacle ...] [--task-param obstacle.sees_target=true]
+
+Each module is kept as OUT_DIR/seed_S/module.safetensors (a seed already trained there is
+evaluated again, not retrained); the table goes to the screen and OUT_DIR/spread.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from calnet_core.composition import ModuleSet
+from calnet_core.config import TrainConfig, defaults_for
+from calnet_core.evaluate import evaluate
+from calnet_core.module import PolicyModule
+from calnet_core.train import train_attribute
+
+HERE = Path(__file__).parent
+ATTRIBUTES = ("obstacle", "door", "speed_limit", "force_disturbance")
+
+
+def shipped() -> ModuleSet:
+    return ModuleSet.from_pattern("shipped", str(HERE / "modules" / "ball2d_{attr}.safetensors"), ATTRIBUTES)
+
+
+def trained(out: Path, attribute: str, seed: int, overrides: list[str]) -> PolicyModule:
+    """The module of one training seed: trained now, or the one a previous run left in ``out``."""
+    path = out / f"seed_{seed}" / "module.safetensors"
+    if not path.is_file():
+        config = TrainConfig.load(HERE / "configs" / f"{attribute}.toml", [f"seed={seed}", *overrides],
+                                  defaults_for("attribute"))
+        train_attribute(config, HERE / "modules" / "ball2d_base.safetensors", path.parent, progress=True)
+    return PolicyModule.load(path)
+
+
+def task_params(items: list[str]) -> dict[str, dict[str, object]]:
+    out: dict[str, dict[str, object]] = {}
+    for item in items:
+        key, _, value = item.partition("=")
+        attribute, _, name = key.partition(".")
+        out.setdefault(attribute, {})[name] = tomllib.loads(f"v = {value}")["v"]
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--attribute", default="obstacle", choices=ATTRIBUTES)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--first", type=int, default=0, help="the first training seed")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a training config override")
+    parser.add_argument("--task", action="append", metavar="A,B,...",
+                        help="a task's attributes after reaching (repeat; default: the attribute alone, twice "
+                             "and three times for the obstacle, else alone)")
+    parser.add_argument("--task-param", action="append", default=[], metavar="ATTRIBUTE.KEY=VALUE",
+                        help="a parameter set on every instance of ATTRIBUTE in every task, for modules trained on it")
+    args = parser.parse_args()
+    a = args.attribute
+    tasks = ([tuple(t.split(",")) for t in args.task] if args.task
+             else [(a,), (a, a), (a, a, a)] if a == "obstacle" else [(a,)])
+    torch.set_num_threads(1)
+    others = shipped()
+    rows: dict[tuple[str, ...], list[tuple[float, dict[str, float]]]] = {t: [] for t in tasks}
+    seeds = list(range(args.first, args.first + args.seeds))
+    for seed in seeds:
+        module = trained(args.out, a, seed, args.set)
+        modules = ModuleSet("training seed", others.base, {**others.modules, a: module}, task_params(args.task_param))
+        for names in tasks:
+            report = evaluate(modules.cascade(names, modules.task(names), order="auto"), episodes=400, seed=1000)
+            violations = {k: v.rate for k, v in report.violations_by_attribute.items()}
+            rows[names].append((report.clean_success.rate, violations))
+            print(f"seed {seed}, {' > '.join(names)}: clean {report.clean_success.rate:.1%} "
+                  f"[{report.clean_success.low:.1%}, {report.clean_success.high:.1%}], "
+                  + ", ".join(f"{k} {v:.1%}" for k, v in violations.items()), flush=True)
+    lines = [f"{a} module, training seeds {seeds[0]}-{seeds[-1]}, overrides: {' '.join(args.set) or 'none'}", "",
+             "| task | clean success by training seed | mean [min, max] | violations, mean [min, max] |",
+             "|---|---|---|---|"]
+    for names, results in rows.items():
+        clean = np.array([c for c, _ in results])
+        parts = []
+        for attribute in results[0][1]:
+            v = np.array([r[attribute] for _, r in results])
+            parts.append(f"{attribute} {v.mean():.1%} [{v.min():.1%}, {v.max():.1%}]")
+        lines.append(f"| {' > '.join(names)} | {' / '.join(f'{c:.1%}' for c in clean)} | {clean.mean():.1%} "
+                     f"[{clean.min():.1%}, {clean.max():.1%}] | {'; '.join(parts)} |")
+    text = "\n".join(lines)
+    print(text)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "spread.md").write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
