@@ -3,7 +3,8 @@
 For each module set (a base and one module per attribute, each trained alone on the base) and each
 task (every attribute alone, every ordered pair of different attributes, three obstacles), the
 cascade and the base alone are evaluated on the same 400 episodes from the whole workspace.
-Prints a markdown table (clean success first), writes one JSON file per set and a heatmap.
+Prints a markdown table (clean success first), writes one JSON file per set and a heatmap (into
+./composition_matrix unless --json-dir and --heatmap say otherwise: a run never overwrites the docs').
 
     python examples/composition_matrix.py                                  # the shipped modules
     python examples/composition_matrix.py --set v1='runs/v1/{attr}/module.safetensors' --set ...
@@ -174,8 +175,11 @@ def main() -> None:
                              "obstacle.sees_target=true for modules trained with it")
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (training used 0 and 1)")
-    parser.add_argument("--json-dir", type=Path, default=HERE.parent / "docs" / "results" / "composition")
-    parser.add_argument("--heatmap", type=Path, default=HERE.parent / "docs" / "images" / "composition.png")
+    parser.add_argument("--json-dir", type=Path, default=Path("composition_matrix"),
+                        help="where each set's JSON goes (default: ./composition_matrix; the docs' are in "
+                             "docs/results/composition)")
+    parser.add_argument("--heatmap", type=Path, help="the heatmap image (default: JSON_DIR/composition.png; "
+                        "the docs' is docs/images/composition.png)")
     parser.add_argument("--from-json", type=Path, nargs="*", help="redraw from saved sets, no evaluation")
     args = parser.parse_args()
     import torch
@@ -204,8 +208,10 @@ def main() -> None:
     print("\n".join(wide(results)))
     print()
     print("\n".join(table(results)))
-    heatmap(results, args.heatmap)
-    print(f"\nheatmap written to {args.heatmap}")
+    image = args.heatmap or args.json_dir / "composition.png"
+    image.parent.mkdir(parents=True, exist_ok=True)
+    heatmap(results, image)
+    print(f"\nheatmap written to {image}")
 
 
 if __name__ == "__main__":
