@@ -9,6 +9,7 @@ on them, each cascade beside the base alone on the same task, with the same epis
 from __future__ import annotations
 
 import itertools
+import tomllib
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,7 @@ from typing import Any
 from pydantic import BaseModel
 
 from calnet_core.cascade import Cascade, assemble
+from calnet_core.errors import ConfigError
 from calnet_core.evaluate import EvalReport, evaluate
 from calnet_core.module import PolicyModule
 from calnet_core.registry import Registry
@@ -60,6 +62,22 @@ def composition_tasks(attributes: Iterable[str] = ATTRIBUTES) -> list[tuple[str,
     out += list(itertools.permutations(attributes, 2))
     if "obstacle" in attributes:
         out.append(("obstacle", "obstacle", "obstacle"))
+    return out
+
+
+def parse_task_params(items: Iterable[str]) -> dict[str, dict[str, Any]]:
+    """``["obstacle.sees_target=true"]`` -> ``{"obstacle": {"sees_target": True}}`` (values in TOML),
+    for ``ModuleSet.task_params``."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        attribute, dot, name = key.partition(".")
+        if not sep or not dot or not attribute or not name:
+            raise ConfigError(f"a task parameter: expected ATTRIBUTE.KEY=VALUE, found {item!r}")
+        try:
+            out.setdefault(attribute, {})[name] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"task parameter {key}: expected a TOML value, found {value!r} ({exc})") from None
     return out
 
 

@@ -15,10 +15,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import tomllib
 from pathlib import Path
 
-from calnet_core.composition import ATTRIBUTES, Cell, ModuleSet, alone_rates, composition_tasks, evaluate_set, finetune_cell, meets_targets
+from calnet_core.composition import (
+    ATTRIBUTES,
+    Cell,
+    ModuleSet,
+    alone_rates,
+    composition_tasks,
+    evaluate_set,
+    finetune_cell,
+    meets_targets,
+    parse_task_params,
+)
+from calnet_core.errors import CalnetError
 
 HERE = Path(__file__).parent
 SHIPPED = str(HERE / "modules" / "ball2d_{attr}.safetensors")
@@ -149,18 +159,6 @@ def finetuned(modules: ModuleSet, cells: list[Cell], steps: int, order: str, epi
     return out
 
 
-def task_params(items: list[str]) -> dict[str, dict[str, object]]:
-    """``["obstacle.sees_target=true"]`` -> ``{"obstacle": {"sees_target": True}}``."""
-    out: dict[str, dict[str, object]] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        attribute, dot, name = key.partition(".")
-        if not sep or not dot:
-            raise SystemExit(f"--task-param: expected ATTRIBUTE.KEY=VALUE, found {item!r}")
-        out.setdefault(attribute, {})[name] = tomllib.loads(f"v = {value}")["v"]
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--set", action="append", default=[], metavar="NAME=PATTERN",
@@ -191,8 +189,11 @@ def main() -> None:
         results[data["name"]] = [Cell.model_validate(c) for c in data["cells"]]
     for item in [] if args.from_json else args.set or [f"shipped={SHIPPED}"]:
         set_name, _, pattern = item.partition("=")
-        modules = ModuleSet.from_pattern(set_name, pattern)
-        modules.task_params = task_params(args.task_param)
+        try:
+            modules = ModuleSet.from_pattern(set_name, pattern)
+            modules.task_params = parse_task_params(args.task_param)
+        except CalnetError as exc:
+            raise SystemExit(f"module set {set_name!r}: {exc}") from None
         for order in args.order or ["given"]:
             name = set_name if order == "given" else f"{set_name}, order {order}"
             info = {"pattern": pattern, "order": order, "episodes": args.episodes, "seed": args.seed}

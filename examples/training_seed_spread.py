@@ -15,14 +15,14 @@ evaluated again, not retrained); the table goes to the screen and OUT_DIR/spread
 from __future__ import annotations
 
 import argparse
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from calnet_core.composition import ModuleSet
+from calnet_core.composition import ModuleSet, parse_task_params
 from calnet_core.config import TrainConfig, defaults_for
+from calnet_core.errors import ConfigError
 from calnet_core.evaluate import evaluate
 from calnet_core.module import PolicyModule
 from calnet_core.train import train_attribute
@@ -45,15 +45,6 @@ def trained(out: Path, attribute: str, seed: int, overrides: list[str]) -> Polic
     return PolicyModule.load(path)
 
 
-def task_params(items: list[str]) -> dict[str, dict[str, object]]:
-    out: dict[str, dict[str, object]] = {}
-    for item in items:
-        key, _, value = item.partition("=")
-        attribute, _, name = key.partition(".")
-        out.setdefault(attribute, {})[name] = tomllib.loads(f"v = {value}")["v"]
-    return out
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("out", type=Path)
@@ -70,13 +61,17 @@ def main() -> None:
     a = args.attribute
     tasks = ([tuple(t.split(",")) for t in args.task] if args.task
              else [(a,), (a, a), (a, a, a)] if a == "obstacle" else [(a,)])
+    try:
+        params = parse_task_params(args.task_param)
+    except ConfigError as exc:
+        raise SystemExit(f"--task-param: {exc}") from None
     torch.set_num_threads(1)
     others = shipped()
     rows: dict[tuple[str, ...], list[tuple[float, dict[str, float]]]] = {t: [] for t in tasks}
     seeds = list(range(args.first, args.first + args.seeds))
     for seed in seeds:
         module = trained(args.out, a, seed, args.set)
-        modules = ModuleSet("training seed", others.base, {**others.modules, a: module}, task_params(args.task_param))
+        modules = ModuleSet("training seed", others.base, {**others.modules, a: module}, params)
         for names in tasks:
             report = evaluate(modules.cascade(names, modules.task(names), order="auto"), episodes=400, seed=1000)
             violations = {k: v.rate for k, v in report.violations_by_attribute.items()}

@@ -158,6 +158,18 @@ def test_penalty_options_are_validated_and_the_schedule_is_followed():
     assert result.module.meta.net.gate and result.module.policy.gate is not None
 
 
+def test_task_params_parse_toml_values_and_refuse_what_is_not_attribute_key_value():
+    from calnet_core.composition import parse_task_params
+    from calnet_core.errors import ConfigError
+    assert parse_task_params(["obstacle.sees_target=true", "obstacle.between_range=[0.2, 0.8]", "door.period=3"]) == {
+        "obstacle": {"sees_target": True, "between_range": [0.2, 0.8]}, "door": {"period": 3}}
+    for bad in ("obstacle.sees_target", "sees_target=true", "obstacle.=1"):
+        with pytest.raises(ConfigError, match="expected ATTRIBUTE.KEY=VALUE"):
+            parse_task_params([bad])
+    with pytest.raises(ConfigError, match="expected a TOML value, found 'yes'"):
+        parse_task_params(["obstacle.sees_target=yes"])
+
+
 def test_composition_tasks_cover_every_ordered_pair_and_three_obstacles():
     tasks = composition_tasks()
     pairs = [t for t in tasks if len(t) == 2]
