@@ -187,13 +187,17 @@ def main() -> None:
     for path in args.from_json or []:
         data = json.loads(path.read_text())
         results[data["name"]] = [Cell.model_validate(c) for c in data["cells"]]
+    try:
+        params = parse_task_params(args.task_param)
+    except CalnetError as exc:
+        raise SystemExit(f"--task-param: {exc}") from None
     for item in [] if args.from_json else args.set or [f"shipped={SHIPPED}"]:
         set_name, _, pattern = item.partition("=")
         try:
             modules = ModuleSet.from_pattern(set_name, pattern)
-            modules.task_params = parse_task_params(args.task_param)
         except CalnetError as exc:
             raise SystemExit(f"module set {set_name!r}: {exc}") from None
+        modules.task_params = params
         for order in args.order or ["given"]:
             name = set_name if order == "given" else f"{set_name}, order {order}"
             info = {"pattern": pattern, "order": order, "episodes": args.episodes, "seed": args.seed}
