@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from calnet_core.composition import ModuleSet, parse_task_params
+from calnet_core.composition import ATTRIBUTES, ModuleSet, parse_task_params
 from calnet_core.config import TrainConfig, defaults_for
 from calnet_core.errors import ConfigError
 from calnet_core.evaluate import evaluate
@@ -28,7 +28,6 @@ from calnet_core.module import PolicyModule
 from calnet_core.train import train_attribute
 
 HERE = Path(__file__).parent
-ATTRIBUTES = ("obstacle", "door", "speed_limit", "force_disturbance")
 
 
 def shipped() -> ModuleSet:
