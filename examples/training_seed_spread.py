@@ -7,9 +7,15 @@ seed moves a cell by a few points (examples/eval_seed_spread.py), the training s
 
     python examples/training_seed_spread.py OUT_DIR [--attribute obstacle] [--seeds 3] [--first 0]
         [--set KEY=VALUE ...] [--task obstacle,obstacle ...] [--task-param obstacle.sees_target=true]
+        [--pick K]
 
 Each module is kept as OUT_DIR/seed_S/module.safetensors (a seed already trained there is
 evaluated again, not retrained); the table goes to the screen and OUT_DIR/spread.md.
+
+`--pick K` also judges each module alone on other episodes than the matrix's (`--pick-episodes`,
+1000, seed 2000) and, of each K consecutive training seeds, keeps the best there: the choice a
+user can make from the module's own task, before any composed task. The picks' cells follow the
+table.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from calnet_core.module import PolicyModule
 from calnet_core.train import train_attribute
 
 HERE = Path(__file__).parent
+PICK_SEED = 2000  # the picking episodes: not the matrix's (seed 1000)
 
 
 def shipped() -> ModuleSet:
@@ -56,6 +63,9 @@ def main() -> None:
                              "and three times for the obstacle, else alone)")
     parser.add_argument("--task-param", action="append", default=[], metavar="ATTRIBUTE.KEY=VALUE",
                         help="a parameter set on every instance of ATTRIBUTE in every task, for modules trained on it")
+    parser.add_argument("--pick", type=int, default=0, metavar="K",
+                        help="of each K consecutive seeds, keep the best alone on other episodes (0: no picking)")
+    parser.add_argument("--pick-episodes", type=int, default=1000)
     args = parser.parse_args()
     a = args.attribute
     tasks = ([tuple(t.split(",")) for t in args.task] if args.task
@@ -68,9 +78,15 @@ def main() -> None:
     others = shipped()
     rows: dict[tuple[str, ...], list[tuple[float, dict[str, float]]]] = {t: [] for t in tasks}
     seeds = list(range(args.first, args.first + args.seeds))
+    own: list[float] = []  # each module alone on the picking episodes
     for seed in seeds:
         module = trained(args.out, a, seed, args.set)
         modules = ModuleSet("training seed", others.base, {**others.modules, a: module}, params)
+        if args.pick:
+            report = evaluate(modules.cascade((a,), modules.task((a,))), episodes=args.pick_episodes, seed=PICK_SEED)
+            own.append(report.clean_success.rate)
+            print(f"seed {seed}, {a} alone on the picking episodes ({args.pick_episodes}, seed {PICK_SEED}): clean "
+                  f"{report.clean_success.rate:.1%}", flush=True)
         for names in tasks:
             report = evaluate(modules.cascade(names, modules.task(names), order="auto"), episodes=400, seed=1000)
             violations = {k: v.rate for k, v in report.violations_by_attribute.items()}
@@ -89,6 +105,18 @@ def main() -> None:
             parts.append(f"{attribute} {v.mean():.1%} [{v.min():.1%}, {v.max():.1%}]")
         lines.append(f"| {' > '.join(names)} | {' / '.join(f'{c:.1%}' for c in clean)} | {clean.mean():.1%} "
                      f"[{clean.min():.1%}, {clean.max():.1%}] | {'; '.join(parts)} |")
+    if args.pick:
+        lines += ["", f"Picked by the module alone on other episodes ({args.pick_episodes}, seed {PICK_SEED}), the best "
+                  f"of each {args.pick} consecutive training seeds:", "",
+                  "| seeds | alone on the picking episodes | pick | " + " | ".join(" > ".join(n) for n in tasks) + " |",
+                  "|---|---|---|" + "---|" * len(tasks)]
+        for start in range(0, len(seeds) - args.pick + 1, args.pick):
+            group = range(start, start + args.pick)
+            best = max(group, key=lambda k: own[k])  # the first of equals
+            cells = [f"{rows[n][best][0]:.1%} ({', '.join(f'{v:.1%}' for v in rows[n][best][1].values())})"
+                     for n in tasks]
+            lines.append(f"| {seeds[start]}-{seeds[start + args.pick - 1]} | "
+                         f"{' / '.join(f'{own[k]:.1%}' for k in group)} | {seeds[best]} | {' | '.join(cells)} |")
     text = "\n".join(lines)
     print(text)
     args.out.mkdir(parents=True, exist_ok=True)

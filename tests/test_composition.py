@@ -183,6 +183,23 @@ def test_composition_tasks_cover_every_ordered_pair_and_three_obstacles():
     assert composition_task(("door", "obstacle")).attributes[2].params == {"clearance": 0.35}
 
 
+def test_the_three_obstacle_reference_trains_on_the_matrix_s_task_with_the_module_s_reward():
+    """examples/three_obstacles_reference.py judges policies trained on this task on the matrix's
+    three obstacles: the instances and stretches of the way must be the matrix's, the reward the
+    obstacle module's training reward (shaped reaching, a collision ending the episode)."""
+    from calnet_core.task import TaskSpec
+    ref = TaskSpec.load(Path(__file__).parents[1] / "examples" / "tasks" / "ball2d_three_obstacles_shaped.toml")
+    three = composition_task(("obstacle",) * 3)
+    assert [(a.id, a.name) for a in ref.attributes] == [(a.id, a.name) for a in three.attributes]
+    assert [tuple(a.params["between_range"]) for a in ref.attributes[1:]] == \
+           [tuple(a.params["between_range"]) for a in three.attributes[1:]]
+    assert all(a.params["terminate_on_collision"] is True for a in ref.attributes[1:])
+    assert ref.attributes[0].params == {"shaping": 2.0}
+    shipped = PolicyModule.load(Path(__file__).parents[1] / "examples" / "modules" / "ball2d_obstacle.safetensors")
+    trained_on = {a["name"]: a.get("params", {}) for a in shipped.meta.task["attributes"]}
+    assert trained_on["reaching"].get("shaping") == 2.0 and trained_on["obstacle"]["terminate_on_collision"] is True
+
+
 def _report(clean: float, violations: dict[str, float]) -> EvalReport:
     r = lambda x: Rate(rate=x, low=x, high=x, count=int(100 * x))  # noqa: E731
     m = Mean(mean=0.0, low=0.0, high=0.0)
