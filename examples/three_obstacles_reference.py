@@ -61,7 +61,8 @@ def main() -> None:
     torch.set_num_threads(1)
     task = composition_task(THREE)
     shipped = ModuleSet.from_pattern("shipped", str(HERE / "modules" / "ball2d_{attr}.safetensors"), ATTRIBUTES)
-    lines = [f"Three obstacles, {args.episodes} episodes, seed {args.seed} (the matrix's evaluation)", "",
+    matrix = " (the matrix's evaluation)" if (args.episodes, args.seed) == (400, 1000) else ""
+    lines = [f"Three obstacles, {args.episodes} episodes, seed {args.seed}{matrix}", "",
              "| policy | clean success [95% CI] | success | collisions, any (by obstacle) |", "|---|---|---|---|"]
     zero_shot = evaluate(shipped.cascade(THREE, task, order="auto"), episodes=args.episodes, seed=args.seed)
     lines.append(row("zero-shot: the shipped obstacle module bound three times", zero_shot))
