@@ -3,10 +3,12 @@
 # trained alone on it (examples/configs/), and the composition matrix over both module sets:
 # every attribute alone, every ordered pair, three obstacles, in the task's order and in the
 # order `--order auto` picks, plus fine-tuning where zero-shot misses the target.
-# About 50 minutes on 2 cores. Usage: examples/reproduce_results.sh [OUT_DIR]
-# The shipped base, obstacle and force-disturbance modules were trained with the reference PPO update, the door and
+# About an hour on 2 cores. Usage: examples/reproduce_results.sh [OUT_DIR]
+# The shipped base and force-disturbance modules were trained with the reference PPO update, the door and
 # speed-limit modules (their margins) with the default lean update; to remake the first exactly (not re-checked end to
 # end), run with CALNET_UPDATE=reference (the lean update agrees to float32 rounding at each step).
+# The shipped obstacle module is obstacle.toml's seed 3 (lean update), the best of seeds 0-3 alone on other episodes:
+# calnet train attribute obstacle --on examples/modules/ball2d_base.safetensors --config examples/configs/obstacle.toml --seed 3
 set -euo pipefail
 out=${1:-runs/results}
 update=(--set "ppo.update=${CALNET_UPDATE:-lean}")
