@@ -198,10 +198,12 @@ def main() -> None:
             report(f"calnet obstacle module ({label})",
                    [calnet_obstacle(s, args.obstacle_steps, args.update, args.workers, args.sets, chunk, stop, first)
                     for s in seeds])
-        # the reward of the module's training: shaped reaching, a collision ends the episode
+        # the reward of the module's training: shaped reaching, and the obstacle as obstacle.toml trains
+        # it (a collision ends the episode and costs its collision_penalty)
+        obstacle = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml", [], defaults_for("attribute"))
         train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
             {"name": "reaching", "params": {"shaping": 2.0}},
-            {"name": "obstacle", "params": {"terminate_on_collision": True}}]})
+            {"name": "obstacle", "params": dict(obstacle.attribute.params)}]})
         if args.who != "calnet":
             report("SB3 PPO from scratch, 64 envs", [sb3(train, composition_task(("obstacle",)), s, args.sb3_cap,
                                                      args.chunk, True, stop, first) for s in seeds])
