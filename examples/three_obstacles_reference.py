@@ -1,7 +1,7 @@
 """Three obstacles trained directly: the reference for the zero-shot cascade. Plain PPO, one
 network on the robot's and all three obstacles' states, trained on three obstacles
-(`examples/tasks/ball2d_three_obstacles_shaped.toml`: the obstacle module's training reward, a
-collision ending the episode, the matrix's three stretches of the way), with the curriculum (CL)
+(`examples/tasks/ball2d_three_obstacles_shaped.toml`: the obstacle module's training reward before
+its collision penalty of 10, a collision ending the episode, the matrix's three stretches of the way), with the curriculum (CL)
 and with the reverse curriculum (RCL), and judged on the matrix's three-obstacle evaluation (400
 episodes, seed 1000) beside the shipped zero-shot cascade (the obstacle module bound three times,
 `--order auto`), on the same episodes.

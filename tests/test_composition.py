@@ -186,7 +186,8 @@ def test_composition_tasks_cover_every_ordered_pair_and_three_obstacles():
 def test_the_three_obstacle_reference_trains_on_the_matrix_s_task_with_the_module_s_reward():
     """examples/three_obstacles_reference.py judges policies trained on this task on the matrix's
     three obstacles: the instances and stretches of the way must be the matrix's, the reward the
-    obstacle module's training reward (shaped reaching, a collision ending the episode)."""
+    obstacle module's training reward (shaped reaching, a collision ending the episode; the module's
+    collision cost of 10 since is not in the reference, which was trained at the default 1)."""
     from calnet_core.task import TaskSpec
     ref = TaskSpec.load(Path(__file__).parents[1] / "examples" / "tasks" / "ball2d_three_obstacles_shaped.toml")
     three = composition_task(("obstacle",) * 3)
