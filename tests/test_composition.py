@@ -333,7 +333,7 @@ def test_a_cascade_skips_the_module_of_an_obstacle_that_is_not_in_the_episode():
 
 
 def test_calnet_assemble_says_how_auto_ordered_the_shipped_obstacle_and_door(tmp_path):
-    """Their recorded fragilities (0.18, 0.16) are within the tie: the order is tried on the task."""
+    """Their recorded fragilities (0.14, 0.16) are within the tie: the order is tried on the task."""
     from typer.testing import CliRunner
 
     from calnet_cli.main import app
@@ -344,9 +344,9 @@ def test_calnet_assemble_says_how_auto_ordered_the_shipped_obstacle_and_door(tmp
                                  "--order", "auto", "--out", str(out)])
     assert r.exit_code == 0, r.output
     text = " ".join(r.output.split())
-    assert "fragility: door 0.16, obstacle 0.18" in text and "too close to tell apart" in text
+    assert "fragility: door 0.16, obstacle 0.14" in text and "too close to tell apart" in text
     order = load_cascade(out).order
-    assert order["tied"] == [["door", "obstacle"]] and set(order["clean_success"]) == {"obstacle > door",
+    assert order["tied"] == [["obstacle", "door"]] and set(order["clean_success"]) == {"obstacle > door",
                                                                                         "door > obstacle"}
     chosen = " > ".join(b.instance for b in load_cascade(out).bindings[1:])
     assert order["clean_success"][chosen] == max(order["clean_success"].values())
