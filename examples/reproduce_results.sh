@@ -7,8 +7,8 @@
 # The shipped base and force-disturbance modules were trained with the reference PPO update, the door and
 # speed-limit modules (their margins) with the default lean update; to remake the first exactly (not re-checked end to
 # end), run with CALNET_UPDATE=reference (the lean update agrees to float32 rounding at each step).
-# The shipped obstacle module is obstacle.toml's seed 3 (lean update), the best of seeds 0-3 alone on other episodes:
-# calnet train attribute obstacle --on examples/modules/ball2d_base.safetensors --config examples/configs/obstacle.toml --seed 3
+# The shipped obstacle module is obstacle.toml's seed 2 (lean update), the best of seeds 0-3 alone on other episodes:
+# calnet train attribute obstacle --on examples/modules/ball2d_base.safetensors --config examples/configs/obstacle.toml --seed 2
 set -euo pipefail
 out=${1:-runs/results}
 update=(--set "ppo.update=${CALNET_UPDATE:-lean}")
