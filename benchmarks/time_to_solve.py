@@ -17,7 +17,8 @@ same protocol, one of two (``--protocol``):
 
 ``--no-stop`` trains calnet for its whole budget instead and judges the end. calnet trains with
 its defaults (the base: examples/configs/base.toml, or ``--base-config``; the obstacle module on
-the shipped base: examples/configs/obstacle.toml, ``--obstacle-steps`` its budget). SB3 PPO (its
+the shipped base: examples/configs/obstacle.toml, or ``--obstacle-config`` such as obstacle_fast.toml,
+``--obstacle-steps`` its budget). SB3 PPO (its
 defaults but 64 envs of calnet's batched env, the strongest fair setup) learns from scratch on the
 same training reward (for the obstacle: shaped reaching, a collision ends the episode), up to
 ``--sb3-cap`` steps. Median over the seeds.
@@ -47,10 +48,12 @@ EPISODES, EVAL_SEED, STOP_SEED, FRESH_SEED, FRESH_EPISODES, TARGET = 200, 1000, 
 Run = tuple[float, float, int, float | None]  # seconds, the evaluation's rate, steps, the fresh check
 
 
-def stop_rule(chunk: int, episodes: int, seed: int, metric: str) -> list[str]:
-    """calnet's config for the protocol's stop: evaluate every ``chunk`` steps."""
+def stop_rule(chunk: int, episodes: int, seed: int, metric: str, stop_at: float | None = None) -> list[str]:
+    """calnet's config for the protocol's stop: evaluate every ``chunk`` steps, stop at the
+    config's own ``eval.stop_at`` if it has one at or above the target, else at the target."""
+    stop_at = stop_at if stop_at is not None and stop_at >= TARGET else TARGET
     return [f"eval.every={chunk}", f"eval.episodes={episodes}", f"eval.seed={seed}", f"eval.metric='{metric}'",
-            f"eval.stop_at={TARGET}"]
+            f"eval.stop_at={stop_at}"]
 
 
 def stop_of(first_pass: bool, stop_episodes: int) -> tuple[int, int]:
@@ -85,14 +88,18 @@ def calnet_base(seed: int, update: str, config: str = "base.toml", workers: int 
 
 
 def calnet_obstacle(seed: int, steps: int, update: str, workers: int = 1, sets: list[str] | None = None,
-                    chunk: int = 0, stop_episodes: int = EPISODES, first_pass: bool = True) -> Run:
+                    chunk: int = 0, stop_episodes: int = EPISODES, first_pass: bool = True,
+                    config: str = "obstacle.toml") -> Run:
     start = time.perf_counter()
     judged = composition_task(("obstacle",))  # the evaluation's task: a collision does not end the episode
     episodes, stop_seed = stop_of(first_pass, stop_episodes)
-    cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
+    path = HERE / "examples" / "configs" / config
+    own_stop = TrainConfig.load(path, [], defaults_for("attribute")).eval.stop_at
+    cfg = TrainConfig.load(path,
                            [f"seed={seed}", "checkpoint_every=0", f"total_steps={steps}",
                             f"min_steps={steps}", f"ppo.update={update}", f"workers={workers}",
-                            *(stop_rule(chunk, episodes, stop_seed, "clean_success") if chunk else []), *(sets or [])],
+                            *(stop_rule(chunk, episodes, stop_seed, "clean_success", own_stop) if chunk else []),
+                            *(sets or [])],
                            defaults_for("attribute"))
     if chunk:
         cfg = cfg.model_copy(update={"eval": cfg.eval.model_copy(update={"task": judged})})
@@ -171,6 +178,8 @@ def main() -> None:
     parser.add_argument("--set", dest="sets", action="append", default=[],
                         help="KEY=VALUE for calnet's configs (base and obstacle module), e.g. ppo.num_envs=128 (repeatable)")
     parser.add_argument("--base-config", default="base.toml", help="the base's config in examples/configs/ (base_fast.toml)")
+    parser.add_argument("--obstacle-config", default="obstacle.toml", help="the obstacle module's config in "
+                        "examples/configs/ (obstacle_fast.toml: its own stop at 96%% is kept); SB3 trains on its reward")
     args = parser.parse_args()
     torch.set_num_threads(1)
     seeds = range(args.seeds)
@@ -193,14 +202,14 @@ def main() -> None:
     if args.only in (None, "obstacle"):
         print(f"ball2d reaching + obstacle, >= {TARGET:.0%} clean success over {EPISODES} episodes:")
         if args.who != "sb3":
-            label = (f"budget {args.obstacle_steps:,} steps, {args.workers} w., {rule}"
+            label = (f"{args.obstacle_config}, budget {args.obstacle_steps:,} steps, {args.workers} w., {rule}"
                      + "".join(f", {x}" for x in args.sets))
             report(f"calnet obstacle module ({label})",
-                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.workers, args.sets, chunk, stop, first)
-                    for s in seeds])
-        # the reward of the module's training: shaped reaching, and the obstacle as obstacle.toml trains
+                   [calnet_obstacle(s, args.obstacle_steps, args.update, args.workers, args.sets, chunk, stop, first,
+                                    args.obstacle_config) for s in seeds])
+        # the reward of the module's training: shaped reaching, and the obstacle as its config trains
         # it (a collision ends the episode and costs its collision_penalty)
-        obstacle = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml", [], defaults_for("attribute"))
+        obstacle = TrainConfig.load(HERE / "examples" / "configs" / args.obstacle_config, [], defaults_for("attribute"))
         train = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
             {"name": "reaching", "params": {"shaping": 2.0}},
             {"name": "obstacle", "params": dict(obstacle.attribute.params)}]})
