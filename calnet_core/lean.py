@@ -176,9 +176,14 @@ class LeanUpdater:
         stop = False
         for _ in range(config.epochs):
             order = torch.randperm(n, generator=generator)
+            # the epoch's minibatches as slices of its buffers gathered once in shuffled order: the
+            # same values as gathering each minibatch (x[idx] took 4x an index_select of the rows)
+            e_p_in, e_acts, e_adv, e_logp, e_v_in, e_ret = (
+                torch.index_select(t, 0, order) for t in (p_in, acts, adv, old_logp, v_in, ret))
+            e_old_v = torch.index_select(old_v, 0, order) if config.clip_value is not None else old_v
             for start in range(0, n - m + 1, m):
-                idx = order[start:start + m]
-                x, a, mb_adv = p_in[idx], acts[idx], adv[idx]
+                mb = slice(start, start + m)
+                x, a, mb_adv = e_p_in[mb], e_acts[mb], e_adv[mb]
                 if config.normalize_advantages:
                     mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
                 self.flat.grad.zero_()
@@ -195,7 +200,7 @@ class LeanUpdater:
                 inv_std = torch.exp(-log_std)
                 z = (a - mean) * inv_std
                 logp = (-0.5 * z.square() - log_std).sum(-1) - 0.5 * action_size * math.log(2 * math.pi)
-                log_ratio = logp - old_logp[idx]
+                log_ratio = logp - e_logp[mb]
                 ratio = log_ratio.exp()
                 clipped = ratio.clamp(1 - eps, 1 + eps)
                 unclipped_term, clipped_term = -mb_adv * ratio, -mb_adv * clipped
@@ -218,14 +223,16 @@ class LeanUpdater:
                     d_mu = d_mean
                 self.mean_mlp.backward(mu_outs, d_mu)
                 # value: vf_coef * 0.5 * mean (v - R)^2, optionally clipped like the policy
-                v_outs = self.value_mlp.forward(v_in[idx])
+                v_outs = self.value_mlp.forward(e_v_in[mb])
                 v = v_outs[-1].squeeze(-1)
-                err = v - ret[idx]
+                mb_ret = e_ret[mb]
+                err = v - mb_ret
                 if config.clip_value is not None:
-                    v_clipped = old_v[idx] + (v - old_v[idx]).clamp(-config.clip_value, config.clip_value)
-                    err_clipped = v_clipped - ret[idx]
+                    mb_old_v = e_old_v[mb]
+                    v_clipped = mb_old_v + (v - mb_old_v).clamp(-config.clip_value, config.clip_value)
+                    err_clipped = v_clipped - mb_ret
                     use_raw = err.square() >= err_clipped.square()
-                    in_range = (v - old_v[idx]).abs() <= config.clip_value
+                    in_range = (v - mb_old_v).abs() <= config.clip_value
                     d_v = torch.where(use_raw, err, torch.where(in_range, err_clipped, torch.zeros_like(err)))
                     value_loss = 0.5 * torch.maximum(err.square(), err_clipped.square()).mean()
                 else:
