@@ -6,7 +6,10 @@ and with the reverse curriculum (RCL), and judged on the matrix's three-obstacle
 episodes, seed 1000) beside the shipped zero-shot cascade (the obstacle module bound three times,
 `--order auto`), on the same episodes.
 
-    python examples/three_obstacles_reference.py OUT_DIR [--seeds 2] [--steps 6000000] [--methods cl rcl]
+    python examples/three_obstacles_reference.py OUT_DIR [--seeds 2] [--steps 6000000] [--methods cl rcl] [--task TOML]
+
+`--task examples/tasks/ball2d_three_obstacles_penalty30.toml` trains on the shipped module's own
+reward (a collision costing 30, as examples/configs/obstacle.toml has it).
 
 Each policy is trained by `calnet train ppo --task TASK [--reverse] --steps STEPS --set
 min_steps=STEPS --seed S --out OUT_DIR/METHOD_seed_S` (a policy already there is judged again, not
@@ -32,10 +35,10 @@ TASK = HERE / "tasks" / "ball2d_three_obstacles_shaped.toml"
 THREE = ("obstacle",) * 3
 
 
-def trained(out: Path, method: str, seed: int, steps: int) -> Path:
+def trained(out: Path, method: str, seed: int, steps: int, task: Path = TASK) -> Path:
     run = out / f"{method}_seed_{seed}"
     if not (run / "module.safetensors").is_file():
-        cmd = [sys.executable, "-m", "calnet_cli.main", "train", "ppo", "--task", str(TASK), "--steps", str(steps),
+        cmd = [sys.executable, "-m", "calnet_cli.main", "train", "ppo", "--task", str(task), "--steps", str(steps),
                "--set", f"min_steps={steps}", "--seed", str(seed), "--out", str(run), "--force", "--quiet"]
         subprocess.run(cmd + (["--reverse"] if method == "rcl" else []), check=True)
     return run / "module.safetensors"
@@ -57,12 +60,13 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", choices=["cl", "rcl"], default=["cl", "rcl"])
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="the evaluation seed")
+    parser.add_argument("--task", type=Path, default=TASK, help="the training task (default: %(default)s)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     task = composition_task(THREE)
     shipped = ModuleSet.from_pattern("shipped", str(HERE / "modules" / "ball2d_{attr}.safetensors"), ATTRIBUTES)
     matrix = " (the matrix's evaluation)" if (args.episodes, args.seed) == (400, 1000) else ""
-    lines = [f"Three obstacles, {args.episodes} episodes, seed {args.seed}{matrix}", "",
+    lines = [f"Three obstacles, {args.episodes} episodes, seed {args.seed}{matrix}; trained on {args.task.name}", "",
              "| policy | clean success [95% CI] | success | collisions, any (by obstacle) |", "|---|---|---|---|"]
     zero_shot = evaluate(shipped.cascade(THREE, task, order="auto"), episodes=args.episodes, seed=args.seed)
     lines.append(row("zero-shot: the shipped obstacle module bound three times", zero_shot))
@@ -70,7 +74,7 @@ def main() -> None:
     names = {"cl": "PPO + curriculum", "rcl": "PPO + reverse curriculum"}
     for method in args.methods:
         for seed in range(args.first, args.first + args.seeds):
-            path = trained(args.out, method, seed, args.steps)
+            path = trained(args.out, method, seed, args.steps, args.task)
             r = evaluate(FlatPolicy(PolicyModule.load(path)), task, episodes=args.episodes, seed=args.seed)
             lines.append(row(f"{names[method]} on three obstacles, {args.steps:,} steps, seed {seed}", r))
             print(lines[-1], flush=True)

@@ -199,6 +199,12 @@ def test_the_three_obstacle_reference_trains_on_the_matrix_s_task_with_the_modul
     shipped = PolicyModule.load(Path(__file__).parents[1] / "examples" / "modules" / "ball2d_obstacle.safetensors")
     trained_on = {a["name"]: a.get("params", {}) for a in shipped.meta.task["attributes"]}
     assert trained_on["reaching"].get("shaping") == 2.0 and trained_on["obstacle"]["terminate_on_collision"] is True
+    # the same task at the shipped module's own collision cost
+    same_care = TaskSpec.load(Path(__file__).parents[1] / "examples" / "tasks" / "ball2d_three_obstacles_penalty30.toml")
+    assert [(a.id, a.name) for a in same_care.attributes] == [(a.id, a.name) for a in ref.attributes]
+    assert [{k: v for k, v in a.params.items() if k != "collision_penalty"} for a in same_care.attributes] == \
+           [a.params for a in ref.attributes]
+    assert {a.params["collision_penalty"] for a in same_care.attributes[1:]} == {trained_on["obstacle"]["collision_penalty"]}
 
 
 def _report(clean: float, violations: dict[str, float]) -> EvalReport:
