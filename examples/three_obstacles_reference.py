@@ -7,12 +7,16 @@ episodes, seed 1000) beside the shipped zero-shot cascade (the obstacle module b
 `--order auto`), on the same episodes.
 
     python examples/three_obstacles_reference.py OUT_DIR [--seeds 2] [--steps 6000000] [--methods cl rcl] [--task TOML]
+        [--set KEY=VALUE ...]
 
 `--task examples/tasks/ball2d_three_obstacles_penalty30.toml` trains on the shipped module's own
-reward (a collision costing 30, as examples/configs/obstacle.toml has it).
+reward (a collision costing 30, as examples/configs/obstacle.toml has it). `--set` passes overrides
+to every training, e.g. `--set curriculum.metric=success --set curriculum.threshold=0.5`: the
+curriculum's default rule (an average return above 8) is a return scale, which a collision cost of
+30 moves.
 
 Each policy is trained by `calnet train ppo --task TASK [--reverse] --steps STEPS --set
-min_steps=STEPS --seed S --out OUT_DIR/METHOD_seed_S` (a policy already there is judged again, not
+min_steps=STEPS [--set KEY=VALUE ...] --seed S --out OUT_DIR/METHOD_seed_S` (a policy already there is judged again, not
 retrained); the table goes to the screen and OUT_DIR/reference.md.
 """
 
@@ -35,11 +39,12 @@ TASK = HERE / "tasks" / "ball2d_three_obstacles_shaped.toml"
 THREE = ("obstacle",) * 3
 
 
-def trained(out: Path, method: str, seed: int, steps: int, task: Path = TASK) -> Path:
+def trained(out: Path, method: str, seed: int, steps: int, task: Path = TASK, overrides: tuple[str, ...] = ()) -> Path:
     run = out / f"{method}_seed_{seed}"
     if not (run / "module.safetensors").is_file():
         cmd = [sys.executable, "-m", "calnet_cli.main", "train", "ppo", "--task", str(task), "--steps", str(steps),
                "--set", f"min_steps={steps}", "--seed", str(seed), "--out", str(run), "--force", "--quiet"]
+        cmd += [arg for kv in overrides for arg in ("--set", kv)]
         subprocess.run(cmd + (["--reverse"] if method == "rcl" else []), check=True)
     return run / "module.safetensors"
 
@@ -60,6 +65,8 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", choices=["cl", "rcl"], default=["cl", "rcl"])
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="the evaluation seed")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override for every training (repeatable)")
     parser.add_argument("--task", type=Path, default=TASK, help="the training task (default: %(default)s)")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -74,7 +81,7 @@ def main() -> None:
     names = {"cl": "PPO + curriculum", "rcl": "PPO + reverse curriculum"}
     for method in args.methods:
         for seed in range(args.first, args.first + args.seeds):
-            path = trained(args.out, method, seed, args.steps, args.task)
+            path = trained(args.out, method, seed, args.steps, args.task, tuple(args.overrides))
             r = evaluate(FlatPolicy(PolicyModule.load(path)), task, episodes=args.episodes, seed=args.seed)
             lines.append(row(f"{names[method]} on three obstacles, {args.steps:,} steps, seed {seed}", r))
             print(lines[-1], flush=True)
