@@ -30,11 +30,12 @@ BEFORE = "7e58954"
 def old_lean():
     source = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:calnet_core/lean.py"], check=True,
                             capture_output=True, text=True).stdout
-    path = Path(tempfile.mkdtemp()) / "lean_before.py"
-    path.write_text(source)
-    spec = importlib.util.spec_from_file_location("lean_before", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    with tempfile.TemporaryDirectory() as folder:  # the module keeps its code once loaded
+        path = Path(folder) / "lean_before.py"
+        path.write_text(source)
+        spec = importlib.util.spec_from_file_location("lean_before", path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
     return module
 
 
