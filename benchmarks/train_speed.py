@@ -5,10 +5,12 @@ shared, noisy machines) falls on every contender alike; each ratio is printed as
 the rounds with the lowest and highest round. Contenders, at identical hyperparameters (envs,
 rollout length, minibatch, epochs, 64-64 tanh policy and value networks, one torch thread):
 
-- calnet, synchronous loop (the default), overlapped (``ppo.overlap``), and data parallel in two
-  processes (``workers = 2``, calnet_core.parallel), counted after the first iteration (the
-  workers' start-up is printed apart);
-- SB3 PPO on calnet's batched env (``calnet_core.sb3.CalnetVecEnv``): the strongest fair peer;
+- calnet, synchronous loop (the default), overlapped (``ppo.overlap``), overlapped with the
+  physics on two threads (``nthread = 2``: the physics takes the second core whenever the update
+  leaves it idle), and data parallel in two processes (``workers = 2``, calnet_core.parallel),
+  counted after the first iteration (the workers' start-up is printed apart);
+- SB3 PPO on calnet's batched env (``calnet_core.sb3.CalnetVecEnv``): the strongest fair peer,
+  with the physics on one thread and on two (the same care as calnet's two-thread contender);
 - SB3 PPO on ``CalnetEnv`` copies in a ``DummyVecEnv`` (what a Gymnasium user would do first);
 - the raw physics: the same compiled model stepped by ``mujoco.batch`` alone, the ceiling (on one
   thread, and on two: the ceiling of two processes).
@@ -48,14 +50,16 @@ def settings_for(envs: int) -> tuple[int, int, int, int]:
 STARTUP: list[float] = []  # the workers' start-up, seconds (spawning, importing, building the env)
 
 
-def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool, workers: int = 1) -> float:
+def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool, workers: int = 1,
+                nthread: int = 1) -> float:
     """Steps per second of the training loop after its first iteration (the loop's own clock);
     with workers, the first iteration also waits for the worker processes to start, which is
     recorded in STARTUP instead."""
     envs, rollout, minibatch, epochs = settings
     cfg = TrainConfig.load(None, [f"total_steps={steps}", "curriculum.enabled=false", "checkpoint_every=0",
                                   f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}", f"ppo.minibatch_size={minibatch}",
-                                  f"ppo.epochs={epochs}", f"ppo.overlap={str(overlap).lower()}", f"workers={workers}"],
+                                  f"ppo.epochs={epochs}", f"ppo.overlap={str(overlap).lower()}", f"workers={workers}",
+                                  f"nthread={nthread}"],
                            defaults_for("base"))
     rows = train_base(cfg.model_copy(update={"task": TASK}), progress=False).metrics
     first, last = rows[0], rows[-1]
@@ -65,7 +69,7 @@ def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool, 
     return rate
 
 
-def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool) -> float:
+def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool, nthread: int = 1) -> float:
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv
@@ -73,7 +77,7 @@ def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool) -> 
     from calnet_core.sb3 import CalnetVecEnv
     envs, rollout, minibatch, epochs = settings
     if batched:
-        venv = CalnetVecEnv(TASK, num_envs=envs, seed=0)
+        venv = CalnetVecEnv(TASK, num_envs=envs, seed=0, nthread=nthread)
     else:
         venv = DummyVecEnv([lambda: gym.wrappers.FlattenObservation(CalnetEnv(TASK)) for _ in range(envs)])
     model = PPO("MlpPolicy", venv, n_steps=rollout, batch_size=minibatch, n_epochs=epochs, policy_kwargs=dict(NET),
@@ -114,8 +118,10 @@ def main() -> None:
         runs: dict[str, Callable[[], float]] = {
             "calnet": lambda s=settings: calnet_rate(args.steps, s, overlap=False),
             "calnet overlapped": lambda s=settings: calnet_rate(args.steps, s, overlap=True),
+            "calnet overlapped, 2 physics threads": lambda s=settings: calnet_rate(args.steps, s, overlap=True, nthread=2),
             "calnet, 2 workers": lambda s=settings: calnet_rate(args.steps, s, overlap=False, workers=2),
             "SB3 on CalnetVecEnv": lambda s=settings: sb3_rate(args.steps, s, batched=True),
+            "SB3 on CalnetVecEnv, 2 threads": lambda s=settings: sb3_rate(args.steps, s, batched=True, nthread=2),
             "raw mujoco.batch": lambda e=envs: raw_rate(args.steps, e),
             "raw, 2 threads": lambda e=envs: raw_rate(args.steps, e, threads=2),
         }
@@ -133,7 +139,7 @@ def main() -> None:
               f"{args.steps:,} steps a run, {args.rounds} rounds, load average {min(loads):.1f}-{max(loads):.1f} on "
               f"{os.cpu_count()} cores")
         for name, values in rates.items():
-            print(f"  {name:22} {statistics.median(values):9,.0f} steps/s  [{min(values):,.0f}, {max(values):,.0f}]")
+            print(f"  {name:36} {statistics.median(values):9,.0f} steps/s  [{min(values):,.0f}, {max(values):,.0f}]")
 
         def per_round(a: str, b: str, rates: dict[str, list[float]] = rates) -> list[float]:
             return [x / y for x, y in zip(rates[a], rates[b], strict=True)]
@@ -143,6 +149,8 @@ def main() -> None:
             print(f"  calnet / SB3 on DummyVecEnv       {spread(per_round('calnet', 'SB3 on DummyVecEnv'))}")
         print(f"  calnet, 2 workers / SB3 on CalnetVecEnv  {spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv'))}"
               "  (target >= 2x)")
+        print(f"  calnet, 2 workers / SB3 on CalnetVecEnv, 2 threads  "
+              f"{spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv, 2 threads'))}  (the peer on two cores too)")
         print(f"  calnet overlapped / SB3 on CalnetVecEnv  {spread(per_round('calnet overlapped', 'SB3 on CalnetVecEnv'))}"
               "  (steps/s only: the one-iteration lag costs samples)")
         print(f"  calnet overlapped / synchronous   {spread(per_round('calnet overlapped', 'calnet'))}")
@@ -150,6 +158,10 @@ def main() -> None:
               f"  (start-up of the workers, not counted: {statistics.median(STARTUP):.1f} s)")
         print(f"  calnet / raw physics              {spread(per_round('calnet', 'raw mujoco.batch'))}  (target >= 0.8)")
         print(f"  overlapped / raw physics          {spread(per_round('calnet overlapped', 'raw mujoco.batch'))}")
+        print(f"  overlapped, 2 physics threads / raw physics  "
+              f"{spread(per_round('calnet overlapped, 2 physics threads', 'raw mujoco.batch'))}  (target >= 0.8)")
+        print(f"  overlapped, 2 physics threads / SB3 on CalnetVecEnv, 2 threads  "
+              f"{spread(per_round('calnet overlapped, 2 physics threads', 'SB3 on CalnetVecEnv, 2 threads'))}")
         print(f"  2 workers / raw physics           {spread(per_round('calnet, 2 workers', 'raw mujoco.batch'))}"
               f"  (and / raw on 2 threads: {spread(per_round('calnet, 2 workers', 'raw, 2 threads')).strip()})")
 
