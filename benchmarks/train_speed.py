@@ -147,10 +147,10 @@ def main() -> None:
         print(f"  calnet / SB3 on CalnetVecEnv      {spread(per_round('calnet', 'SB3 on CalnetVecEnv'))}  (target >= 2x)")
         if "SB3 on DummyVecEnv" in rates:
             print(f"  calnet / SB3 on DummyVecEnv       {spread(per_round('calnet', 'SB3 on DummyVecEnv'))}")
-        print(f"  calnet, 2 workers / SB3 on CalnetVecEnv  {spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv'))}"
-              "  (target >= 2x)")
         print(f"  calnet, 2 workers / SB3 on CalnetVecEnv, 2 threads  "
-              f"{spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv, 2 threads'))}  (the peer on two cores too)")
+              f"{spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv, 2 threads'))}  (target >= 2x: the strongest peer)")
+        print(f"  calnet, 2 workers / SB3 on CalnetVecEnv  {spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv'))}"
+              "  (the peer on one physics thread)")
         print(f"  calnet overlapped / SB3 on CalnetVecEnv  {spread(per_round('calnet overlapped', 'SB3 on CalnetVecEnv'))}"
               "  (steps/s only: the one-iteration lag costs samples)")
         print(f"  calnet overlapped / synchronous   {spread(per_round('calnet overlapped', 'calnet'))}")
