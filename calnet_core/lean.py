@@ -22,6 +22,7 @@ from calnet_core.parallel import Group
 from calnet_core.ppo import PPOConfig, Rollout, explained_variance
 
 SUPPORTED_ACTIVATIONS = (nn.Tanh, nn.ReLU)
+_ONE, _MINUS_ONE = torch.tensor(1.0), torch.tensor(-1.0)  # 0-dim operands of the in-place activation steps
 
 
 def _linears(seq: nn.Sequential) -> list[nn.Linear]:
@@ -41,6 +42,7 @@ class _MLP:
         self.layers = _linears(seq)
         acts = [m for m in seq if not isinstance(m, nn.Linear)]
         self.tanh = bool(acts) and isinstance(acts[0], nn.Tanh)
+        self.scratch: dict[tuple[int, torch.Size], torch.Tensor] = {}  # 1 - h^2 of each hidden layer
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         outs = [x]
@@ -55,7 +57,9 @@ class _MLP:
             return torch.addmm(lin.bias, x, lin.weight.t()).clamp_(min=0.0)
         # tanh z = 2 sigmoid(2 z) - 1: within 2e-7 of torch.tanh, which took 2.6x as long at
         # 1024 x 64 (benchmarks/lean_kernels.py); 2 z comes out of the addmm exactly
-        return torch.addmm(lin.bias, x, lin.weight.t(), beta=2.0, alpha=2.0).sigmoid_().mul_(2.0).sub_(1.0)
+        s = torch.addmm(lin.bias, x, lin.weight.t(), beta=2.0, alpha=2.0).sigmoid_()
+        # -1 + 2 s in one pass instead of two: 2 s is exact, so it rounds as (2 s) - 1 does
+        return torch.add(_MINUS_ONE, s, alpha=2.0, out=s)
 
     @staticmethod
     def weight_grad(lin: nn.Linear, x: torch.Tensor, d: torch.Tensor) -> None:
@@ -75,7 +79,14 @@ class _MLP:
             if i:
                 d = d.mm(lin.weight)
                 h = outs[i]
-                d = d.mul_(1.0 - h * h) if self.tanh else d.mul_(h > 0)
+                if self.tanh:  # 1 - h^2 into a buffer of the layer's: the same values, no allocations
+                    key = (i, h.shape)
+                    if key not in self.scratch:
+                        self.scratch[key] = torch.empty_like(h)
+                    hh = torch.mul(h, h, out=self.scratch[key])
+                    d = d.mul_(torch.sub(_ONE, hh, out=hh))
+                else:
+                    d = d.mul_(h > 0)
 
 
 class FlatAdam:
@@ -199,20 +210,22 @@ class LeanUpdater:
                     mean = mu
                 inv_std = torch.exp(-log_std)
                 z = (a - mean) * inv_std
-                logp = (-0.5 * z.square() - log_std).sum(-1) - 0.5 * action_size * math.log(2 * math.pi)
+                z2 = z.square()
+                logp = (-0.5 * z2 - log_std).sum(-1) - 0.5 * action_size * math.log(2 * math.pi)
                 log_ratio = logp - e_logp[mb]
                 ratio = log_ratio.exp()
                 clipped = ratio.clamp(1 - eps, 1 + eps)
-                unclipped_term, clipped_term = -mb_adv * ratio, -mb_adv * clipped
+                neg_adv = -mb_adv
+                unclipped_term, clipped_term = neg_adv * ratio, neg_adv * clipped
                 surrogate = torch.maximum(unclipped_term, clipped_term)
                 # d surrogate / d ratio: -A where the unclipped term is the max or the ratio is in range
                 active = (unclipped_term >= clipped_term) | ((ratio >= 1 - eps) & (ratio <= 1 + eps))
-                d_logp = torch.where(active, -mb_adv, torch.zeros_like(mb_adv)) * ratio / m
+                d_logp = torch.where(active, neg_adv, 0.0) * ratio / m
                 d_mean = (d_logp[:, None] * z) * inv_std  # d log pi / d mean = z / std
                 if output_l2:
                     d_mean = d_mean + (2.0 * output_l2 / m) * mean
                 # d log pi / d log_std = z^2 - 1; the entropy term is -ent_coef * sum(log_std + c)
-                log_std.grad.copy_((d_logp[:, None] * (z.square() - 1.0)).sum(0) - config.ent_coef)
+                log_std.grad.copy_((d_logp[:, None] * (z2 - 1.0)).sum(0) - config.ent_coef)
                 if gate_outs is not None:
                     d_mu = d_mean * g
                     d_g = (d_mean * mu).sum(-1, keepdim=True)
@@ -240,7 +253,8 @@ class LeanUpdater:
                     value_loss = 0.5 * err.square().mean()
                 self.value_mlp.backward(v_outs, (config.vf_coef / m) * d_v[:, None])
                 entropy = (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
-                approx_kl = ((ratio - 1) - log_ratio).mean()
+                ratio_minus_one = ratio - 1
+                approx_kl = (ratio_minus_one - log_ratio).mean()
                 if self.group is not None:  # the mean over the processes, the same in each
                     assert self.shared is not None
                     self.shared[:-1].copy_(self.flat.grad)
@@ -253,7 +267,7 @@ class LeanUpdater:
                 self.flat.grad.mul_(torch.clamp(config.max_grad_norm / (norm + 1e-6), max=1.0))
                 self.optimizer.step()
                 sums += torch.stack([surrogate.mean(), value_loss, entropy, approx_kl,
-                                     ((ratio - 1).abs() > eps).float().mean(),
+                                     (ratio_minus_one.abs() > eps).float().mean(),
                                      g.mean() if gate_outs is not None else torch.zeros(())])
                 count += 1
                 if config.target_kl is not None and float(approx_kl) > 1.5 * config.target_kl:

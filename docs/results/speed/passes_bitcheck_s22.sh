@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# The lean update before (08a0050) and after its fewer passes: the same trainings, the
+# same tensors. Run from the checkout (calnet installed from it); OUT is a scratch folder.
+#   bash docs/results/speed/passes_bitcheck_s22.sh OUT
+# "before" runs the CLI with calnet_core.lean replaced by 08a0050's (from git; the only file of
+# calnet_core that changed since), "after" the checkout as it is.
+set -euo pipefail
+out=${1:?usage: passes_bitcheck_s22.sh OUT}
+mkdir -p "$out"
+cli() {  # $1: before or after, then the CLI's arguments
+  python - "$@" <<'PY'
+import runpy, subprocess, sys, types
+which, args = sys.argv[1], sys.argv[2:]
+if which == "before":
+    source = subprocess.run(["git", "show", "08a0050:calnet_core/lean.py"], check=True, capture_output=True, text=True).stdout
+    import calnet_core
+    lean = types.ModuleType("calnet_core.lean")
+    exec(compile(source, "calnet_core/lean.py@08a0050", "exec"), lean.__dict__)
+    sys.modules["calnet_core.lean"] = calnet_core.lean = lean
+    assert "_MINUS_ONE" not in source
+sys.argv = ["calnet", *args]
+runpy.run_module("calnet_cli.main", run_name="__main__")
+PY
+}
+for which in before after; do
+  cli $which train base --steps 200000 --seed 3 --out "$out/$which/base" --force --quiet
+  cli $which train attribute obstacle --on "$out/$which/base/module.safetensors" --config examples/configs/obstacle.toml \
+    --steps 150000 --set min_steps=0 --seed 3 --out "$out/$which/obstacle" --force --quiet
+done
+python - "$out" <<'PY'
+import sys
+from safetensors.torch import load_file
+out = sys.argv[1]
+for name in ("base", "obstacle"):
+    a, b = (load_file(f"{out}/{w}/{name}/module.safetensors") for w in ("before", "after"))
+    same = a.keys() == b.keys() and all(a[k].equal(b[k]) for k in a)
+    print(f"{name}: {len(a)} tensors, identical before and after: {same}")
+PY
