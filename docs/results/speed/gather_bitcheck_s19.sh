@@ -1,23 +1,27 @@
 #!/usr/bin/env bash
-# The lean update before (7e58954) and after gathering each epoch once: the same trainings, the
-# same tensors. Run from the checkout (calnet installed from it); OUT is a scratch folder.
-#   bash docs/results/speed/gather_bitcheck_s19.sh OUT
-# "before" runs the CLI with calnet_core.lean replaced by 7e58954's (from git; the only file of
-# calnet_core that changed since), "after" the checkout as it is.
+# The lean update before (7e58954, or COMMIT) and after gathering each epoch once (or the later
+# change after COMMIT): the same trainings, the same tensors. Run from the checkout (calnet
+# installed from it); OUT is a scratch folder.
+#   bash docs/results/speed/gather_bitcheck_s19.sh OUT [COMMIT]
+# "before" runs the CLI with calnet_core.lean replaced by COMMIT's (from git; lean.py must be the
+# only file of calnet_core that changed since), "after" the checkout as it is.
+# Session 22 ran it with COMMIT 08a0050 for the update's fewer passes.
 set -euo pipefail
-out=${1:?usage: gather_bitcheck_s19.sh OUT}
+out=${1:?usage: gather_bitcheck_s19.sh OUT [COMMIT]}
+export BEFORE=${2:-7e58954}
 mkdir -p "$out"
 cli() {  # $1: before or after, then the CLI's arguments
   python - "$@" <<'PY'
-import runpy, subprocess, sys, types
+import os, runpy, subprocess, sys, types
 which, args = sys.argv[1], sys.argv[2:]
 if which == "before":
-    source = subprocess.run(["git", "show", "7e58954:calnet_core/lean.py"], check=True, capture_output=True, text=True).stdout
+    before = os.environ["BEFORE"]
+    source = subprocess.run(["git", "show", f"{before}:calnet_core/lean.py"], check=True, capture_output=True, text=True).stdout
     import calnet_core
     lean = types.ModuleType("calnet_core.lean")
-    exec(compile(source, "calnet_core/lean.py@7e58954", "exec"), lean.__dict__)
+    exec(compile(source, f"calnet_core/lean.py@{before}", "exec"), lean.__dict__)
     sys.modules["calnet_core.lean"] = calnet_core.lean = lean
-    assert "index_select" not in source
+    assert before != "7e58954" or "index_select" not in source
 sys.argv = ["calnet", *args]
 runpy.run_module("calnet_cli.main", run_name="__main__")
 PY

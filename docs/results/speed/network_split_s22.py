@@ -5,7 +5,7 @@ their squared gradient norms and the policy's KL each minibatch), timed in alter
 
     python docs/results/speed/network_split_s22.py [ROUNDS]
 
-The rollout is ``update_passes_s22.py``'s (64 envs x 64 steps, 10 epochs, minibatch 1024, 64-64
+The rollout is ``update_gather_s19.py``'s (64 envs x 64 steps, 10 epochs, minibatch 1024, 64-64
 tanh, no gate). The prototype covers only that case (no gate, no value clipping, no target KL)
 and does not exchange the weights after the update (one copy of about 10,000 floats an
 iteration, not timed here); it is for timing, not for training.
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from update_passes_s22 import case
+from update_gather_s19 import case
 
 from calnet_core.lean import LeanUpdater
 from calnet_core.parallel import channel_sizes, context, join_group, make_group

@@ -1,8 +1,8 @@
 """The lean update before and after gathering each epoch's buffers once (commit 300e8f6), interleaved.
 
-    python docs/results/speed/update_gather_s19.py [ROUNDS] [--gate]
+    python docs/results/speed/update_gather_s19.py [ROUNDS] [--gate] [--envs N] [--before COMMIT]
 
-Loads the lean update as it was at 7e58954 (from git, so run it in a checkout) beside the current
+Loads the lean update as it was at 7e58954 (or COMMIT; from git, so run it in a checkout) beside the current
 one, gives both the same ball2d-sized rollout (64 envs x 64 steps, minibatch 1024, 10 epochs, 64-64
 tanh), after one untimed update of each times one update of each per round in alternating order, and prints the per-round ratio
 (old time / new time) with its median and range, and whether the two left the same parameters.
@@ -24,7 +24,7 @@ from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
 from calnet_core.ppo import PPOConfig, Rollout
 
 ROOT = Path(__file__).resolve().parents[3]
-BEFORE = "7e58954"
+BEFORE = sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else "7e58954"
 
 
 def old_lean():
@@ -59,9 +59,11 @@ def case(gate: bool, steps: int = 64, envs: int = 64, obs: int = 8, act: int = 2
 def main() -> None:
     rounds = int(sys.argv[1]) if len(sys.argv) > 1 and sys.argv[1].isdigit() else 12
     gate = "--gate" in sys.argv
+    envs = int(sys.argv[sys.argv.index("--envs") + 1]) if "--envs" in sys.argv else 64
+    steps = max(8, 4096 // envs)  # train_speed.py's settings
     torch.set_num_threads(1)
-    cfg = PPOConfig(num_envs=64, rollout_steps=64, minibatch_size=1024, epochs=10)
-    policy, value, rollout, adv, ret = case(gate)
+    cfg = PPOConfig(num_envs=envs, rollout_steps=steps, minibatch_size=1024, epochs=10)
+    policy, value, rollout, adv, ret = case(gate, steps, envs)
     before = old_lean()
     nets = {"before": (copy.deepcopy(policy), copy.deepcopy(value)), "after": (policy, value)}
     updaters = {"before": before.LeanUpdater(*nets["before"], cfg.learning_rate),
@@ -76,7 +78,7 @@ def main() -> None:
             times[name].append(time.perf_counter() - t0)
     ratios = [b / a for b, a in zip(times["before"], times["after"], strict=True)]
     same = all(torch.equal(p, q) for p, q in zip(updaters["before"].flat, updaters["after"].flat, strict=True))
-    print(f"lean update, 64 envs x 64 steps, minibatch 1024, 10 epochs, gate={gate}, {rounds} rounds")
+    print(f"lean update, {envs} envs x {steps} steps, minibatch 1024, 10 epochs, gate={gate}, {rounds} rounds")
     print(f"  before {statistics.median(times['before']) * 1e3:.1f} ms, after {statistics.median(times['after']) * 1e3:.1f} ms"
           f" (medians)")
     print(f"  before / after per round: median {statistics.median(ratios):.2f}x [{min(ratios):.2f}, {max(ratios):.2f}]")
