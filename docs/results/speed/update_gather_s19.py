@@ -27,16 +27,21 @@ ROOT = Path(__file__).resolve().parents[3]
 BEFORE = sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else "7e58954"
 
 
-def old_lean():
-    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:calnet_core/lean.py"], check=True,
-                            capture_output=True, text=True).stdout
-    with tempfile.TemporaryDirectory() as folder:  # the module keeps its code once loaded
-        path = Path(folder) / "lean_before.py"
+def load_source(source: str, name: str):
+    """A module made from ``source`` (it keeps its code once loaded)."""
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / f"{name}.py"
         path.write_text(source)
-        spec = importlib.util.spec_from_file_location("lean_before", path)
+        spec = importlib.util.spec_from_file_location(name, path)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
     return module
+
+
+def old_lean():
+    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:calnet_core/lean.py"], check=True,
+                            capture_output=True, text=True).stdout
+    return load_source(source, "lean_before")
 
 
 def case(gate: bool, steps: int = 64, envs: int = 64, obs: int = 8, act: int = 2):

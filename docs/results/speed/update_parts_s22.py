@@ -8,15 +8,13 @@ five updates per setting are timed on the ball2d-sized rollout of ``update_gathe
     python docs/results/speed/update_parts_s22.py
 """
 
-import importlib.util
 import sys
-import tempfile
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from update_gather_s19 import case
+from update_gather_s19 import case, load_source
 
 from calnet_core import lean
 from calnet_core.ppo import PPOConfig
@@ -38,13 +36,7 @@ def timed_lean():
     source = source.replace(after, after + "                _t3 = time.perf_counter()\n"
                             "                TIMES[0] += _t1 - _t0; TIMES[1] += _t2 - _t1; TIMES[2] += _t3 - _t2; TIMES[3] += 1\n")
     source = source.replace("import math\n", "import math\nimport time\n\nTIMES = [0.0, 0.0, 0.0, 0]\n", 1)
-    with tempfile.TemporaryDirectory() as folder:
-        path = Path(folder) / "lean_timed.py"
-        path.write_text(source)
-        spec = importlib.util.spec_from_file_location("lean_timed", path)
-        module = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(module)
-    return module
+    return load_source(source, "lean_timed")
 
 
 def main() -> None:
