@@ -7,8 +7,10 @@ rollout length, minibatch, epochs, 64-64 tanh policy and value networks, one tor
 
 - calnet, synchronous loop (the default), overlapped (``ppo.overlap``), overlapped with the
   physics on two threads (``nthread = 2``: the physics takes the second core whenever the update
-  leaves it idle), and data parallel in two processes (``workers = 2``, calnet_core.parallel),
-  counted after the first iteration (the workers' start-up is printed apart);
+  leaves it idle), and two processes (``workers = 2``, calnet_core.parallel) split by data (each
+  its share of every minibatch) and by networks (``worker_split = "networks"``: one updates the
+  policy, the other the value network), counted after the first iteration (the workers' start-up
+  is printed apart);
 - SB3 PPO on calnet's batched env (``calnet_core.sb3.CalnetVecEnv``): the strongest fair peer,
   with the physics on one thread and on two (the same care as calnet's two-thread contender);
 - SB3 PPO on ``CalnetEnv`` copies in a ``DummyVecEnv`` (what a Gymnasium user would do first);
@@ -51,7 +53,7 @@ STARTUP: list[float] = []  # the workers' start-up, seconds (spawning, importing
 
 
 def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool, workers: int = 1,
-                nthread: int = 1) -> float:
+                nthread: int = 1, split: str = "data") -> float:
     """Steps per second of the training loop after its first iteration (the loop's own clock);
     with workers, the first iteration also waits for the worker processes to start, which is
     recorded in STARTUP instead."""
@@ -59,7 +61,7 @@ def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool, 
     cfg = TrainConfig.load(None, [f"total_steps={steps}", "curriculum.enabled=false", "checkpoint_every=0",
                                   f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}", f"ppo.minibatch_size={minibatch}",
                                   f"ppo.epochs={epochs}", f"ppo.overlap={str(overlap).lower()}", f"workers={workers}",
-                                  f"nthread={nthread}"],
+                                  f"nthread={nthread}", f"worker_split='{split}'"],
                            defaults_for("base"))
     rows = train_base(cfg.model_copy(update={"task": TASK}), progress=False).metrics
     first, last = rows[0], rows[-1]
@@ -120,6 +122,8 @@ def main() -> None:
             "calnet overlapped": lambda s=settings: calnet_rate(args.steps, s, overlap=True),
             "calnet overlapped, 2 physics threads": lambda s=settings: calnet_rate(args.steps, s, overlap=True, nthread=2),
             "calnet, 2 workers": lambda s=settings: calnet_rate(args.steps, s, overlap=False, workers=2),
+            "calnet, 2 workers by networks": lambda s=settings: calnet_rate(args.steps, s, overlap=False, workers=2,
+                                                                           split="networks"),
             "SB3 on CalnetVecEnv": lambda s=settings: sb3_rate(args.steps, s, batched=True),
             "SB3 on CalnetVecEnv, 2 threads": lambda s=settings: sb3_rate(args.steps, s, batched=True, nthread=2),
             "raw mujoco.batch": lambda e=envs: raw_rate(args.steps, e),
@@ -151,6 +155,11 @@ def main() -> None:
               f"{spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv, 2 threads'))}  (target >= 2x: the strongest peer)")
         print(f"  calnet, 2 workers / SB3 on CalnetVecEnv  {spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv'))}"
               "  (the peer on one physics thread)")
+        print(f"  calnet, 2 workers by networks / SB3 on CalnetVecEnv, 2 threads  "
+              f"{spread(per_round('calnet, 2 workers by networks', 'SB3 on CalnetVecEnv, 2 threads'))}"
+              "  (target >= 2x: the strongest peer)")
+        print(f"  calnet, 2 workers by networks / by data  "
+              f"{spread(per_round('calnet, 2 workers by networks', 'calnet, 2 workers'))}")
         print(f"  calnet overlapped / SB3 on CalnetVecEnv  {spread(per_round('calnet overlapped', 'SB3 on CalnetVecEnv'))}"
               "  (steps/s only: the one-iteration lag costs samples)")
         print(f"  calnet overlapped / synchronous   {spread(per_round('calnet overlapped', 'calnet'))}")
@@ -164,6 +173,8 @@ def main() -> None:
               f"{spread(per_round('calnet overlapped, 2 physics threads', 'SB3 on CalnetVecEnv, 2 threads'))}")
         print(f"  2 workers / raw physics           {spread(per_round('calnet, 2 workers', 'raw mujoco.batch'))}"
               f"  (and / raw on 2 threads: {spread(per_round('calnet, 2 workers', 'raw, 2 threads')).strip()})")
+        print(f"  2 workers by networks / raw physics  "
+              f"{spread(per_round('calnet, 2 workers by networks', 'raw mujoco.batch'))}  (target >= 0.8)")
 
 
 if __name__ == "__main__":

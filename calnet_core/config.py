@@ -101,7 +101,12 @@ class TrainConfig(BaseModel):
     torch_threads: int = Field(1, gt=0, le=1024, description="torch threads; 1 is fastest for small MLPs on few cores")
     workers: int = Field(1, ge=1, le=16, description="processes that train together, one per core (data parallel, "
                          "calnet_core.parallel): each steps num_envs / workers environments and the gradients are "
-                         "averaged each minibatch; a seed fixes the result for a given number of workers")
+                         "averaged each minibatch, or see worker_split; a seed fixes the result for a given number "
+                         "of workers and split")
+    worker_split: Literal["data", "networks"] = Field(
+        "data", description="how workers > 1 share the update: 'data', each process takes its share of every minibatch "
+        "and the gradients are averaged; 'networks' (workers = 2), the processes swap their rollouts and one "
+        "updates the policy, the other the value network, on whole minibatches (a seed fixes the result for each)")
     net: NetConfig = Field(default_factory=NetConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = Field(default_factory=CurriculumConfig)
@@ -129,6 +134,9 @@ class TrainConfig(BaseModel):
                              "would scale by its own returns); expected one of them")
         if ppo.update != "lean":
             raise ValueError(f"workers > 1 expects ppo.update = 'lean', found {ppo.update!r}")
+        if self.worker_split == "networks" and self.workers != 2:
+            raise ValueError("worker_split = 'networks' splits the update between the policy and the value network: "
+                             f"expected workers = 2, found {self.workers}")
         return self
 
     @property

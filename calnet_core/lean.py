@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -89,28 +90,38 @@ class _MLP:
                     d = d.mul_(h > 0)
 
 
-class FlatAdam:
-    """Adam (PyTorch's formula, betas 0.9 and 0.999) over one flat parameter buffer: five in-place
-    ops a step. It stands in for ``torch.optim.Adam``, whose first construction in a process
-    imports TorchDynamo (about 1.3 s of every training's and every worker's start-up here), and
-    whose fused step on this buffer takes twice as long. ``state_dict`` and ``load_state_dict``
-    keep ``torch.optim.Adam``'s layout, so a checkpoint of either resumes with this one."""
+def _rows(order: torch.Tensor, *tensors: torch.Tensor) -> list[torch.Tensor]:
+    """The tensors' rows in ``order``."""
+    return [torch.index_select(t, 0, order) for t in tensors]
 
-    def __init__(self, param: torch.Tensor, lr: float, eps: float = 1e-5, betas: tuple[float, float] = (0.9, 0.999)):
-        self.param, self.lr, self.eps, self.betas = param, lr, eps, betas
+
+class FlatAdam:
+    """Adam (PyTorch's formula, betas 0.9 and 0.999) over one flat parameter buffer, or over the
+    slice ``part`` of it: five in-place ops a step. It stands in for ``torch.optim.Adam``, whose
+    first construction in a process imports TorchDynamo (about 1.3 s of every training's and every
+    worker's start-up here), and whose fused step on this buffer takes twice as long.
+    ``state_dict`` and ``load_state_dict`` keep ``torch.optim.Adam``'s layout, so a checkpoint of
+    either resumes with this one."""
+
+    def __init__(self, param: torch.Tensor, lr: float, eps: float = 1e-5, betas: tuple[float, float] = (0.9, 0.999),
+                 part: slice | None = None):
+        self.param, self.lr, self.eps, self.betas, self.part = param, lr, eps, betas, part
+        mine = param.data if part is None else param.data[part]
         self.steps = 0
-        self.exp_avg, self.exp_avg_sq = torch.zeros_like(param), torch.zeros_like(param)
-        self._denom = torch.empty_like(param)
+        self.exp_avg, self.exp_avg_sq = torch.zeros_like(mine), torch.zeros_like(mine)
+        self._denom = torch.empty_like(mine)
 
     def step(self) -> None:
         assert self.param.grad is not None
-        grad, (beta1, beta2) = self.param.grad, self.betas
+        data, grad, (beta1, beta2) = self.param.data, self.param.grad, self.betas
+        if self.part is not None:
+            data, grad = data[self.part], grad[self.part]
         self.steps += 1
         self.exp_avg.lerp_(grad, 1 - beta1)
         self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
         correction1, correction2 = 1 - beta1 ** self.steps, 1 - beta2 ** self.steps
         torch.sqrt(self.exp_avg_sq, out=self._denom).div_(math.sqrt(correction2)).add_(self.eps)
-        self.param.data.addcdiv_(self.exp_avg, self._denom, value=-self.lr / correction1)
+        data.addcdiv_(self.exp_avg, self._denom, value=-self.lr / correction1)
 
     def state_dict(self) -> dict[str, Any]:
         return {"state": {0: {"step": torch.tensor(float(self.steps)), "exp_avg": self.exp_avg.clone(),
@@ -133,12 +144,33 @@ class FlatAdam:
 class LeanUpdater:
     """Owns the flat parameter and gradient buffers of one module's policy and value networks
     and the Adam state over them. Build it once per training run; the networks' parameters
-    become views into the flat buffer (their values are unchanged)."""
+    become views into the flat buffer (their values are unchanged).
 
-    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float, group: Group | None = None):
+    With a ``group`` of processes (``calnet_core.parallel``) the update is shared in one of two
+    ways (``split``):
+
+    - ``"data"``: each process holds its share of every minibatch (its own environments'
+      samples); each minibatch's gradient and KL are averaged over the processes, which then all
+      take the same clip and Adam step;
+    - ``"networks"`` (two processes): the processes first swap their rollouts, so that each holds
+      the whole batch, and then split the update by network: rank 0 updates the policy (with its
+      gate and ``log_std``), rank 1 the value network, each on whole minibatches in the same
+      shuffled order. Each minibatch they swap only their gradient's norm (for the clip over the
+      whole gradient) and the policy's KL (for ``target_kl``); at the end of the update, the
+      weights of the network each updated. Every process then holds the same weights, bit for bit,
+      and the update is the one-process update on the whole batch (up to the rounding of the
+      gradient norm's sum)."""
+
+    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float, group: Group | None = None,
+                 split: str = "data"):
         if not supported(policy, value):
             raise ConfigError("ppo.update = 'lean' expects tanh or relu networks, found another activation; "
                               "set ppo.update = 'reference'")
+        if split not in ("data", "networks"):
+            raise ConfigError(f"worker_split expects 'data' or 'networks', found {split!r}")
+        if group is not None and split == "networks" and group.size != 2:
+            raise ConfigError(f"worker_split = 'networks' splits the update between the policy and the value "
+                              f"network: expected workers = 2, found {group.size}")
         self.policy, self.value = policy, value
         params = [*policy.parameters(), *value.parameters()]
         self.flat = nn.Parameter(torch.cat([p.detach().reshape(-1) for p in params]))
@@ -149,10 +181,19 @@ class LeanUpdater:
             p.data = self.flat.data[offset:offset + n].view_as(p)
             p.grad = self.flat.grad[offset:offset + n].view_as(p)
             offset += n
-        self.optimizer = FlatAdam(self.flat, learning_rate)
-        # data parallel: each minibatch's gradient (and KL) is averaged over the processes
         self.group = group
-        self.shared = torch.zeros(self.flat.numel() + 1) if group is not None else None
+        self.split = split if group is not None else "data"
+        policy_size = sum(p.numel() for p in policy.parameters())
+        # the slice of the flat buffer this process updates, and which networks it runs
+        self.part: slice | None = None
+        self.runs_policy = self.runs_value = True
+        if self.split == "networks":
+            assert group is not None
+            self.part = slice(0, policy_size) if group.rank == 0 else slice(policy_size, None)
+            self.runs_policy, self.runs_value = group.rank == 0, group.rank == 1
+        self.optimizer = FlatAdam(self.flat, learning_rate, part=self.part)
+        # split by data: each minibatch's gradient (and KL) is averaged over the processes
+        self.shared = torch.zeros(self.flat.numel() + 1) if self.split == "data" and group is not None else None
         self.mean_mlp, self.value_mlp = _MLP(policy.mean), _MLP(value.net)
         self.gate_mlp = _MLP(policy.gate) if policy.gate is not None else None
 
@@ -169,9 +210,27 @@ class LeanUpdater:
 
     def update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
                generator: torch.Generator, gate_sparsity: float = 0.0, output_l2: float = 0.0) -> dict[str, float]:
-        """``config.epochs`` passes of clipped-surrogate minibatch updates, as ``ppo_update``."""
+        """``config.epochs`` passes of clipped-surrogate minibatch updates, as ``ppo_update``.
+        Split by networks, ``rollout`` is this process's share and ``generator`` draws the
+        minibatch order, which must be the same in both processes."""
         with torch.no_grad():
+            if self.split == "networks":
+                rollout, advantages, returns = self._whole_batch(rollout, advantages, returns)
             return self._update(rollout, advantages, returns, config, generator, gate_sparsity, output_l2)
+
+    def _whole_batch(self, rollout: Rollout, advantages: torch.Tensor,
+                     returns: torch.Tensor) -> tuple[Rollout, torch.Tensor, torch.Tensor]:
+        """Every process's rollout side by side on the environment axis, in rank order (split by
+        networks; the rewards and dones are not needed by the update and stay this process's)."""
+        assert self.group is not None
+        fields = (rollout.policy_in, rollout.actions, rollout.value_in, rollout.log_probs[..., None],
+                  rollout.values[..., None], advantages[..., None], returns[..., None])
+        widths = [f.shape[-1] for f in fields]
+        packed = torch.cat(fields, dim=-1).numpy()
+        whole = torch.from_numpy(np.concatenate(list(self.group.allgather("rollout", packed)), axis=1))
+        policy_in, actions, value_in, log_probs, values, adv, ret = torch.split(whole, widths, dim=-1)
+        both = Rollout(policy_in, value_in, actions, log_probs[..., 0], values[..., 0], rollout.rewards, rollout.dones)
+        return both, adv[..., 0], ret[..., 0]
 
     def _update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
                 generator: torch.Generator, gate_sparsity: float, output_l2: float) -> dict[str, float]:
@@ -179,105 +238,154 @@ class LeanUpdater:
         p_in, v_in, acts = flat(rollout.policy_in), flat(rollout.value_in), flat(rollout.actions)
         old_logp, old_v, adv, ret = flat(rollout.log_probs), flat(rollout.values), flat(advantages), flat(returns)
         n, m = p_in.shape[0], config.minibatch_size
-        log_std = self.policy.log_std
-        eps = config.clip_range
-        action_size = acts.shape[1]
         sums = torch.zeros(6)  # policy loss, value loss, entropy, approx kl, clip fraction, gate
         count = 0
         stop = False
+        zero = torch.zeros(())
         for _ in range(config.epochs):
             order = torch.randperm(n, generator=generator)
             # the epoch's minibatches as slices of its buffers gathered once in shuffled order: the
             # same values as gathering each minibatch (x[idx] took 4x an index_select of the rows)
-            e_p_in, e_acts, e_adv, e_logp, e_v_in, e_ret = (
-                torch.index_select(t, 0, order) for t in (p_in, acts, adv, old_logp, v_in, ret))
-            e_old_v = torch.index_select(old_v, 0, order) if config.clip_value is not None else old_v
+            if self.runs_policy:
+                e_p_in, e_acts, e_adv, e_logp = _rows(order, p_in, acts, adv, old_logp)
+            if self.runs_value:
+                e_v_in, e_ret = _rows(order, v_in, ret)
+                e_old_v = _rows(order, old_v)[0] if config.clip_value is not None else old_v
             for start in range(0, n - m + 1, m):
                 mb = slice(start, start + m)
-                x, a, mb_adv = e_p_in[mb], e_acts[mb], e_adv[mb]
-                if config.normalize_advantages:
-                    mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
                 self.flat.grad.zero_()
-                # policy: mean = g * mu, log pi = sum(-z^2 / 2 - log_std) - const
-                mu_outs = self.mean_mlp.forward(x)
-                mu = mu_outs[-1]
-                gate_outs = None
-                if self.gate_mlp is not None:
-                    gate_outs = self.gate_mlp.forward(x[:, :self.policy.gate_inputs])
-                    g = torch.sigmoid(gate_outs[-1])
-                    mean = g * mu
-                else:
-                    mean = mu
-                inv_std = torch.exp(-log_std)
-                z = (a - mean) * inv_std
-                z2 = z.square()
-                logp = (-0.5 * z2 - log_std).sum(-1) - 0.5 * action_size * math.log(2 * math.pi)
-                log_ratio = logp - e_logp[mb]
-                ratio = log_ratio.exp()
-                clipped = ratio.clamp(1 - eps, 1 + eps)
-                neg_adv = -mb_adv
-                unclipped_term, clipped_term = neg_adv * ratio, neg_adv * clipped
-                surrogate = torch.maximum(unclipped_term, clipped_term)
-                # d surrogate / d ratio: -A where the unclipped term is the max or the ratio is in range
-                active = (unclipped_term >= clipped_term) | ((ratio >= 1 - eps) & (ratio <= 1 + eps))
-                d_logp = torch.where(active, neg_adv, 0.0) * ratio / m
-                d_mean = (d_logp[:, None] * z) * inv_std  # d log pi / d mean = z / std
-                if output_l2:
-                    d_mean = d_mean + (2.0 * output_l2 / m) * mean
-                # d log pi / d log_std = z^2 - 1; the entropy term is -ent_coef * sum(log_std + c)
-                log_std.grad.copy_((d_logp[:, None] * (z2 - 1.0)).sum(0) - config.ent_coef)
-                if gate_outs is not None:
-                    d_mu = d_mean * g
-                    d_g = (d_mean * mu).sum(-1, keepdim=True)
-                    if gate_sparsity:
-                        d_g = d_g + gate_sparsity / m
-                    self.gate_mlp.backward(gate_outs, d_g * g * (1.0 - g))
-                else:
-                    d_mu = d_mean
-                self.mean_mlp.backward(mu_outs, d_mu)
-                # value: vf_coef * 0.5 * mean (v - R)^2, optionally clipped like the policy
-                v_outs = self.value_mlp.forward(e_v_in[mb])
-                v = v_outs[-1].squeeze(-1)
-                mb_ret = e_ret[mb]
-                err = v - mb_ret
-                if config.clip_value is not None:
-                    mb_old_v = e_old_v[mb]
-                    v_clipped = mb_old_v + (v - mb_old_v).clamp(-config.clip_value, config.clip_value)
-                    err_clipped = v_clipped - mb_ret
-                    use_raw = err.square() >= err_clipped.square()
-                    in_range = (v - mb_old_v).abs() <= config.clip_value
-                    d_v = torch.where(use_raw, err, torch.where(in_range, err_clipped, torch.zeros_like(err)))
-                    value_loss = 0.5 * torch.maximum(err.square(), err_clipped.square()).mean()
-                else:
-                    d_v = err
-                    value_loss = 0.5 * err.square().mean()
-                self.value_mlp.backward(v_outs, (config.vf_coef / m) * d_v[:, None])
-                entropy = (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
-                ratio_minus_one = ratio - 1
-                approx_kl = (ratio_minus_one - log_ratio).mean()
-                if self.group is not None:  # the mean over the processes, the same in each
-                    assert self.shared is not None
-                    self.shared[:-1].copy_(self.flat.grad)
-                    self.shared[-1] = approx_kl
-                    self.group.mean_("grad", self.shared)
-                    self.flat.grad.copy_(self.shared[:-1])
-                    approx_kl = self.shared[-1].clone()
-                # the update: global-norm clip over the flat gradient, one Adam step
-                norm = torch.linalg.vector_norm(self.flat.grad)
-                self.flat.grad.mul_(torch.clamp(config.max_grad_norm / (norm + 1e-6), max=1.0))
+                policy_stats = value_loss = zero
+                if self.runs_policy:
+                    policy_stats = self._policy_step(e_p_in[mb], e_acts[mb], e_adv[mb], e_logp[mb], config,
+                                                     gate_sparsity, output_l2)
+                if self.runs_value:
+                    value_loss = self._value_step(e_v_in[mb], e_ret[mb], e_old_v[mb] if config.clip_value is not None
+                                                  else None, config)
+                approx_kl = policy_stats[1] if self.runs_policy else zero
+                scale, approx_kl = self._combine(approx_kl, config.max_grad_norm)
+                self.flat.grad.mul_(scale)
                 self.optimizer.step()
-                sums += torch.stack([surrogate.mean(), value_loss, entropy, approx_kl,
-                                     (ratio_minus_one.abs() > eps).float().mean(),
-                                     g.mean() if gate_outs is not None else torch.zeros(())])
+                surrogate, _, entropy, clip_fraction, gate = policy_stats.unbind() if self.runs_policy else [zero] * 5
+                sums += torch.stack([surrogate, value_loss, entropy, approx_kl, clip_fraction, gate])
                 count += 1
                 if config.target_kl is not None and float(approx_kl) > 1.5 * config.target_kl:
                     stop = True
                     break
             if stop:
                 break
+        if self.split == "networks":
+            sums = self._swap_results(sums)
         means = (sums / max(count, 1)).tolist()
         out = dict(zip(("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"), means[:5], strict=True))
         if self.gate_mlp is not None:
             out["gate"] = means[5]
         out["explained_variance"] = explained_variance(old_v, ret)
+        return out
+
+    def _policy_step(self, x: torch.Tensor, a: torch.Tensor, mb_adv: torch.Tensor, old_logp: torch.Tensor,
+                     config: PPOConfig, gate_sparsity: float, output_l2: float) -> torch.Tensor:
+        """One minibatch's policy gradient (and its gate's and log_std's) into the flat gradient.
+        Returns the surrogate loss, approx KL, entropy, clip fraction and mean gate, stacked."""
+        m, eps, log_std = x.shape[0], config.clip_range, self.policy.log_std
+        action_size = a.shape[1]
+        if config.normalize_advantages:
+            mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+        # policy: mean = g * mu, log pi = sum(-z^2 / 2 - log_std) - const
+        mu_outs = self.mean_mlp.forward(x)
+        mu = mu_outs[-1]
+        gate_outs = None
+        if self.gate_mlp is not None:
+            gate_outs = self.gate_mlp.forward(x[:, :self.policy.gate_inputs])
+            g = torch.sigmoid(gate_outs[-1])
+            mean = g * mu
+        else:
+            mean = mu
+        inv_std = torch.exp(-log_std)
+        z = (a - mean) * inv_std
+        z2 = z.square()
+        logp = (-0.5 * z2 - log_std).sum(-1) - 0.5 * action_size * math.log(2 * math.pi)
+        log_ratio = logp - old_logp
+        ratio = log_ratio.exp()
+        clipped = ratio.clamp(1 - eps, 1 + eps)
+        neg_adv = -mb_adv
+        unclipped_term, clipped_term = neg_adv * ratio, neg_adv * clipped
+        surrogate = torch.maximum(unclipped_term, clipped_term)
+        # d surrogate / d ratio: -A where the unclipped term is the max or the ratio is in range
+        active = (unclipped_term >= clipped_term) | ((ratio >= 1 - eps) & (ratio <= 1 + eps))
+        d_logp = torch.where(active, neg_adv, 0.0) * ratio / m
+        d_mean = (d_logp[:, None] * z) * inv_std  # d log pi / d mean = z / std
+        if output_l2:
+            d_mean = d_mean + (2.0 * output_l2 / m) * mean
+        # d log pi / d log_std = z^2 - 1; the entropy term is -ent_coef * sum(log_std + c)
+        log_std.grad.copy_((d_logp[:, None] * (z2 - 1.0)).sum(0) - config.ent_coef)
+        if gate_outs is not None:
+            d_mu = d_mean * g
+            d_g = (d_mean * mu).sum(-1, keepdim=True)
+            if gate_sparsity:
+                d_g = d_g + gate_sparsity / m
+            self.gate_mlp.backward(gate_outs, d_g * g * (1.0 - g))
+        else:
+            d_mu = d_mean
+        self.mean_mlp.backward(mu_outs, d_mu)
+        entropy = (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
+        ratio_minus_one = ratio - 1
+        approx_kl = (ratio_minus_one - log_ratio).mean()
+        return torch.stack([surrogate.mean(), approx_kl, entropy, (ratio_minus_one.abs() > eps).float().mean(),
+                            g.mean() if gate_outs is not None else torch.zeros(())])
+
+    def _value_step(self, x: torch.Tensor, mb_ret: torch.Tensor, mb_old_v: torch.Tensor | None,
+                    config: PPOConfig) -> torch.Tensor:
+        """One minibatch's value gradient into the flat gradient; returns the value loss.
+        The loss: vf_coef * 0.5 * mean (v - R)^2, optionally clipped like the policy."""
+        m = x.shape[0]
+        v_outs = self.value_mlp.forward(x)
+        v = v_outs[-1].squeeze(-1)
+        err = v - mb_ret
+        if mb_old_v is not None:
+            clip = config.clip_value
+            v_clipped = mb_old_v + (v - mb_old_v).clamp(-clip, clip)
+            err_clipped = v_clipped - mb_ret
+            use_raw = err.square() >= err_clipped.square()
+            in_range = (v - mb_old_v).abs() <= clip
+            d_v = torch.where(use_raw, err, torch.where(in_range, err_clipped, torch.zeros_like(err)))
+            value_loss = 0.5 * torch.maximum(err.square(), err_clipped.square()).mean()
+        else:
+            d_v = err
+            value_loss = 0.5 * err.square().mean()
+        self.value_mlp.backward(v_outs, (config.vf_coef / m) * d_v[:, None])
+        return value_loss
+
+    def _combine(self, approx_kl: torch.Tensor, max_grad_norm: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """The gradient's clip factor (global norm over the whole flat gradient) and the KL, the same in
+        every process: averaged over the processes split by data, swapped split by networks."""
+        if self.split == "networks":
+            assert self.group is not None and self.part is not None
+            # each process's norm of its part and rank 0's KL; the whole norm from both, in rank order
+            mine = torch.stack([torch.linalg.vector_norm(self.flat.grad[self.part]), approx_kl])
+            rows = self.group.allgather("grad", mine.numpy())
+            norm = math.sqrt(float(rows[0, 0]) ** 2 + float(rows[1, 0]) ** 2)
+            return torch.tensor(min(max_grad_norm / (norm + 1e-6), 1.0)), torch.tensor(rows[0, 1])
+        if self.group is not None:  # split by data: the mean over the processes, the same in each
+            assert self.shared is not None
+            self.shared[:-1].copy_(self.flat.grad)
+            self.shared[-1] = approx_kl
+            self.group.mean_("grad", self.shared)
+            self.flat.grad.copy_(self.shared[:-1])
+            approx_kl = self.shared[-1].clone()
+        norm = torch.linalg.vector_norm(self.flat.grad)
+        return torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0), approx_kl
+
+    def _swap_results(self, sums: torch.Tensor) -> torch.Tensor:
+        """Split by networks, after the last minibatch: each process takes the other's weights (the
+        network it updated) and statistics (rank 0's of the policy, rank 1's value loss)."""
+        assert self.group is not None and self.part is not None
+        weights = self.group.allgather("grad", self.flat.data.numpy())
+        cut = self.part.stop if self.group.rank == 0 else self.part.start
+        if self.group.rank == 0:
+            self.flat.data[cut:] = torch.from_numpy(weights[1, cut:])
+        else:
+            self.flat.data[:cut] = torch.from_numpy(weights[0, :cut])
+        rows = self.group.allgather("grad", sums.numpy())
+        out = torch.from_numpy(rows[0].copy())
+        out[1] = float(rows[1, 1])
         return out

@@ -104,10 +104,12 @@ class Training:
     def __init__(self, source: Source, module: PolicyModule, config: TrainConfig, prefix: Cascade | None = None,
                  weight_fixed: float | None = None, group: Group | None = None, resume: TrainState | None = None):
         ppo = config.ppo
-        self.local = ppo  # this process's share of the minibatch
+        self.local = ppo  # this process's share of the environments and, split by data, of the minibatch
+        by_networks = group is not None and config.worker_split == "networks"
         if group is not None:
             self.local = ppo.model_copy(update={"num_envs": ppo.num_envs // group.size,
-                                                "minibatch_size": ppo.minibatch_size // group.size})
+                                                "minibatch_size": ppo.minibatch_size if by_networks
+                                                else ppo.minibatch_size // group.size})
             if source.num_envs != self.local.num_envs:
                 raise ConfigError(f"rank {group.rank} of {group.size} expected {self.local.num_envs} environments, "
                                   f"found {source.num_envs}")
@@ -122,13 +124,19 @@ class Training:
         module.train()
         module.requires_grad_(True)
         if ppo.update == "lean":
-            self.updater: LeanUpdater | ReferenceUpdater = LeanUpdater(module.policy, module.value, ppo.learning_rate, group)
+            self.updater: LeanUpdater | ReferenceUpdater = LeanUpdater(module.policy, module.value, ppo.learning_rate, group,
+                                                                       config.worker_split)
         else:
             self.updater = ReferenceUpdater(module.policy, module.value, ppo.learning_rate)
         comp = config.compensate
         self.regularizers = {"gate_sparsity": comp.gate_sparsity if self.compensate else 0.0,
                              "output_l2": comp.output_l2 if self.compensate else 0.0}
         self.generator = torch.Generator().manual_seed(config.seed)  # minibatch order (and, synchronous, action noise)
+        self.order = self.generator
+        if by_networks:  # both processes shuffle the whole batch alike: rank 0's seed draws the order
+            assert group is not None
+            seed = int(group.allgather("check", np.array([config.seed], dtype=np.int64))[0, 0])
+            self.order = torch.Generator().manual_seed(seed)
         self.behaviour = module  # the module the collector acts with
         if ppo.overlap:
             self.behaviour = copy.deepcopy(module)
@@ -223,7 +231,7 @@ class Training:
             sync_weights(self.behaviour, self.module)
             self.pending = self.executor.submit(self.collector.collect, *self.schedules(self.steps + ppo.batch_size))
         update_start = time.perf_counter()
-        stats = self.updater.update(rollout, advantages, returns, self.local, self.generator, **self.regularizers)
+        stats = self.updater.update(rollout, advantages, returns, self.local, self.order, **self.regularizers)
         self.steps += ppo.batch_size
         self.iteration += 1
         now = time.perf_counter()

@@ -13,6 +13,12 @@ lockstep, and they exchange three things through shared memory:
 - each iteration, the episodes that finished, so that every process takes the same curriculum
   decision, and rank 0's stop flag (Ctrl-C).
 
+That is the split by data (``worker_split = "data"``, the default). Split by networks
+(``"networks"``, two processes) they swap their rollouts each iteration instead, and each updates
+one network on whole minibatches: rank 0 the policy, rank 1 the value network; each minibatch they
+exchange only their gradient's norm and the policy's KL, and each iteration the weights
+(``calnet_core.lean.LeanUpdater``).
+
 Rank 0 is the calling process: it logs, shows progress and saves checkpoints. The others come
 from a ``forkserver`` that has imported calnet (``spawn`` where the platform has none; each
 worker then imports torch and calnet itself, about 3 s) and are given the run's config, task and
@@ -50,7 +56,8 @@ from calnet_core.errors import CalnetError
 
 _WAIT = 1.0  # seconds between liveness checks while waiting at a barrier
 _SPIN = 0.005  # seconds of spinning at a barrier before sleeping on it
-DEPTH = 4  # slots per rank of each channel: two for the barrier's parity, three for the pipeline
+DEPTH = 4  # slots per rank of a pipeline's channel (three in use); allgather's channels need two (the parity)
+PIPELINES = ("norm",)  # the channels used through ``pipeline``
 
 
 class WorkerError(CalnetError):
@@ -59,10 +66,11 @@ class WorkerError(CalnetError):
 
 @dataclass
 class Channel:
-    """A region of the shared buffer: DEPTH slots per rank."""
+    """A region of the shared buffer: ``depth`` slots per rank."""
 
     offset: int
     slot: int  # bytes per rank and slot
+    depth: int = 2
 
 
 @dataclass
@@ -136,6 +144,7 @@ class Group:
         time). A rank waits only for the others to have posted that previous item, so a rank
         may run one call ahead of the others instead of meeting them at each call."""
         data = np.ascontiguousarray(data)
+        assert self.channels[name].depth == DEPTH, f"channel {name!r} has no pipeline's slots"
         k = self.posted
         self.posted += 1
         # a ring of DEPTH slots: when this rank posts item k, each other has posted k - 1 and
@@ -209,10 +218,13 @@ def context() -> Any:
     return ctx
 
 
-def channel_sizes(grad_size: int, norm_size: int, episodes_bytes: int) -> dict[str, int]:
-    """Bytes per rank and slot of each exchange."""
-    return {"grad": 4 * (grad_size + 1), "norm": 8 * norm_size, "episodes": episodes_bytes, "flag": 8,
-            "check": 8}
+def channel_sizes(grad_size: int, norm_size: int, episodes_bytes: int, rollout_size: int = 0) -> dict[str, int]:
+    """Bytes per rank and slot of each exchange (``rollout_size``: the float32 values of a process's
+    rollout that an update split by networks swaps; 0 for one split by data)."""
+    sizes = {"grad": 4 * (grad_size + 1), "norm": 8 * norm_size, "episodes": episodes_bytes, "flag": 8, "check": 8}
+    if rollout_size:
+        sizes["rollout"] = 4 * rollout_size
+    return sizes
 
 
 def make_group(size: int, sizes: dict[str, int]) -> tuple[Group, dict[str, Any]]:
@@ -221,14 +233,15 @@ def make_group(size: int, sizes: dict[str, int]) -> tuple[Group, dict[str, Any]]
     channels, offset = {}, 0
     for name, slot in sizes.items():
         slot = (slot + 63) // 64 * 64
-        channels[name] = Channel(offset, slot)
-        offset += DEPTH * size * slot
+        # a pipeline's channel needs DEPTH slots a rank, allgather's two (the rollout's are large)
+        channels[name] = Channel(offset, slot, DEPTH if name in PIPELINES else 2)
+        offset += channels[name].depth * size * slot
     buffer = ctx.RawArray("b", offset)
     semaphores, pipes = ([[ctx.Semaphore(0) if a != b else None for b in range(size)] for a in range(size)]
                          for _ in range(2))
     group = Group(0, size, semaphores, pipes, buffer, channels)
     handles = {"semaphores": semaphores, "pipes": pipes, "buffer": buffer,
-               "channels": {k: (c.offset, c.slot) for k, c in channels.items()}}
+               "channels": {k: (c.offset, c.slot, c.depth) for k, c in channels.items()}}
     return group, handles
 
 
@@ -314,10 +327,12 @@ class Workers:
     processes and, at the end, waits for them (they end with the same last iteration)."""
 
     def __init__(self, config: Any, task: Any, module: Any, prefix: Any, weight_fixed: float | None,
-                 grad_size: int, norm_size: int):
+                 grad_size: int, norm_size: int, rollout_width: int = 0):
         self.size = config.workers
         local_batch = config.ppo.num_envs // self.size * config.ppo.rollout_steps
-        self.group, self.handles = make_group(self.size, channel_sizes(grad_size, norm_size, min(4096 + 512 * local_batch, 8 << 20)))
+        rollout_size = local_batch * rollout_width if config.worker_split == "networks" else 0
+        self.group, self.handles = make_group(self.size, channel_sizes(grad_size, norm_size, min(4096 + 512 * local_batch, 8 << 20),
+                                                                       rollout_size))
         self.payload = {"config": config.model_dump(mode="json"), "task": task.to_dict(), "weight_fixed": weight_fixed}
         self.module, self.prefix = module, prefix
         self.directory: tempfile.TemporaryDirectory | None = None

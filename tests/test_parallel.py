@@ -41,6 +41,19 @@ def test_two_workers_learn_reaching_and_a_seed_fixes_the_result():
     assert first.module.meta.train_config["workers"] == 2
 
 
+def test_two_workers_split_by_networks_learn_reaching_and_a_seed_fixes_the_result():
+    cfg = small_config("total_steps=49152", "workers=2", "worker_split='networks'", "ppo.lr_schedule='constant'")
+    first, again = train_base(cfg, progress=False), train_base(cfg, progress=False)
+    a, b = tensors(first), tensors(again)
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    short = [tensors(train_base(small_config("total_steps=4096", "workers=2", f"worker_split='{split}'"), progress=False))
+             for split in ("data", "networks")]
+    assert not all(torch.equal(short[0][k], short[1][k]) for k in a)  # a different split is a different run
+    late = [row["success_rate"] for row in first.metrics[-10:] if "success_rate" in row]
+    assert late and sum(late) / len(late) >= 0.8, late
+    assert first.module.meta.train_config["worker_split"] == "networks"
+
+
 def test_the_start_method_does_not_change_a_training(monkeypatch):
     """Workers from the forkserver (calnet imported once) train what spawned ones do, bit for bit."""
     import calnet_core.parallel as parallel
@@ -100,6 +113,65 @@ def test_averaged_gradients_of_two_halves_are_the_update_on_the_whole_minibatch(
     assert torch.allclose(results[0], reference, atol=1e-6), (results[0] - reference).abs().max()
 
 
+@pytest.mark.parametrize("ppo", [
+    {},
+    {"clip_value": 0.2, "target_kl": 0.002, "ent_coef": 0.01},
+])
+def test_split_by_networks_is_the_one_process_update_on_the_whole_batch(ppo):
+    """Two ranks (threads on one shared buffer), each with its half of the environments, swap
+    their rollouts, and rank 0 updates the policy (gate included), rank 1 the value network: both
+    end with the same weights, bit for bit, and with what one process updating both networks on
+    the whole batch in the same minibatch order ends with (up to the rounding of the norm)."""
+    torch.manual_seed(0)
+    net = NetConfig(gate=True, out_init_scale=1.0)
+    policy, value = GaussianPolicy(6, 2, net, gate_inputs=4), ValueNet(5, net)
+    rollout = Rollout.empty(8, 16, 6, 5, 2)
+    rollout.policy_in.normal_()
+    rollout.value_in.normal_()
+    with torch.no_grad():
+        mean = policy(rollout.policy_in)
+        rollout.actions.copy_(mean + 0.6 * torch.randn_like(mean))
+        rollout.log_probs.copy_(policy.log_prob(rollout.policy_in, rollout.actions)[0] + 0.05 * torch.randn(8, 16))
+        rollout.values.copy_(value(rollout.value_in) + 0.1 * torch.randn(8, 16))
+    adv, ret = torch.randn(8, 16), torch.randn(8, 16)
+    cfg = PPOConfig(num_envs=16, rollout_steps=8, minibatch_size=32, epochs=3, learning_rate=3e-3, **ppo)
+    extra = {"gate_sparsity": 0.05, "output_l2": 0.1}
+    initial = torch.cat([p.detach().reshape(-1) for net in (policy, value) for p in net.parameters()])
+    one = LeanUpdater(*_copies(policy, value), cfg.learning_rate)
+    one_stats = one.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(3), **extra)
+    reference = one.flat.detach().clone()
+    assert (reference - initial).abs().max() > 1e-3  # the update moved the weights
+
+    grad_size = initial.numel()
+    width = 6 + 2 + 5 + 4
+    group0, handles = make_group(2, channel_sizes(grad_size, 1, 64, 8 * 8 * width))
+    groups = [group0, join_group(1, 2, handles)]
+    results: list = [None, None]
+
+    def rank(r: int) -> None:
+        cols = slice(8 * r, 8 * r + 8)
+        part = Rollout.empty(8, 8, 6, 5, 2)
+        for name in ("policy_in", "value_in", "actions", "log_probs", "values", "rewards", "dones"):
+            getattr(part, name).copy_(getattr(rollout, name)[:, cols])
+        updater = LeanUpdater(*_copies(policy, value), cfg.learning_rate, groups[r], split="networks")
+        stats = updater.update(part, adv[:, cols], ret[:, cols], cfg, torch.Generator().manual_seed(3), **extra)
+        results[r] = (updater.flat.detach().clone(), stats, updater.optimizer.exp_avg.numel())
+
+    threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert results[0] is not None and results[1] is not None
+    (w0, s0, adam0), (w1, s1, adam1) = results
+    assert torch.equal(w0, w1)  # both ranks hold the same weights, bit for bit
+    torch.testing.assert_close(w0, reference, atol=1e-6, rtol=1e-5)
+    assert adam0 + adam1 == grad_size and adam0 == sum(p.numel() for p in policy.parameters())  # each its own part
+    assert s0 == s1  # the same statistics in both: the policy's from rank 0, the value loss from rank 1
+    for key, value_ in one_stats.items():
+        assert s0[key] == pytest.approx(value_, rel=1e-4, abs=1e-6), key
+
+
 def _copies(policy: GaussianPolicy, value: ValueNet) -> tuple[GaussianPolicy, ValueNet]:
     import copy
     return copy.deepcopy(policy), copy.deepcopy(value)
@@ -126,6 +198,8 @@ def test_a_worker_that_ends_stops_the_others_with_an_error_not_a_hang():
     (["workers=2", "ppo.minibatch_size=255"], "ppo.minibatch_size must be a multiple of workers = 2, found 255"),
     (["workers=2", "ppo.overlap=true"], "workers > 1 and ppo.overlap = true do not go together"),
     (["workers=2", "ppo.update='reference'"], "workers > 1 expects ppo.update = 'lean', found 'reference'"),
+    (["workers=4", "worker_split='networks'"], "worker_split = 'networks' splits the update between the policy and "
+                                               "the value network: expected workers = 2, found 4"),
 ])
 def test_a_config_with_workers_that_cannot_split_is_refused(sets, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
