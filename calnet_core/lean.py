@@ -221,16 +221,16 @@ class LeanUpdater:
     def _whole_batch(self, rollout: Rollout, advantages: torch.Tensor,
                      returns: torch.Tensor) -> tuple[Rollout, torch.Tensor, torch.Tensor]:
         """Every process's rollout side by side on the environment axis, in rank order (split by
-        networks; the rewards and dones are not needed by the update and stay this process's)."""
+        networks): one exchange of the fields packed into one float32 array."""
         assert self.group is not None
-        fields = (rollout.policy_in, rollout.actions, rollout.value_in, rollout.log_probs[..., None],
-                  rollout.values[..., None], advantages[..., None], returns[..., None])
+        columns = [rollout.log_probs, rollout.values, rollout.rewards, rollout.dones, advantages, returns]
+        fields = (rollout.policy_in, rollout.actions, rollout.value_in, *(c[..., None] for c in columns))
         widths = [f.shape[-1] for f in fields]
         packed = torch.cat(fields, dim=-1).numpy()
         whole = torch.from_numpy(np.concatenate(list(self.group.allgather("rollout", packed)), axis=1))
-        policy_in, actions, value_in, log_probs, values, adv, ret = torch.split(whole, widths, dim=-1)
-        both = Rollout(policy_in, value_in, actions, log_probs[..., 0], values[..., 0], rollout.rewards, rollout.dones)
-        return both, adv[..., 0], ret[..., 0]
+        policy_in, actions, value_in, *rest = torch.split(whole, widths, dim=-1)
+        log_probs, values, rewards, dones, adv, ret = (c[..., 0] for c in rest)
+        return Rollout(policy_in, value_in, actions, log_probs, values, rewards, dones), adv, ret
 
     def _update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
                 generator: torch.Generator, gate_sparsity: float, output_l2: float) -> dict[str, float]:

@@ -289,7 +289,7 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
         grad_size = sum(p.numel() for net in (module.policy, module.value) for p in net.parameters())
         norm_size = 2 * (module.obs_norm.mean.numel() + module.value_norm.mean.numel()) + 2
         meta = module.meta  # a rollout's row as an update split by networks swaps it
-        rollout_width = meta.policy_input_size + meta.action_size + module.value_input_width + 4
+        rollout_width = meta.policy_input_size + meta.action_size + module.value_input_width + 6
         with Workers(config, task, module, prefix, weight_fixed, grad_size, norm_size, rollout_width) as group:
             rows = _run(env, module, config, run_dir, f"{label} ({config.workers} workers)", progress, prefix,
                         weight_fixed, registry, resume, group, evaluator)

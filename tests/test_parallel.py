@@ -143,7 +143,7 @@ def test_split_by_networks_is_the_one_process_update_on_the_whole_batch(ppo):
     assert (reference - initial).abs().max() > 1e-3  # the update moved the weights
 
     grad_size = initial.numel()
-    width = 6 + 2 + 5 + 4
+    width = 6 + 2 + 5 + 6  # the policy's and value's inputs, the actions and six columns
     group0, handles = make_group(2, channel_sizes(grad_size, 1, 64, 8 * 8 * width))
     groups = [group0, join_group(1, 2, handles)]
     results: list = [None, None]
@@ -154,8 +154,11 @@ def test_split_by_networks_is_the_one_process_update_on_the_whole_batch(ppo):
         for name in ("policy_in", "value_in", "actions", "log_probs", "values", "rewards", "dones"):
             getattr(part, name).copy_(getattr(rollout, name)[:, cols])
         updater = LeanUpdater(*_copies(policy, value), cfg.learning_rate, groups[r], split="networks")
+        whole, whole_adv, whole_ret = updater._whole_batch(part, adv[:, cols], ret[:, cols])
+        swapped = all(torch.equal(getattr(whole, k), getattr(rollout, k)) for k in rollout.__dataclass_fields__)
+        swapped = swapped and torch.equal(whole_adv, adv) and torch.equal(whole_ret, ret)
         stats = updater.update(part, adv[:, cols], ret[:, cols], cfg, torch.Generator().manual_seed(3), **extra)
-        results[r] = (updater.flat.detach().clone(), stats, updater.optimizer.exp_avg.numel())
+        results[r] = (updater.flat.detach().clone(), stats, updater.optimizer.exp_avg.numel(), swapped)
 
     threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
     for t in threads:
@@ -163,7 +166,8 @@ def test_split_by_networks_is_the_one_process_update_on_the_whole_batch(ppo):
     for t in threads:
         t.join(timeout=60)
     assert results[0] is not None and results[1] is not None
-    (w0, s0, adam0), (w1, s1, adam1) = results
+    (w0, s0, adam0, swapped0), (w1, s1, adam1, swapped1) = results
+    assert swapped0 and swapped1  # each rank rebuilt the whole rollout from the two halves
     assert torch.equal(w0, w1)  # both ranks hold the same weights, bit for bit
     torch.testing.assert_close(w0, reference, atol=1e-6, rtol=1e-5)
     assert adam0 + adam1 == grad_size and adam0 == sum(p.numel() for p in policy.parameters())  # each its own part
