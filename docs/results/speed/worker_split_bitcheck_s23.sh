@@ -12,9 +12,11 @@ root=$(git rev-parse --show-toplevel)
 mkdir -p "$out"
 git worktree add -q --detach "$out/tree" "$commit"
 trap 'git -C "$root" worktree remove --force "$out/tree"' EXIT
+cd "$out"  # not the checkout: python puts the working directory first on sys.path
 for which in before after; do
   if [ "$which" = before ]; then export PYTHONPATH="$out/tree"; else unset PYTHONPATH; fi
-  python -c "import calnet_core; print('$which:', calnet_core.__file__)"
+  python -c "import calnet_core, sys; print('$which:', calnet_core.__file__)
+sys.exit('$which' == 'before' and not calnet_core.__file__.startswith('$out/tree/'))"
   python -m calnet_cli.main train base --steps 200000 --seed 3 --out "$out/$which/base" --force --quiet > /dev/null
   python -m calnet_cli.main train base --steps 131072 --seed 3 --workers 2 --out "$out/$which/base2" --force --quiet > /dev/null
   python -m calnet_cli.main train attribute obstacle --on "$root/examples/modules/ball2d_base.safetensors" \
