@@ -98,16 +98,9 @@ def test_averaged_gradients_of_two_halves_are_the_update_on_the_whole_minibatch(
 
     def rank(r: int) -> None:
         cols = slice(8 * r, 8 * r + 8)
-        part = Rollout.empty(8, 8, 6, 6, 2)
-        for name in ("policy_in", "value_in", "actions", "log_probs", "values", "rewards", "dones"):
-            getattr(part, name).copy_(getattr(rollout, name)[:, cols])
-        results[r] = _updated(*_copies(policy, value), part, adv[:, cols], ret[:, cols], half, groups[r])
+        results[r] = _updated(*_copies(policy, value), _envs(rollout, cols), adv[:, cols], ret[:, cols], half, groups[r])
 
-    threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=60)
+    _on_two_ranks(rank)
     assert results[0] is not None and results[1] is not None
     assert torch.equal(results[0], results[1])  # both ranks hold the same weights, bit for bit
     assert torch.allclose(results[0], reference, atol=1e-6), (results[0] - reference).abs().max()
@@ -150,9 +143,7 @@ def test_split_by_networks_is_the_one_process_update_on_the_whole_batch(ppo):
 
     def rank(r: int) -> None:
         cols = slice(8 * r, 8 * r + 8)
-        part = Rollout.empty(8, 8, 6, 5, 2)
-        for name in ("policy_in", "value_in", "actions", "log_probs", "values", "rewards", "dones"):
-            getattr(part, name).copy_(getattr(rollout, name)[:, cols])
+        part = _envs(rollout, cols)
         updater = LeanUpdater(*_copies(policy, value), cfg.learning_rate, groups[r], split="networks")
         whole, whole_adv, whole_ret = updater._whole_batch(part, adv[:, cols], ret[:, cols])
         swapped = all(torch.equal(getattr(whole, k), getattr(rollout, k)) for k in rollout.__dataclass_fields__)
@@ -160,11 +151,7 @@ def test_split_by_networks_is_the_one_process_update_on_the_whole_batch(ppo):
         stats = updater.update(part, adv[:, cols], ret[:, cols], cfg, torch.Generator().manual_seed(3), **extra)
         results[r] = (updater.flat.detach().clone(), stats, updater.optimizer.exp_avg.numel(), swapped)
 
-    threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=60)
+    _on_two_ranks(rank)
     assert results[0] is not None and results[1] is not None
     (w0, s0, adam0, swapped0), (w1, s1, adam1, swapped1) = results
     assert swapped0 and swapped1  # each rank rebuilt the whole rollout from the two halves
@@ -174,6 +161,20 @@ def test_split_by_networks_is_the_one_process_update_on_the_whole_batch(ppo):
     assert s0 == s1  # the same statistics in both: the policy's from rank 0, the value loss from rank 1
     for key, value_ in one_stats.items():
         assert s0[key] == pytest.approx(value_, rel=1e-4, abs=1e-6), key
+
+
+def _envs(rollout: Rollout, cols: slice) -> Rollout:
+    """The rollout of the environments ``cols`` (a rank's share), as its own tensors."""
+    return Rollout(**{k: getattr(rollout, k)[:, cols].clone() for k in rollout.__dataclass_fields__})
+
+
+def _on_two_ranks(rank) -> None:
+    """Run ``rank(0)`` and ``rank(1)`` at once, as threads on one shared buffer."""
+    threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
 
 
 def _copies(policy: GaussianPolicy, value: ValueNet) -> tuple[GaussianPolicy, ValueNet]:
@@ -227,11 +228,7 @@ def test_the_pipeline_returns_every_ranks_previous_post_in_rank_order():
             out = groups[r].pipeline("norm", np.array([10.0 * k + r]))
             seen[r].append(None if out is None else out[:, 0].tolist())
 
-    threads = [threading.Thread(target=rank, args=(r,)) for r in (0, 1)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=60)
+    _on_two_ranks(rank)
     expected = [None] + [[10.0 * (k - 1), 10.0 * (k - 1) + 1] for k in range(1, 50)]
     assert seen[0] == expected and seen[1] == expected
 

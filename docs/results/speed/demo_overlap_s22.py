@@ -1,5 +1,6 @@
 # One-off: python demo_overlap_s22.py SEED VARIANT, one JSON line (clean success, success, collisions per report row)
 # VARIANT: workers2 (the demo as shipped) | overlap2t (each training in one process, overlapped, physics on 2 threads)
+#   | networks (two workers split by networks, worker_split = "networks"; session 23)
 import json
 import re
 import sys
@@ -28,8 +29,14 @@ def overlapped(kind, budget, seed, quick):
     return type(cfg).model_validate(data)
 
 
+def by_networks(kind, budget, seed, quick):
+    return shipped(kind, budget, seed, quick).model_copy(update={"worker_split": "networks"})
+
+
 if variant == "overlap2t":
     D._config = overlapped
+elif variant == "networks":
+    D._config = by_networks
 elif variant != "workers2":
     raise SystemExit(f"unknown variant {variant}")
 out = f"demo_s{seed}_{variant}"
