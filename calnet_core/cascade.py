@@ -5,6 +5,19 @@ a_0 = pi_0(s_0);  a_i = clip(a_{i-1} + w_i * pi_i(s_i, a_{i-1}), -1, 1)
 Each stage's output is a valid action, the one the robot would get if the later modules were
 absent. One module may be bound to several instances: an obstacle module bound to ``obstacle_0``
 and ``obstacle_1`` avoids two obstacles, a task it never saw in training.
+
+Instances of one module next to each other in the chain (a *run*, bindings i..j) act, by default,
+on one input, the action before the run, and their corrections are summed, each as it would act
+alone (``instances = "shared"``):
+
+d_k = clip(a_{i-1} + w * pi(s_k, a_{i-1}), -1, 1) - a_{i-1};  a_j = clip(a_{i-1} + sum_{k=i..j} d_k, -1, 1)
+
+A module's output moves with the a_{i-1} it is fed (it scales the action it gets down by about a
+fifth where it acts, docs/results.md), so in series each later instance also shrinks the earlier
+instances' corrections, and the first-bound obstacle collides most; with a shared input no
+instance comes before another, and their order does not matter. ``instances = "series"`` is the
+plain chain; a cascade file records which, and files written before the choice existed read as
+``"series"``, the way they were made.
 """
 
 from __future__ import annotations
@@ -22,6 +35,8 @@ from calnet_core.errors import IncompatibleError, ModuleFileError
 from calnet_core.module import FORMAT_VERSION, PolicyModule, now, parse_meta, read_file, versions, write_file
 from calnet_core.registry import Registry
 from calnet_core.task import AttributeSpec, TaskSpec
+
+INSTANCE_MODES = ("shared", "series")  # how a run of one module's instances is fed (the module docstring)
 
 
 @dataclass(frozen=True)
@@ -42,11 +57,14 @@ class Cascade:
     """Modules bound to the instances of a task; ``cascade(obs)`` gives the action."""
 
     def __init__(self, task: TaskSpec, modules: list[PolicyModule], bindings: list[Binding],
-                 order: dict[str, Any] | None = None):
+                 order: dict[str, Any] | None = None, instances: str = "shared"):
+        if instances not in INSTANCE_MODES:
+            raise IncompatibleError(f"instances must be one of {', '.join(INSTANCE_MODES)}, found {instances!r}")
         self.task = task
         self.modules = modules
         self.bindings = bindings
         self.order = order or {"rule": "given"}  # how the bindings were ordered (calnet_core.ordering)
+        self.instances = instances  # how a run of one module's instances is fed
         for m in modules:
             m.eval()
             m.requires_grad_(False)
@@ -75,14 +93,22 @@ class Cascade:
         (``BatchEnv.presence()``) says where an instance is not in the episode: there its module
         adds nothing."""
         action: torch.Tensor | None = None
-        for b in self.bindings[:upto]:
+        run_input = total = None  # a run of one module: the action before it, its instances' summed deltas
+        for k, b in enumerate(self.bindings[:upto]):
             module = self.modules[b.module]
-            out = module.act(torch.as_tensor(obs[b.instance]), action, deterministic, generator)
             if action is None:
-                action = out
-            else:
-                action = action + module.meta.weight * out * presence_mask(present, b.instance)
-            action = action.clamp(-1.0, 1.0)
+                action = module.act(torch.as_tensor(obs[b.instance]), None, deterministic, generator).clamp(-1.0, 1.0)
+                continue
+            if self.instances == "series" or k == 1 or b.module != self.bindings[k - 1].module:
+                run_input, total = action, None  # a new run
+            assert run_input is not None
+            out = module.act(torch.as_tensor(obs[b.instance]), run_input, deterministic, generator)
+            alone = (run_input + module.meta.weight * out * presence_mask(present, b.instance)).clamp(-1.0, 1.0)
+            if total is None:  # the first instance of a run: the plain chain's step, to the bit
+                action, total = alone, alone - run_input
+            else:  # each instance's correction as it would act alone (clipped into the box), summed
+                total = total + (alone - run_input)
+                action = (run_input + total).clamp(-1.0, 1.0)
         assert action is not None
         return action
 
@@ -98,7 +124,7 @@ class Cascade:
         meta = {"format": "calnet.cascade", "format_version": FORMAT_VERSION, "task": self.task.to_dict(),
                 "modules": [m.meta.model_dump(mode="json") for m in self.modules],
                 "bindings": [{"module": b.module, "instance": b.instance} for b in self.bindings],
-                "order": self.order, "versions": versions(), "created": now()}
+                "order": self.order, "instances": self.instances, "versions": versions(), "created": now()}
         return write_file(path, tensors, meta)
 
 
@@ -179,7 +205,10 @@ def _cascade_from(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where:
             raise TypeError(f"order must be an object, found {type(order).__name__}")
     except (KeyError, TypeError, ValueError) as exc:
         raise ModuleFileError(f"{where}: cascade metadata is incomplete ({type(exc).__name__}: {exc})") from exc
-    cascade = Cascade(task, modules, bindings, order)
+    instances = meta.get("instances", "series")  # written before the choice existed: the plain chain
+    if instances not in INSTANCE_MODES:
+        raise ModuleFileError(f"{where}: expected instances to be one of {', '.join(INSTANCE_MODES)}, found {instances!r}")
+    cascade = Cascade(task, modules, bindings, order, instances)
     validate(cascade, compose(task, registry))
     return cascade
 
@@ -221,7 +250,7 @@ def validate(cascade: Cascade, composed: ComposedTask) -> None:
 
 
 def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | None = None,
-             registry: Registry | None = None, order: str = "given") -> Cascade:
+             registry: Registry | None = None, order: str = "given", instances: str = "shared") -> Cascade:
     """Chain ``base`` and ``modules`` into a cascade on ``task``.
 
     Without a task, the task is the base's training task with one instance of each module's
@@ -232,7 +261,12 @@ def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | N
     ``order="given"`` keeps that order; ``"auto"`` reorders the stages after the base by the rule
     of ``calnet_core.ordering`` and ``"search"`` by trying every order on the task (instances of
     one module keep their task order either way); the cascade file records how.
+
+    ``instances``: how a run of one module's instances is fed (``"shared"``: all with the action
+    before the run, their corrections summed; ``"series"``: the plain chain; the module docstring).
     """
+    if instances not in INSTANCE_MODES:
+        raise IncompatibleError(f"instances must be one of {', '.join(INSTANCE_MODES)}, found {instances!r}")
     if order not in ("given", "auto", "search"):
         raise IncompatibleError(f"order must be 'given', 'auto' or 'search', found {order!r}")
     if base.meta.kind != "base":
@@ -277,7 +311,7 @@ def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | N
         if unused:
             raise IncompatibleError(f"modules for {unused} have no instance in the task "
                                     f"(its attributes are {[a.name for a in task.attributes]})")
-    cascade = Cascade(task, unique, bindings)
+    cascade = Cascade(task, unique, bindings, instances=instances)
     validate(cascade, compose(task, registry))
     if order == "given" or len(unique) <= 2:
         return cascade

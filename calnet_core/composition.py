@@ -85,9 +85,10 @@ class ModuleSet:
     """A base module and one compensate module per attribute, loaded from files."""
 
     def __init__(self, name: str, base: PolicyModule, modules: dict[str, PolicyModule],
-                 task_params: dict[str, dict[str, Any]] | None = None):
+                 task_params: dict[str, dict[str, Any]] | None = None, instances: str = "shared"):
         self.name, self.base, self.modules = name, base, modules
         self.task_params = task_params or {}  # attribute -> params set on each of its instances in every task
+        self.instances = instances  # how the cascades feed a run of one module's instances (calnet_core.cascade)
 
     @classmethod
     def from_pattern(cls, name: str, pattern: str, attributes: Iterable[str] = ATTRIBUTES) -> ModuleSet:
@@ -112,8 +113,9 @@ class ModuleSet:
     def cascade(self, names: tuple[str, ...], task: TaskSpec, registry: Registry | None = None,
                 order: str = "given") -> Cascade:
         """One module per distinct attribute, in the order of ``names`` (or as ``order`` picks);
-        repeats reuse it."""
-        return assemble(self.base, [self.modules[n] for n in dict.fromkeys(names)], task, registry, order=order)
+        repeats reuse it, fed as the set's ``instances`` says."""
+        return assemble(self.base, [self.modules[n] for n in dict.fromkeys(names)], task, registry, order=order,
+                        instances=self.instances)
 
 
 class Cell(BaseModel):

@@ -39,7 +39,7 @@ class _Offset(Cascade):
     """A cascade whose action gets a stationary AR(1) offset: a stand-in for modules after it."""
 
     def __init__(self, cascade: Cascade, std: float, corr: float, seed: int):
-        super().__init__(cascade.task, cascade.modules, cascade.bindings, cascade.order)
+        super().__init__(cascade.task, cascade.modules, cascade.bindings, cascade.order, cascade.instances)
         self.std, self.corr = std, corr
         self.rng = np.random.default_rng(seed)
         self.offset: np.ndarray | None = None
@@ -207,4 +207,4 @@ def reordered(cascade: Cascade, module_order: list[int], record: dict[str, Any] 
     the instances one module serves keep their order."""
     rank = {m: k for k, m in enumerate(module_order)}
     bindings = [cascade.bindings[0], *sorted(cascade.bindings[1:], key=lambda b: rank[b.module])]
-    return Cascade(cascade.task, cascade.modules, bindings, record or cascade.order)
+    return Cascade(cascade.task, cascade.modules, bindings, record or cascade.order, cascade.instances)

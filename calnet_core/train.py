@@ -280,7 +280,8 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
         """The policy as it is: the frozen prefix, then the module."""
         if prefix is None:
             return Cascade(task, [module], [Binding(0, instance)])
-        return Cascade(task, [*prefix.modules, module], [*prefix.bindings, Binding(len(prefix.modules), instance)])
+        return Cascade(task, [*prefix.modules, module], [*prefix.bindings, Binding(len(prefix.modules), instance)],
+                       instances=prefix.instances)
     evaluator = _evaluator(config, module, run_dir, registry, policy, resume)
     if config.workers == 1:
         rows = _run(env, module, config, run_dir, label, progress, prefix, weight_fixed, registry, resume,
@@ -369,7 +370,8 @@ def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path 
         return _train_on_task(task, last.instance, "base", config, run_dir, progress, None, registry, module,
                               resume=resume)
     prefix = Cascade(task, [m for k, m in enumerate(full.modules) if k != last.module],
-                     [Binding(b.module - (b.module > last.module), b.instance) for b in full.bindings[:-1]])
+                     [Binding(b.module - (b.module > last.module), b.instance) for b in full.bindings[:-1]],
+                     instances=full.instances)
     return _train_on_task(task, last.instance, "compensate", config, run_dir, progress, prefix, registry,
                           module, weight_fixed=module.meta.weight, resume=resume)
 

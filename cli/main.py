@@ -387,6 +387,10 @@ def assemble(
         help="'given': the order of the task (or of MODULES); 'auto': by fragility, the most fragile last, "
              "near-ties tried on the task (docs/results.md); "
              "'search': try every order on the task, keep the best clean success")] = "given",
+    instances: Annotated[str, typer.Option(
+        help="how the instances of one module side by side in the chain are fed: 'shared': each gets the action "
+             "before them and their corrections are summed (their order does not matter); 'series': each gets "
+             "the one before it")] = "shared",
 ) -> None:
     """Chain a base and compensate modules into a cascade file; one module may serve several instances."""
     from calnet_core.cascade import assemble as build
@@ -401,7 +405,8 @@ def assemble(
         if key not in loaded:
             loaded[key] = PolicyModule.load(path)
     spec = TaskSpec.load(task) if task is not None else None
-    cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec, order=order)
+    cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec, order=order,
+                    instances=instances)
     cascade.save(out)
     for line in cascade.describe():
         console.print(f"  {line}", highlight=False)

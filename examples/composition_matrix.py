@@ -171,6 +171,9 @@ def main() -> None:
     parser.add_argument("--task-param", action="append", default=[], metavar="ATTRIBUTE.KEY=VALUE",
                         help="set a parameter on every instance of ATTRIBUTE in every task (a TOML value), e.g. "
                              "obstacle.sees_target=true for modules trained with it")
+    parser.add_argument("--instances", choices=["shared", "series"], default="shared",
+                        help="how a cascade feeds the instances of one module (three obstacles): 'shared', the "
+                             "default since it existed, or 'series', as every matrix before it")
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (training used 0 and 1)")
     parser.add_argument("--json-dir", type=Path, default=Path("composition_matrix"),
@@ -197,10 +200,12 @@ def main() -> None:
             modules = ModuleSet.from_pattern(set_name, pattern)
         except CalnetError as exc:
             raise SystemExit(f"module set {set_name!r}: {exc}") from None
-        modules.task_params = params
+        modules.task_params, modules.instances = params, args.instances
         for order in args.order or ["given"]:
             name = set_name if order == "given" else f"{set_name}, order {order}"
-            info = {"pattern": pattern, "order": order, "episodes": args.episodes, "seed": args.seed}
+            name += ", instances in series" if args.instances == "series" else ""
+            info = {"pattern": pattern, "order": order, "instances": args.instances, "episodes": args.episodes,
+                    "seed": args.seed}
             results[name] = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed,
                                          order=order, on_cell=printed)
             save(args.json_dir / f"{slug(name)}.json", name, results[name], **info)

@@ -356,3 +356,105 @@ def test_calnet_assemble_says_how_auto_ordered_the_shipped_obstacle_and_door(tmp
                                                                                         "door > obstacle"}
     chosen = " > ".join(b.instance for b in load_cascade(out).bindings[1:])
     assert order["clean_success"][chosen] == max(order["clean_success"].values())
+
+
+def _three_obstacles_cascade(instances):
+    from calnet_core.cascade import assemble
+    root = Path(__file__).parent.parent / "examples" / "modules"
+    base, obstacle = (PolicyModule.load(root / f"ball2d_{n}.safetensors") for n in ("base", "obstacle"))
+    names = ("obstacle",) * 3
+    return assemble(base, [obstacle], composition_task(names), instances=instances)
+
+
+def _obs(cascade, seed=0):
+    from calnet_core import BatchEnv
+    env = BatchEnv(cascade.task, num_envs=32, seed=seed)
+    obs, _ = env.reset(seed=seed)
+    return obs
+
+
+def test_instances_of_one_module_share_the_action_before_them_and_their_corrections_add_up():
+    """``instances = "shared"``: each instance of a run is fed a_{i-1} from before the run; the
+    action is a_{i-1} plus each instance's correction as it would act alone (clipped into the
+    box), clipped. ``"series"``: the plain chain a_i = clip(a_{i-1} + w pi(s_i, a_{i-1}))."""
+    shared, series = _three_obstacles_cascade("shared"), _three_obstacles_cascade("series")
+    obs = _obs(shared)
+    base, module = shared.modules[0], shared.modules[1]
+    w = module.meta.weight
+    a0 = base.act(torch.as_tensor(obs["reaching"])).clamp(-1, 1)
+    alone = [(a0 + w * module.act(torch.as_tensor(obs[f"obstacle_{k}"]), a0)).clamp(-1, 1) for k in range(3)]
+    np.testing.assert_allclose(shared(obs), (a0 + sum(a - a0 for a in alone)).clamp(-1, 1).numpy(), atol=1e-6)
+    np.testing.assert_array_equal(shared.act(obs, upto=2).numpy(), alone[0].numpy())  # one instance: the chain's step
+    a = a0
+    for k in range(3):
+        a = (a + w * module.act(torch.as_tensor(obs[f"obstacle_{k}"]), a)).clamp(-1, 1)
+    np.testing.assert_array_equal(series(obs), a.numpy())  # the chain as it always was, to the bit
+    assert np.abs(shared(obs) - series(obs)).max() > 1e-3  # the two rules differ on these states
+
+
+def test_with_a_shared_input_the_order_of_one_module_s_instances_does_not_matter():
+    from calnet_core.cascade import Cascade
+    for instances in ("shared", "series"):
+        c = _three_obstacles_cascade(instances)
+        obs = _obs(c, seed=3)
+        swapped = Cascade(c.task, c.modules, [c.bindings[0], *reversed(c.bindings[1:])], instances=instances)
+        gap = np.abs(c(obs) - swapped(obs)).max()
+        assert (gap < 1e-6) if instances == "shared" else (gap > 1e-3), (instances, gap)
+
+
+def test_a_run_ends_where_another_module_comes_and_upto_ends_a_run_early():
+    """obstacle > door > obstacle: the door breaks the run, so the second obstacle sees the door's
+    correction; ``upto`` (the action of the first bindings) clips where it stops."""
+    from calnet_core.cascade import assemble
+    from calnet_core.task import AttributeSpec, TaskSpec
+    root = Path(__file__).parent.parent / "examples" / "modules"
+    base, obstacle, door = (PolicyModule.load(root / f"ball2d_{n}.safetensors") for n in ("base", "obstacle", "door"))
+    task = TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle"),
+                                                AttributeSpec(name="door"), AttributeSpec(name="obstacle")])
+    shared, series = (assemble(base, [obstacle, door], task, instances=i) for i in ("shared", "series"))
+    assert [shared.modules[b.module].meta.attribute for b in shared.bindings[1:]] == ["obstacle", "door", "obstacle"]
+    obs = _obs(shared)
+    np.testing.assert_array_equal(shared(obs), series(obs))  # no two instances of one module side by side
+    three = _three_obstacles_cascade("shared")
+    obs = _obs(three)
+    two = three.act(obs, upto=3)  # the base and the first two instances: their own run, clipped
+    w, a0 = three.modules[1].meta.weight, three.act(obs, upto=1)
+    alone = [(a0 + w * three.modules[1].act(torch.as_tensor(obs[f"obstacle_{k}"]), a0)).clamp(-1, 1) for k in range(2)]
+    np.testing.assert_allclose(two.numpy(), (a0 + sum(a - a0 for a in alone)).clamp(-1, 1).numpy(), atol=1e-6)
+
+
+def test_the_cascade_file_records_how_instances_are_fed_and_older_files_read_as_series(tmp_path):
+    from calnet_core.cascade import load_cascade
+    from calnet_core.errors import IncompatibleError, ModuleFileError
+    from calnet_core.module import read_file, write_file
+    for instances in ("shared", "series"):
+        path = _three_obstacles_cascade(instances).save(tmp_path / f"{instances}.safetensors")
+        assert load_cascade(path).instances == instances
+    tensors, meta = read_file(tmp_path / "shared.safetensors")
+    del meta["instances"]  # as written before the choice existed
+    write_file(tmp_path / "old.safetensors", tensors, meta)
+    assert load_cascade(tmp_path / "old.safetensors").instances == "series"
+    meta["instances"] = "parallel"
+    write_file(tmp_path / "bad.safetensors", tensors, meta)
+    with pytest.raises(ModuleFileError, match="expected instances to be one of shared, series, found 'parallel'"):
+        load_cascade(tmp_path / "bad.safetensors")
+    with pytest.raises(IncompatibleError, match="instances must be one of shared, series"):
+        _three_obstacles_cascade("parallel")
+
+
+def test_calnet_assemble_records_how_instances_are_fed_and_refuses_another_word(tmp_path):
+    from typer.testing import CliRunner
+
+    from calnet_cli.main import app
+    from calnet_core.cascade import load_cascade
+    root = Path(__file__).parent.parent / "examples"
+    args = ["assemble", str(root / "modules" / "ball2d_base.safetensors"), str(root / "modules" / "ball2d_obstacle.safetensors"),
+            "--task", str(root / "tasks" / "ball2d_two_obstacles.toml")]
+    for extra, want in (([], "shared"), (["--instances", "series"], "series")):
+        out = tmp_path / f"{want}.safetensors"
+        r = CliRunner().invoke(app, [*args, "--out", str(out), *extra])
+        assert r.exit_code == 0, r.output
+        assert load_cascade(out).instances == want
+    r = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "bad.safetensors"), "--instances", "parallel"])
+    assert r.exit_code != 0 and "instances must be one of shared, series, found 'parallel'" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "bad.safetensors").exists()

@@ -15,6 +15,7 @@ def main() -> None:
     for item in sys.argv[1:]:
         name, _, pattern = item.partition("=")
         modules = ModuleSet.from_pattern(name, pattern, ("obstacle",))
+        modules.instances = "series"  # as measured, before a cascade fed one module's instances a shared input
         for k in (1, 2, 3):
             names = ("obstacle",) * k
             r = evaluate(modules.cascade(names, modules.task(names)), episodes=400, seed=2000)

@@ -49,6 +49,7 @@ def main() -> None:
         raise SystemExit(__doc__)
     torch.set_num_threads(1)
     modules = ModuleSet.from_pattern("set", sys.argv[1], ("obstacle",))
+    modules.instances = "series"  # as measured, before a cascade fed one module's instances a shared input
     radii = [(float(a), float(b)) for a, b in zip(sys.argv[2::2], sys.argv[3::2], strict=True)]
     for k in (1, 2, 3):
         names = ("obstacle",) * k

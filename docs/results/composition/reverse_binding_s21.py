@@ -13,6 +13,7 @@ from calnet_core.evaluate import evaluate
 
 def main() -> None:
     modules = ModuleSet.from_pattern("set", sys.argv[1], ("obstacle",))
+    modules.instances = "series"  # as measured, before a cascade fed one module's instances a shared input
     for seed in (1000, 2000):
         for k in (2, 3):
             names = ("obstacle",) * k
@@ -20,7 +21,7 @@ def main() -> None:
             cascade = modules.cascade(names, task)
             first, rest = cascade.bindings[0], cascade.bindings[1:]
             for label, bindings in (("given", cascade.bindings), ("reversed", [first, *reversed(rest)])):
-                r = evaluate(Cascade(task, cascade.modules, bindings), episodes=400, seed=seed)
+                r = evaluate(Cascade(task, cascade.modules, bindings, instances="series"), episodes=400, seed=seed)
                 by_instance = " / ".join(f"{r.violations[i].rate:.3f}" for i in r.instances["obstacle"])
                 print(f"seed {seed} {k} obstacles {label:9s} chain {[b.instance for b in bindings[1:]]} "
                       f"clean {r.clean_success.rate:.3f} success {r.success.rate:.3f} "
