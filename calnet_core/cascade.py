@@ -113,7 +113,19 @@ class Cascade:
         return action
 
     def describe(self) -> list[str]:
-        return [f"{b.instance}: {self.modules[b.module].meta.describe()}" for b in self.bindings]
+        lines = [f"{b.instance}: {self.modules[b.module].meta.describe()}" for b in self.bindings]
+        runs: list[list[str]] = []  # instances of one module side by side after the base
+        for k, b in enumerate(self.bindings[1:], 1):
+            if k > 1 and b.module == self.bindings[k - 1].module:
+                runs[-1].append(b.instance)
+            else:
+                runs.append([b.instance])
+        runs = [r for r in runs if len(r) > 1]
+        if runs:
+            how = ("fed the same input, their corrections summed" if self.instances == "shared"
+                   else "in series, each fed the one before")
+            lines.append(f"instances of one module ({'; '.join(', '.join(r) for r in runs)}): {how} (instances = {self.instances!r})")
+        return lines
 
     # --- files -----------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:

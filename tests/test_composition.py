@@ -455,6 +455,8 @@ def test_calnet_assemble_records_how_instances_are_fed_and_refuses_another_word(
         r = CliRunner().invoke(app, [*args, "--out", str(out), *extra])
         assert r.exit_code == 0, r.output
         assert load_cascade(out).instances == want
+        said = {"shared": "fed the same input, their corrections summed", "series": "in series, each fed the one before"}
+        assert f"instances of one module (obstacle_0, obstacle_1): {said[want]}" in " ".join(r.output.split())
     r = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "bad.safetensors"), "--instances", "parallel"])
     assert r.exit_code != 0 and "instances must be one of shared, series, found 'parallel'" in r.output
     assert "Traceback" not in r.output and not (tmp_path / "bad.safetensors").exists()
