@@ -13,7 +13,7 @@ alone (``instances = "shared"``):
 d_k = clip(a_{i-1} + w * pi(s_k, a_{i-1}), -1, 1) - a_{i-1};  a_j = clip(a_{i-1} + sum_{k=i..j} d_k, -1, 1)
 
 A module's output moves with the a_{i-1} it is fed (it scales the action it gets down by about a
-fifth where it acts, docs/results.md), so in series each later instance also shrinks the earlier
+quarter where it acts, docs/results.md), so in series each later instance also shrinks the earlier
 instances' corrections, and the first-bound obstacle collides most; with a shared input no
 instance comes before another, and their order does not matter. ``instances = "series"`` is the
 plain chain; a cascade file records which, and files written before the choice existed read as
