@@ -93,22 +93,25 @@ class Cascade:
         (``BatchEnv.presence()``) says where an instance is not in the episode: there its module
         adds nothing."""
         action: torch.Tensor | None = None
-        run_input = total = None  # a run of one module: the action before it, its instances' summed deltas
+        run_input: torch.Tensor | None = None  # the action before the current run of one module
+        total: torch.Tensor | None = None  # the run's summed deltas, from its second instance on
         for k, b in enumerate(self.bindings[:upto]):
             module = self.modules[b.module]
             if action is None:
                 action = module.act(torch.as_tensor(obs[b.instance]), None, deterministic, generator).clamp(-1.0, 1.0)
                 continue
-            if self.instances == "series" or k == 1 or b.module != self.bindings[k - 1].module:
-                run_input, total = action, None  # a new run
+            first = self.instances == "series" or k == 1 or b.module != self.bindings[k - 1].module
+            if first:
+                run_input, total = action, None
             assert run_input is not None
             out = module.act(torch.as_tensor(obs[b.instance]), run_input, deterministic, generator)
             alone = (run_input + module.meta.weight * out * presence_mask(present, b.instance)).clamp(-1.0, 1.0)
-            if total is None:  # the first instance of a run: the plain chain's step, to the bit
-                action, total = alone, alone - run_input
-            else:  # each instance's correction as it would act alone (clipped into the box), summed
-                total = total + (alone - run_input)
-                action = (run_input + total).clamp(-1.0, 1.0)
+            if first:  # the plain chain's step, to the bit
+                action = alone
+                continue
+            # each instance's correction as it would act alone (clipped into the box), summed
+            total = (action - run_input if total is None else total) + (alone - run_input)
+            action = (run_input + total).clamp(-1.0, 1.0)
         assert action is not None
         return action
 
