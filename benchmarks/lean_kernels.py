@@ -24,8 +24,8 @@ from calnet_core.ppo import PPOConfig, Rollout, ppo_update
 class PlainMLP(_MLP):
     """The lean update's MLP with ``torch.tanh`` and d^T x for every layer (the last release's)."""
 
-    def hidden(self, lin: nn.Linear, x: torch.Tensor) -> torch.Tensor:
-        y = torch.addmm(lin.bias, x, lin.weight.t())
+    def hidden(self, i: int, x: torch.Tensor) -> torch.Tensor:
+        y = torch.addmm(self.biases[i], x, self.weights_t[i])
         return y.tanh_() if self.tanh else y.clamp_(min=0.0)
 
     @staticmethod

@@ -24,6 +24,7 @@ from calnet_core.ppo import PPOConfig, Rollout, explained_variance
 
 SUPPORTED_ACTIVATIONS = (nn.Tanh, nn.ReLU)
 _ONE, _MINUS_ONE = torch.tensor(1.0), torch.tensor(-1.0)  # 0-dim operands of the in-place activation steps
+_HALF_LOG_2_PI_E = 0.5 * math.log(2 * math.pi * math.e)  # a Gaussian's entropy per dimension, less log_std
 
 
 def _linears(seq: nn.Sequential) -> list[nn.Linear]:
@@ -37,10 +38,16 @@ def supported(policy: GaussianPolicy, value: ValueNet) -> bool:
 
 
 class _MLP:
-    """Forward keeping each layer's output; backward writing weight and bias gradients in place."""
+    """Forward keeping each layer's output; backward writing weight and bias gradients in place.
+    It holds detached views of the layers' weights, transposed weights and biases (taken once: a
+    torch op on a parameter, even under no_grad, pays autograd's dispatch), so it is made after
+    the parameters are views into their flat buffer, which the update then changes in place."""
 
     def __init__(self, seq: nn.Sequential):
         self.layers = _linears(seq)
+        self.weights = [lin.weight.detach() for lin in self.layers]
+        self.weights_t = [w.t() for w in self.weights]
+        self.biases = [lin.bias.detach() for lin in self.layers]
         acts = [m for m in seq if not isinstance(m, nn.Linear)]
         self.tanh = bool(acts) and isinstance(acts[0], nn.Tanh)
         self.scratch: dict[tuple[int, torch.Size], torch.Tensor] = {}  # 1 - h^2 of each hidden layer
@@ -48,17 +55,17 @@ class _MLP:
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         outs = [x]
         last = len(self.layers) - 1
-        for i, lin in enumerate(self.layers):
-            outs.append(self.hidden(lin, outs[-1]) if i < last else torch.addmm(lin.bias, outs[-1], lin.weight.t()))
+        for i in range(len(self.layers)):
+            outs.append(self.hidden(i, outs[-1]) if i < last else torch.addmm(self.biases[i], outs[-1], self.weights_t[i]))
         return outs
 
-    def hidden(self, lin: nn.Linear, x: torch.Tensor) -> torch.Tensor:
-        """A hidden layer: its linear map and activation."""
+    def hidden(self, i: int, x: torch.Tensor) -> torch.Tensor:
+        """Hidden layer ``i``: its linear map and activation."""
         if not self.tanh:
-            return torch.addmm(lin.bias, x, lin.weight.t()).clamp_(min=0.0)
+            return torch.addmm(self.biases[i], x, self.weights_t[i]).clamp_(min=0.0)
         # tanh z = 2 sigmoid(2 z) - 1: within 2e-7 of torch.tanh, which took 2.6x as long at
         # 1024 x 64 (benchmarks/lean_kernels.py); 2 z comes out of the addmm exactly
-        s = torch.addmm(lin.bias, x, lin.weight.t(), beta=2.0, alpha=2.0).sigmoid_()
+        s = torch.addmm(self.biases[i], x, self.weights_t[i], beta=2.0, alpha=2.0).sigmoid_()
         # -1 + 2 s in one pass instead of two: 2 s is exact, so it rounds as (2 s) - 1 does
         return torch.add(_MINUS_ONE, s, alpha=2.0, out=s)
 
@@ -78,7 +85,7 @@ class _MLP:
             self.weight_grad(lin, outs[i], d)
             torch.sum(d, 0, out=lin.bias.grad)
             if i:
-                d = d.mm(lin.weight)
+                d = d.mm(self.weights[i])
                 h = outs[i]
                 if self.tanh:  # 1 - h^2 into a buffer of the layer's: the same values, no allocations
                     key = (i, h.shape)
@@ -93,6 +100,52 @@ class _MLP:
 def _rows(order: torch.Tensor, *tensors: torch.Tensor) -> list[torch.Tensor]:
     """The tensors' rows in ``order``."""
     return [torch.index_select(t, 0, order) for t in tensors]
+
+
+class _Stats:
+    """What an update's minibatch steps keep for its statistics (one row each): the policy's
+    surrogate, ratio and log ratio, log_std + c (the entropy's terms), the gate, the value errors
+    (or, clipped, the value loss). ``sums`` then takes each minibatch's surrogate, value loss, entropy, KL,
+    clip fraction and mean gate, as one minibatch's ops would (a row's mean of a 2-D buffer is
+    its 1-D mean, to the bit), and adds them in the minibatches' order. With ``defer`` false
+    (target_kl needs each minibatch's KL at once, a data split averages it), the KL is taken
+    at each step instead and written into ``kl``."""
+
+    def __init__(self, rows: int, m: int, action_size: int, gate: bool, defer: bool, clipped_value: bool):
+        self.defer, self.clipped_value, self.count = defer, clipped_value, 0
+        self.surrogate, self.ratio, self.log_ratio, self.value_err = (torch.zeros(rows, m) for _ in range(4))
+        self.gate = torch.zeros(rows, m) if gate else None
+        self.entropy = torch.zeros(rows, action_size)
+        self.value_loss = torch.zeros(rows)  # a clipped value loss, written at its step
+        self.kl = torch.zeros(rows)
+
+    def next_row(self) -> int:
+        self.count += 1
+        return self.count - 1
+
+    def approx_kl(self, row: int) -> torch.Tensor:
+        return ((self.ratio[row] - 1) - self.log_ratio[row]).mean()
+
+    def sums(self, clip_range: float, runs_policy: bool, runs_value: bool) -> torch.Tensor:
+        k = self.count
+        zero = torch.zeros(k)
+        if runs_policy:
+            ratio_minus_one = self.ratio[:k] - 1
+            surrogate, entropy = self.surrogate[:k].mean(1), self.entropy[:k].sum(1)
+            kl = (ratio_minus_one - self.log_ratio[:k]).mean(1) if self.defer else self.kl[:k]
+            clip_fraction = (ratio_minus_one.abs() > clip_range).float().mean(1)
+            gate = self.gate[:k].mean(1) if self.gate is not None else zero
+        else:
+            surrogate = entropy = clip_fraction = gate = zero
+            kl = zero if self.defer else self.kl[:k]
+        value_loss = zero
+        if runs_value:
+            value_loss = self.value_loss[:k] if self.clipped_value else 0.5 * self.value_err[:k].square().mean(1)
+        columns = torch.stack([surrogate, value_loss, entropy, kl, clip_fraction, gate], dim=1)
+        total = torch.zeros(6)
+        for row in columns:  # in the minibatches' order, as a running sum would
+            total += row
+        return total
 
 
 class FlatAdam:
@@ -192,6 +245,8 @@ class LeanUpdater:
             self.part = slice(0, policy_size) if group.rank == 0 else slice(policy_size, None)
             self.runs_policy, self.runs_value = group.rank == 0, group.rank == 1
         self.optimizer = FlatAdam(self.flat, learning_rate, part=self.part)
+        self._grad = self.flat.grad if self.part is None else self.flat.grad[self.part]  # the gradient this process writes
+        self._zero = torch.zeros(())
         # split by data: each minibatch's gradient (and KL) is averaged over the processes
         self.shared = torch.zeros(self.flat.numel() + 1) if self.split == "data" and group is not None else None
         self.mean_mlp, self.value_mlp = _MLP(policy.mean), _MLP(value.net)
@@ -238,10 +293,13 @@ class LeanUpdater:
         p_in, v_in, acts = flat(rollout.policy_in), flat(rollout.value_in), flat(rollout.actions)
         old_logp, old_v, adv, ret = flat(rollout.log_probs), flat(rollout.values), flat(advantages), flat(returns)
         n, m = p_in.shape[0], config.minibatch_size
-        sums = torch.zeros(6)  # policy loss, value loss, entropy, approx kl, clip fraction, gate
-        count = 0
+        per_epoch = n // m
+        # each minibatch's statistics, taken at the end of the update from what its steps kept (unless
+        # target_kl needs the KL at once): the same values, without a dozen small ops a minibatch
+        stats = _Stats(config.epochs * per_epoch, m, acts.shape[1], self.gate_mlp is not None,
+                       defer=config.target_kl is None and self.shared is None,
+                       clipped_value=config.clip_value is not None)
         stop = False
-        zero = torch.zeros(())
         for _ in range(config.epochs):
             order = torch.randperm(n, generator=generator)
             # the epoch's minibatches as slices of its buffers gathered once in shuffled order: the
@@ -253,29 +311,29 @@ class LeanUpdater:
                 e_old_v = _rows(order, old_v)[0] if config.clip_value is not None else old_v
             for start in range(0, n - m + 1, m):
                 mb = slice(start, start + m)
-                self.flat.grad.zero_()
-                policy_stats = value_loss = zero
+                self._grad.zero_()
+                row = stats.next_row()
                 if self.runs_policy:
-                    policy_stats = self._policy_step(e_p_in[mb], e_acts[mb], e_adv[mb], e_logp[mb], config,
-                                                     gate_sparsity, output_l2)
+                    self._policy_step(e_p_in[mb], e_acts[mb], e_adv[mb], e_logp[mb], config, gate_sparsity, output_l2,
+                                      stats, row)
                 if self.runs_value:
-                    value_loss = self._value_step(e_v_in[mb], e_ret[mb], e_old_v[mb] if config.clip_value is not None
-                                                  else None, config)
-                approx_kl = policy_stats[1] if self.runs_policy else zero
-                scale, approx_kl = self._combine(approx_kl, config.max_grad_norm)
-                self.flat.grad.mul_(scale)
+                    self._value_step(e_v_in[mb], e_ret[mb], e_old_v[mb] if config.clip_value is not None else None,
+                                     config, stats, row)
+                scale, approx_kl = self._combine(stats.approx_kl(row) if self.runs_policy and not stats.defer
+                                                 else self._zero, config.max_grad_norm)
+                self._grad.mul_(scale)
                 self.optimizer.step()
-                surrogate, _, entropy, clip_fraction, gate = policy_stats.unbind() if self.runs_policy else [zero] * 5
-                sums += torch.stack([surrogate, value_loss, entropy, approx_kl, clip_fraction, gate])
-                count += 1
+                if not stats.defer:
+                    stats.kl[row] = approx_kl
                 if config.target_kl is not None and float(approx_kl) > 1.5 * config.target_kl:
                     stop = True
                     break
             if stop:
                 break
+        sums = stats.sums(config.clip_range, self.runs_policy, self.runs_value)
         if self.split == "networks":
             sums = self._swap_results(sums)
-        means = (sums / max(count, 1)).tolist()
+        means = (sums / max(stats.count, 1)).tolist()
         out = dict(zip(("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"), means[:5], strict=True))
         if self.gate_mlp is not None:
             out["gate"] = means[5]
@@ -283,13 +341,13 @@ class LeanUpdater:
         return out
 
     def _policy_step(self, x: torch.Tensor, a: torch.Tensor, mb_adv: torch.Tensor, old_logp: torch.Tensor,
-                     config: PPOConfig, gate_sparsity: float, output_l2: float) -> torch.Tensor:
-        """One minibatch's policy gradient (and its gate's and log_std's) into the flat gradient.
-        Returns the surrogate loss, approx KL, entropy, clip fraction and mean gate, stacked."""
+                     config: PPOConfig, gate_sparsity: float, output_l2: float, stats: _Stats, row: int) -> None:
+        """One minibatch's policy gradient (and its gate's and log_std's) into the flat gradient; what
+        its statistics need (the surrogate, ratio, log ratio, entropy and mean gate) into ``stats``."""
         m, eps, log_std = x.shape[0], config.clip_range, self.policy.log_std
         action_size = a.shape[1]
-        if config.normalize_advantages:
-            mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+        # -A, normalized: (mean - A) / (std + eps) is -((A - mean) / (std + eps)) to the bit
+        neg_adv = ((mb_adv.mean() - mb_adv) / (mb_adv.std() + 1e-8) if config.normalize_advantages else -mb_adv)
         # policy: mean = g * mu, log pi = sum(-z^2 / 2 - log_std) - const
         mu_outs = self.mean_mlp.forward(x)
         mu = mu_outs[-1]
@@ -304,56 +362,52 @@ class LeanUpdater:
         z = (a - mean) * inv_std
         z2 = z.square()
         logp = (-0.5 * z2 - log_std).sum(-1) - 0.5 * action_size * math.log(2 * math.pi)
-        log_ratio = logp - old_logp
-        ratio = log_ratio.exp()
+        log_ratio = torch.sub(logp, old_logp, out=stats.log_ratio[row])
+        ratio = torch.exp(log_ratio, out=stats.ratio[row])
         clipped = ratio.clamp(1 - eps, 1 + eps)
-        neg_adv = -mb_adv
         unclipped_term, clipped_term = neg_adv * ratio, neg_adv * clipped
-        surrogate = torch.maximum(unclipped_term, clipped_term)
-        # d surrogate / d ratio: -A where the unclipped term is the max or the ratio is in range
-        active = (unclipped_term >= clipped_term) | ((ratio >= 1 - eps) & (ratio <= 1 + eps))
-        d_logp = torch.where(active, neg_adv, 0.0) * ratio / m
+        torch.maximum(unclipped_term, clipped_term, out=stats.surrogate[row])
+        # d surrogate / d ratio: -A where the unclipped term is the max (in range the two are equal)
+        active = unclipped_term >= clipped_term
+        d_logp = torch.where(active, unclipped_term, 0.0).div_(m)
         d_mean = (d_logp[:, None] * z) * inv_std  # d log pi / d mean = z / std
         if output_l2:
             d_mean = d_mean + (2.0 * output_l2 / m) * mean
         # d log pi / d log_std = z^2 - 1; the entropy term is -ent_coef * sum(log_std + c)
-        log_std.grad.copy_((d_logp[:, None] * (z2 - 1.0)).sum(0) - config.ent_coef)
+        torch.sum(d_logp[:, None] * z2.sub_(1.0), 0, out=log_std.grad)
+        if config.ent_coef:
+            log_std.grad.sub_(config.ent_coef)
         if gate_outs is not None:
             d_mu = d_mean * g
             d_g = (d_mean * mu).sum(-1, keepdim=True)
             if gate_sparsity:
                 d_g = d_g + gate_sparsity / m
             self.gate_mlp.backward(gate_outs, d_g * g * (1.0 - g))
+            stats.gate[row].copy_(g[:, 0])
         else:
             d_mu = d_mean
         self.mean_mlp.backward(mu_outs, d_mu)
-        entropy = (log_std + 0.5 * math.log(2 * math.pi * math.e)).sum()
-        ratio_minus_one = ratio - 1
-        approx_kl = (ratio_minus_one - log_ratio).mean()
-        return torch.stack([surrogate.mean(), approx_kl, entropy, (ratio_minus_one.abs() > eps).float().mean(),
-                            g.mean() if gate_outs is not None else torch.zeros(())])
+        torch.add(log_std, _HALF_LOG_2_PI_E, out=stats.entropy[row])
 
     def _value_step(self, x: torch.Tensor, mb_ret: torch.Tensor, mb_old_v: torch.Tensor | None,
-                    config: PPOConfig) -> torch.Tensor:
-        """One minibatch's value gradient into the flat gradient; returns the value loss.
-        The loss: vf_coef * 0.5 * mean (v - R)^2, optionally clipped like the policy."""
+                    config: PPOConfig, stats: _Stats, row: int) -> None:
+        """One minibatch's value gradient into the flat gradient; its errors (or, clipped, its loss)
+        into ``stats``. The loss: vf_coef * 0.5 * mean (v - R)^2, optionally clipped like the policy."""
         m = x.shape[0]
         v_outs = self.value_mlp.forward(x)
         v = v_outs[-1].squeeze(-1)
-        err = v - mb_ret
         if mb_old_v is not None:
+            err = v - mb_ret
             clip = config.clip_value
             v_clipped = mb_old_v + (v - mb_old_v).clamp(-clip, clip)
             err_clipped = v_clipped - mb_ret
             use_raw = err.square() >= err_clipped.square()
             in_range = (v - mb_old_v).abs() <= clip
             d_v = torch.where(use_raw, err, torch.where(in_range, err_clipped, torch.zeros_like(err)))
-            value_loss = 0.5 * torch.maximum(err.square(), err_clipped.square()).mean()
+            stats.value_loss[row] = 0.5 * torch.maximum(err.square(), err_clipped.square()).mean()
         else:
-            d_v = err
-            value_loss = 0.5 * err.square().mean()
+            d_v = torch.sub(v, mb_ret, out=stats.value_err[row])
         self.value_mlp.backward(v_outs, (config.vf_coef / m) * d_v[:, None])
-        return value_loss
 
     def _combine(self, approx_kl: torch.Tensor, max_grad_norm: float) -> tuple[torch.Tensor, torch.Tensor]:
         """The gradient's clip factor (global norm over the whole flat gradient) and the KL, the same in
