@@ -194,7 +194,8 @@ class BatchEnv:
         for attribute in others:
             with self._blame(attribute, "initialize_episode"):
                 attribute.initialize_episode(sim, ids)  # the reset-time hook: ids as at t = 0
-        self.batch.forward(ids)
+        if others:  # the hooks may have moved things; with none, the state is the one just forwarded
+            self.batch.forward(ids)
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray,
                                                 np.ndarray, dict[str, Any]]:

@@ -68,13 +68,16 @@ class FrozenMLP:
     """``run_mlp(seq, ·)`` with each layer's bias, transposed weight and activation looked up once,
     for a rollout, whose weights do not change while it runs (``run_mlp`` makes one per call). It
     holds views of the parameters, so it stays right while they change in place and must be made
-    again if they are replaced."""
+    again if they are replaced. ``detached``: views that autograd does not see, for a caller that
+    needs no gradient (an op on a parameter that requires grad pays autograd's dispatch even
+    under no_grad: a third of a 32-row rollout call)."""
 
-    def __init__(self, seq: nn.Sequential):
+    def __init__(self, seq: nn.Sequential, detached: bool = False):
         self.layers: list[tuple[torch.Tensor, torch.Tensor, object]] = []
         for layer in seq:
             if isinstance(layer, nn.Linear):
-                self.layers.append((layer.bias, layer.weight.t(), None))
+                bias, weight = (layer.bias.detach(), layer.weight.detach()) if detached else (layer.bias, layer.weight)
+                self.layers.append((bias, weight.t(), None))
             else:
                 bias, weight_t, _ = self.layers[-1]
                 self.layers[-1] = (bias, weight_t, _ACTIVATION_FNS[type(layer)])
@@ -97,6 +100,7 @@ class RunningNorm(nn.Module):
         self.register_buffer("count", torch.tensor(1e-4, dtype=torch.float64))
         self.clip = clip
         self.eps = eps
+        self._views: tuple[tuple, tuple[np.ndarray, ...]] | None = None
 
     @torch.no_grad()
     def update(self, x: np.ndarray | torch.Tensor) -> None:
@@ -113,11 +117,22 @@ class RunningNorm(nn.Module):
         np.multiply(deviation, deviation, out=deviation)
         return mean, np.add.reduce(deviation, axis=0) / n, n
 
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """numpy views of the mean, variance and count buffers: made once and again only when a
+        buffer was replaced (``nn.Module``'s buffer lookup and ``.numpy()`` cost more than the
+        arithmetic on arrays this small, and a rollout takes them at every step)."""
+        b = self._buffers
+        tensors = (b["mean"], b["var"], b["count"])
+        key = tuple((id(t), t.data_ptr()) for t in tensors)  # type: ignore[union-attr]
+        if self._views is None or self._views[0] != key:
+            self._views = (key, tuple(t.numpy() for t in tensors))  # type: ignore[union-attr]
+        return self._views[1]
+
     def merge(self, b_mean: np.ndarray, b_var: np.ndarray, b_count: float) -> None:
         """Fold a batch's moments into the running ones (Chan et al.'s parallel update), in numpy
         on views of the buffers: a rollout merges at every step, and a torch op costs several
         numpy ones on arrays this small."""
-        mean, var, cnt = self.mean.numpy(), self.var.numpy(), self.count.numpy()
+        mean, var, cnt = self.arrays()
         count = float(cnt)
         delta = b_mean - mean
         total = count + b_count
@@ -128,8 +143,8 @@ class RunningNorm(nn.Module):
 
     def copy_moments(self, other: RunningNorm) -> None:
         """Take ``other``'s mean, variance and count (numpy copies into the buffers)."""
-        for name in ("mean", "var", "count"):
-            np.copyto(getattr(self, name).numpy(), getattr(other, name).numpy())
+        for mine, theirs in zip(self.arrays(), other.arrays(), strict=True):
+            np.copyto(mine, theirs)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.dtype == torch.float32 and x.device.type == "cpu" and not x.requires_grad:
@@ -142,8 +157,8 @@ class RunningNorm(nn.Module):
         the same values bit for bit, at a fraction of the per-call cost (a rollout normalizes at
         every step). The square root stays torch's, which differs from numpy's by an ulp for some
         values; the variance's cast and the epsilon are numpy's, the same float32 operations."""
-        mean = self.mean.numpy().astype(np.float32)
-        var = self.var.numpy().astype(np.float32)
+        mean64, var64, _ = self.arrays()
+        mean, var = mean64.astype(np.float32), var64.astype(np.float32)
         var += np.float32(self.eps)
         std = torch.sqrt_(torch.from_numpy(var)).numpy()
         z = np.subtract(x, mean, dtype=np.float32)
@@ -177,11 +192,12 @@ class GaussianPolicy(nn.Module):
 
     def frozen_mean(self) -> Callable[[torch.Tensor], torch.Tensor]:
         """``mean_and_gate(x)[0]`` for batches of vectors while the weights stay as they are (a
-        rollout): the layers are looked up once (``FrozenMLP``), the values are the same."""
-        mean = FrozenMLP(self.mean)
+        rollout), with no gradient: the layers are looked up once (``FrozenMLP``), the values are
+        the same."""
+        mean = FrozenMLP(self.mean, detached=True)
         if self.gate is None:
             return mean
-        gate, k = FrozenMLP(self.gate), self.gate_inputs
+        gate, k = FrozenMLP(self.gate, detached=True), self.gate_inputs
         return lambda x: torch.sigmoid(gate(x[..., :k])) * mean(x)
 
     def log_prob(self, x: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -160,6 +160,7 @@ class Robot(ABC):
         self._configs, self._config_ee = self._reachable_table(model, sim.rng)
         self._bind_geoms(sim)
         self._home_distance = np.linalg.norm(self._config_ee - self._config_ee[0], axis=1)
+        self._home_inside: tuple[float, np.ndarray] | None = None  # (radius, which rows lie within it of home)
 
     def _bind_geoms(self, sim: Sim) -> None:
         model = sim.model
@@ -295,14 +296,16 @@ class Robot(ABC):
         radius = max(level, 0.0) * self.reach_radius()
         keys = rng.random((len(centers), len(self._config_ee)))
         if min_distance <= 0 and np.all(centers == self._config_ee[0]):  # around home: distances computed once
-            inside = np.flatnonzero(self._home_distance <= radius)
-            if len(inside):  # the same pick as below, over the rows inside only (the others' keys are -1 there)
-                return self._configs[inside[keys[:, inside].argmax(axis=1)]].copy()
-            return self._configs[np.full(len(centers), self._home_distance.argmin())].copy()
+            if self._home_inside is None or self._home_inside[0] != radius:  # a radius holds for many resets
+                self._home_inside = (radius, self._home_distance <= radius)
+            inside = self._home_inside[1]
+            if inside.any():  # the same pick as below: the others' keys are -1 (a where, not a gather of the keys)
+                return self._configs[np.where(inside, keys, -1.0).argmax(axis=1)]
+            return self._configs[np.full(len(centers), self._home_distance.argmin())]
         d = np.linalg.norm(self._config_ee[None, :, :] - centers[:, None, :], axis=2)
         # a uniform pick among the rows inside the radius: the largest random key among them
         allowed = d > min_distance if min_distance > 0 else np.ones_like(d, dtype=bool)
         keys = np.where((d <= radius) & allowed, keys, -1.0)
         nearest = np.where(allowed, d, np.inf).argmin(axis=1)
         pick = np.where(keys.max(axis=1) >= 0, keys.argmax(axis=1), nearest)
-        return self._configs[pick].copy()
+        return self._configs[pick]  # an index array's pick is a copy already
