@@ -104,3 +104,20 @@ def test_flat_adam_takes_torch_adams_steps_and_resumes_from_either_state():
     assert torch.equal(again.param.detach(), mine.detach())
     torch.testing.assert_close(resumed.param.detach(), theirs.detach(), rtol=0, atol=1e-6)
     torch.testing.assert_close(mine.detach(), theirs.detach(), rtol=0, atol=1e-6)
+
+
+def test_statistics_taken_at_the_end_equal_those_taken_at_each_step():
+    """A minibatch's KL taken at its step (what target_kl needs) and from the rows kept for the end of
+    the update give the same mean to the bit, and the same update: target_kl = 1e9 never stops."""
+    out = {}
+    for target_kl in (None, 1e9):
+        policy, value, rollout, adv, ret = make_case(NetConfig(gate=True))
+        cfg = PPOConfig(num_envs=16, rollout_steps=32, minibatch_size=128, epochs=3, learning_rate=3e-3,
+                        target_kl=target_kl)
+        lean = LeanUpdater(policy, value, cfg.learning_rate)
+        stats = lean.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(1))
+        out[target_kl] = stats, lean.flat.detach().clone()
+    (deferred, weights), (at_once, weights_at_once) = out[None], out[1e9]
+    assert deferred["approx_kl"] > 0
+    assert deferred == at_once
+    assert torch.equal(weights, weights_at_once)
