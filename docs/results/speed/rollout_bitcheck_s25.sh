@@ -8,7 +8,7 @@
 # networks, overlapped, with the reference update; an obstacle module in one process and with two
 # workers split by networks. Compared: every tensor of the module file, and every row of
 # metrics.jsonl without its clock fields (time, fps, rollout_seconds, update_seconds).
-# Session 25 ran it with COMMIT 592f356: see the end of docs/results/speed/train_speed_s25_64.txt.
+# Session 25 ran it with COMMIT 592f356: docs/results/speed/rollout_bitcheck_s25.txt.
 set -euo pipefail
 out=$(realpath -m "${1:?usage: rollout_bitcheck_s25.sh OUT [COMMIT]}")
 commit=${2:-592f356}
