@@ -103,21 +103,21 @@ def _rows(order: torch.Tensor, *tensors: torch.Tensor) -> list[torch.Tensor]:
 
 
 class _Stats:
-    """What an update's minibatch steps keep for its statistics (one row each): the policy's
-    surrogate, ratio and log ratio, log_std + c (the entropy's terms), the gate, the value errors
-    (or, clipped, the value loss). ``sums`` then takes each minibatch's surrogate, value loss, entropy, KL,
-    clip fraction and mean gate, as one minibatch's ops would (a row's mean of a 2-D buffer is
-    its 1-D mean, to the bit), and adds them in the minibatches' order. With ``defer`` false
-    (target_kl needs each minibatch's KL at once, a data split averages it), the KL is taken
-    at each step instead and written into ``kl``."""
+    """What an update's minibatch steps keep for its statistics, a row each: the policy's surrogate,
+    ratio and log ratio, log_std + c (the entropy's terms) and gate, and the value errors (or,
+    clipped, the value loss). ``sums`` then takes each minibatch's surrogate, value loss, entropy,
+    KL, clip fraction and mean gate as its own ops would have (a row's mean of a 2-D buffer is its
+    1-D mean, to the bit) and adds them in the minibatches' order. With ``defer`` false (target_kl
+    needs each minibatch's KL at once, a split by data averages it), the KL is taken at each step
+    and written into ``kl``. A row is read only once its step wrote it."""
 
     def __init__(self, rows: int, m: int, action_size: int, gate: bool, defer: bool, clipped_value: bool):
         self.defer, self.clipped_value, self.count = defer, clipped_value, 0
-        self.surrogate, self.ratio, self.log_ratio, self.value_err = (torch.zeros(rows, m) for _ in range(4))
-        self.gate = torch.zeros(rows, m) if gate else None
-        self.entropy = torch.zeros(rows, action_size)
-        self.value_loss = torch.zeros(rows)  # a clipped value loss, written at its step
-        self.kl = torch.zeros(rows)
+        self.surrogate, self.ratio, self.log_ratio, self.value_err = (torch.empty(rows, m) for _ in range(4))
+        self.gate = torch.empty(rows, m) if gate else None
+        self.entropy = torch.empty(rows, action_size)
+        self.value_loss = torch.empty(rows)  # a clipped value loss, written at its step
+        self.kl = torch.empty(rows)
 
     def next_row(self) -> int:
         self.count += 1
