@@ -63,10 +63,15 @@ def main() -> None:
         for envs in rows:
             rows[envs].append(per_step(envs))
     for envs, runs in rows.items():
-        python = [t - p for t, p in runs]
-        print(f"{envs} envs: step call {statistics.median(t for t, _ in runs):,.0f} us, physics "
-              f"{statistics.median(p for _, p in runs):,.0f} us, Python {statistics.median(python):,.0f} us "
-              f"(rounds: {', '.join(f'{x:.0f}' for x in python)})")
+        print(summary(f"{envs} envs: step call", runs))
+
+
+def summary(label: str, runs: list[tuple[float, float]]) -> str:
+    """``label``'s median step and physics over the rounds, and its Python (their difference), each round's too."""
+    python = [t - p for t, p in runs]
+    return (f"{label} {statistics.median(t for t, _ in runs):,.0f} us, physics "
+            f"{statistics.median(p for _, p in runs):,.0f} us, Python {statistics.median(python):,.0f} us "
+            f"(rounds: {', '.join(f'{x:.0f}' for x in python)})")
 
 
 if __name__ == "__main__":

@@ -2,8 +2,8 @@
 environment's generality (no plugin hooks, no info dicts, no checks, no episode records), on the
 same compiled model, with the shipped base's policy and the normalizer's arithmetic (moments,
 merge, normalize). Its Python per step (the step less its physics) is a floor for what a leaner
-core could reach while still calling numpy and torch from Python. Compare with
-python_per_call_s26.py, the collector's step on the same model.
+core could reach while still calling numpy and torch from Python. Each round times it and then
+the collector's step on the same model (python_per_call_s26.py), in this process.
 
     python docs/results/speed/rollout_floor_s26.py [--envs 32] [--rounds 3]
 """
@@ -11,7 +11,7 @@ python_per_call_s26.py, the collector's step on the same model.
 from __future__ import annotations
 
 import argparse
-import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -22,6 +22,9 @@ import torch
 from calnet_core.config import default_base_task
 from calnet_core.env import BatchEnv
 from calnet_core.module import PolicyModule
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import python_per_call_s26 as per_call  # the one-off beside this one
 
 BASE = Path(__file__).resolve().parents[3] / "examples" / "modules" / "ball2d_base.safetensors"
 T = 64
@@ -113,11 +116,14 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    runs = [per_step(args.envs) for _ in range(args.rounds)]
-    python = [t - p for t, p in runs]
-    print(f"{args.envs} envs, hand-written step: {statistics.median(t for t, _ in runs):,.0f} us, physics "
-          f"{statistics.median(p for _, p in runs):,.0f} us, Python {statistics.median(python):,.0f} us "
-          f"(rounds: {', '.join(f'{x:.0f}' for x in python)})")
+    hand, collector = [], []
+    for _ in range(args.rounds):
+        hand.append(per_step(args.envs))
+        mujoco.batch.Batch.step = per_call.timed_step  # the collector's physics, timed by a wrapper
+        collector.append(per_call.per_step(args.envs))
+        mujoco.batch.Batch.step = per_call._step
+    print(per_call.summary(f"{args.envs} envs, hand-written step:", hand))
+    print(per_call.summary(f"{args.envs} envs, the collector's step:", collector))
 
 
 if __name__ == "__main__":
