@@ -2,8 +2,10 @@
 loss's elementwise part (log-probability, ratio, clipped surrogate, d log pi, d mean and log_std's
 gradient: about twenty torch ops over the minibatch) fused into one C++ loop, compiled here with
 ``torch.utils.cpp_extension`` (needs ninja and a C++ compiler; not a dependency of calnet). The
-networks' forward and backward stay torch's. It checks the fused step's gradient against the lean
-step's and times both on one 1,024-row minibatch (ball2d reaching's sizes, one torch thread).
+networks' forward and backward stay torch's. A second variant runs the whole step from C++ (ATen's
+addmm, sigmoid and mm, as the lean update uses them, the fused loss, and 1 - h^2 in one loop). It checks both variants' gradients
+against the lean step's and times the three on one 1,024-row minibatch (ball2d reaching's sizes,
+one torch thread).
 
     pip install ninja; python docs/results/speed/fused_loss_s26.py
 """
@@ -54,7 +56,51 @@ void fused_loss(torch::Tensor mu, torch::Tensor a, torch::Tensor log_std, torch:
     }
   }
 }
+
+// the whole policy step of a tanh MLP, from C++, with the lean update's kernels: forward (addmm,
+// tanh as 2 sigmoid(2 z) - 1), the fused loss above, and backward (weight and bias gradients in
+// place, the wider product for a narrow layer, 1 - h^2 in one loop); ATen's ops, none from Python
+void whole_step(torch::Tensor x, std::vector<torch::Tensor> weights, std::vector<torch::Tensor> biases,
+                std::vector<torch::Tensor> weight_grads, std::vector<torch::Tensor> bias_grads,
+                torch::Tensor a, torch::Tensor log_std, torch::Tensor old_logp, torch::Tensor adv, double eps,
+                torch::Tensor d_log_std, torch::Tensor log_ratio, torch::Tensor ratio, torch::Tensor surrogate) {
+  const size_t n = weights.size();
+  std::vector<torch::Tensor> outs{x};
+  for (size_t i = 0; i < n; ++i) {
+    if (i + 1 < n) {  // tanh z = 2 sigmoid(2 z) - 1, as the lean update computes it (faster than tanh here)
+      auto h = at::addmm(biases[i], outs.back(), weights[i].t(), 2.0, 2.0).sigmoid_();
+      outs.push_back(h.mul_(2.0).sub_(1.0));
+    } else {
+      outs.push_back(at::addmm(biases[i], outs.back(), weights[i].t()));
+    }
+  }
+  auto neg_adv = (adv.mean() - adv) / (adv.std() + 1e-8);
+  auto d = at::empty_like(outs.back());
+  fused_loss(outs.back(), a, log_std, old_logp, neg_adv, eps, d, d_log_std, log_ratio, ratio, surrogate);
+  for (size_t i = n; i-- > 0;) {
+    if (weights[i].size(1) < weights[i].size(0)) {  // the wider product, as the lean update does
+      weight_grads[i].copy_(at::mm(outs[i].t(), d).t());
+    } else {
+      at::mm_out(weight_grads[i], d.t(), outs[i]);
+    }
+    at::sum_out(bias_grads[i], d, 0);
+    if (i) {
+      d = d.mm(weights[i]);
+      float* pd = d.data_ptr<float>(); const float* ph = outs[i].data_ptr<float>();
+      for (int64_t j = 0, e = d.numel(); j < e; ++j) pd[j] *= 1.f - ph[j] * ph[j];
+    }
+  }
+}
 """
+
+
+def whole_step(updater: LeanUpdater, kernel, x, a, mb_adv, old_logp, config, stats: _Stats, row: int) -> None:
+    """The same policy step, all of it in C++ (``whole_step`` above)."""
+    mlp, log_std = updater.mean_mlp, updater.policy.log_std
+    kernel.whole_step(x, mlp.weights, mlp.biases, [lin.weight.grad for lin in mlp.layers],
+                      [lin.bias.grad for lin in mlp.layers], a, log_std.detach(), old_logp, mb_adv, config.clip_range,
+                      log_std.grad, stats.log_ratio[row], stats.ratio[row], stats.surrogate[row])
+    torch.add(log_std, 0.5 * math.log(2 * math.pi * math.e), out=stats.entropy[row])
 
 
 def fused_step(updater: LeanUpdater, kernel, x, a, mb_adv, old_logp, config, stats: _Stats, row: int,
@@ -82,7 +128,7 @@ def best_us(fn, calls: int = 300, rounds: int = 5) -> float:
 
 def main() -> None:
     torch.set_num_threads(1)
-    kernel = load_inline("calnet_fused_loss_s26", cpp_sources=SOURCE, functions=["fused_loss"],
+    kernel = load_inline("calnet_fused_loss_s26", cpp_sources=SOURCE, functions=["fused_loss", "whole_step"],
                          extra_cflags=["-O3", "-march=native"], verbose=False)
     torch.manual_seed(0)
     obs, act, m = 12, 2, 1024
@@ -100,16 +146,22 @@ def main() -> None:
         updater._grad.zero_()
         fused_step(updater, kernel, x, a, adv, old_logp, config, stats, 1, d_mu)
         fused_grad = updater.flat.grad.clone()
+        updater._grad.zero_()
+        whole_step(updater, kernel, x, a, adv, old_logp, config, stats, 2)
+        whole_grad = updater.flat.grad.clone()
         scale = lean_grad.abs().max().item()
-        print(f"gradient: largest difference {(lean_grad - fused_grad).abs().max().item() / scale:.1e} of its "
-              f"largest entry; surrogate rows equal within {(stats.surrogate[0] - stats.surrogate[1]).abs().max().item():.1e}")
+        for name, grad, r in (("loss fused", fused_grad, 1), ("all in C++", whole_grad, 2)):
+            print(f"{name}: gradient within {(lean_grad - grad).abs().max().item() / scale:.1e} of the lean one's "
+                  f"largest entry; surrogate within {(stats.surrogate[0] - stats.surrogate[r]).abs().max().item():.1e}")
         rounds = []
         for _ in range(3):
             lean = best_us(lambda: updater._policy_step(x, a, adv, old_logp, config, 0.0, 0.0, stats, 0))
             fused = best_us(lambda: fused_step(updater, kernel, x, a, adv, old_logp, config, stats, 1, d_mu))
-            rounds.append((lean, fused))
-        for lean, fused in rounds:
-            print(f"1,024-row policy step: lean {lean:,.0f} us, loss fused {fused:,.0f} us ({lean / fused:.2f}x)")
+            whole = best_us(lambda: whole_step(updater, kernel, x, a, adv, old_logp, config, stats, 2))
+            rounds.append((lean, fused, whole))
+        for lean, fused, whole in rounds:
+            print(f"1,024-row policy step: lean {lean:,.0f} us, loss fused {fused:,.0f} us ({lean / fused:.2f}x), "
+                  f"all in C++ {whole:,.0f} us ({lean / whole:.2f}x)")
 
 
 if __name__ == "__main__":
