@@ -13,7 +13,8 @@ one torch thread).
 from __future__ import annotations
 
 import math
-import time
+import sys
+from pathlib import Path
 
 import torch
 from torch.utils.cpp_extension import load_inline
@@ -21,6 +22,9 @@ from torch.utils.cpp_extension import load_inline
 from calnet_core.lean import LeanUpdater, _Stats
 from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
 from calnet_core.ppo import PPOConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from step_parts_s25 import best_us  # the one-off beside this one: the fastest of five rounds, in us
 
 SOURCE = r"""
 #include <torch/extension.h>
@@ -115,17 +119,6 @@ def fused_step(updater: LeanUpdater, kernel, x, a, mb_adv, old_logp, config, sta
     torch.add(log_std, 0.5 * math.log(2 * math.pi * math.e), out=stats.entropy[row])
 
 
-def best_us(fn, calls: int = 300, rounds: int = 5) -> float:
-    fn()
-    best = float("inf")
-    for _ in range(rounds):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        best = min(best, (time.perf_counter() - start) / calls * 1e6)
-    return best
-
-
 def main() -> None:
     torch.set_num_threads(1)
     kernel = load_inline("calnet_fused_loss_s26", cpp_sources=SOURCE, functions=["fused_loss", "whole_step"],
@@ -155,9 +148,9 @@ def main() -> None:
                   f"largest entry; surrogate within {(stats.surrogate[0] - stats.surrogate[r]).abs().max().item():.1e}")
         rounds = []
         for _ in range(3):
-            lean = best_us(lambda: updater._policy_step(x, a, adv, old_logp, config, 0.0, 0.0, stats, 0))
-            fused = best_us(lambda: fused_step(updater, kernel, x, a, adv, old_logp, config, stats, 1, d_mu))
-            whole = best_us(lambda: whole_step(updater, kernel, x, a, adv, old_logp, config, stats, 2))
+            lean = best_us(lambda: updater._policy_step(x, a, adv, old_logp, config, 0.0, 0.0, stats, 0), 300)
+            fused = best_us(lambda: fused_step(updater, kernel, x, a, adv, old_logp, config, stats, 1, d_mu), 300)
+            whole = best_us(lambda: whole_step(updater, kernel, x, a, adv, old_logp, config, stats, 2), 300)
             rounds.append((lean, fused, whole))
         for lean, fused, whole in rounds:
             print(f"1,024-row policy step: lean {lean:,.0f} us, loss fused {fused:,.0f} us ({lean / fused:.2f}x), "
