@@ -20,6 +20,9 @@ import subprocess
 import sys
 import time
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "..", "benchmarks"))
+from train_speed import raw_rate  # the benchmark's own raw-physics timing
+
 STEPS = 4096  # an iteration's steps
 SETTINGS = {"2 workers by networks": ["workers=2", "worker_split=networks"], "2 workers by data": ["workers=2"],
             "one process": []}
@@ -47,8 +50,6 @@ def run(overrides: list[str], steps: int) -> tuple[float, float]:
 
 def raw_ms() -> float:
     """Milliseconds of the raw physics (one thread) for an iteration's 4,096 steps at 64 envs."""
-    sys.path.insert(0, os.path.join(os.path.dirname(PHASES), "..", "..", "..", "benchmarks"))
-    from train_speed import raw_rate
     return STEPS / raw_rate(131072, 64) * 1e3
 
 
