@@ -20,9 +20,9 @@ import mujoco
 import numpy as np
 import torch
 
-from calnet_core.compose import compose
-from calnet_core.config import default_base_task
-from calnet_core.env import BatchEnv
+from calnet_core.learn.config import default_base_task
+from calnet_core.tasks.compose import compose
+from calnet_core.tasks.env import BatchEnv
 
 
 def main() -> None:

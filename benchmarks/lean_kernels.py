@@ -16,9 +16,9 @@ import time
 import torch
 from torch import nn
 
-from calnet_core.lean import _MLP, LeanUpdater
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.learn.lean import _MLP, LeanUpdater
+from calnet_core.learn.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 
 
 class PlainMLP(_MLP):

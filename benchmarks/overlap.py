@@ -18,10 +18,10 @@ from pathlib import Path
 
 import torch
 
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.loop import seed_everything
-from calnet_core.plot import plot_runs
-from calnet_core.train import train_attribute, train_base
+from calnet_core.apps.plot import plot_runs
+from calnet_core.learn.config import TrainConfig, defaults_for
+from calnet_core.learn.loop import seed_everything
+from calnet_core.learn.train import train_attribute, train_base
 
 HERE = Path(__file__).parent.parent
 COMPARISONS = {"overlap": {"synchronous": "ppo.overlap=false", "overlapped": "ppo.overlap=true"},

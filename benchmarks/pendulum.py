@@ -13,9 +13,9 @@ import time
 import numpy as np
 import torch
 
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.evaluate import evaluate_gym
-from calnet_core.train import train_gym
+from calnet_core.cascade.evaluate import evaluate_gym
+from calnet_core.learn.config import TrainConfig, defaults_for
+from calnet_core.learn.train import train_gym
 
 
 def pendulum(cap: int) -> None:

@@ -13,8 +13,8 @@ from pathlib import Path
 
 import torch
 
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.train import train_attribute
+from calnet_core.learn.config import TrainConfig, defaults_for
+from calnet_core.learn.train import train_attribute
 
 HERE = Path(__file__).parent.parent
 

@@ -31,8 +31,8 @@ RL_ZOO = {"Hopper-v3": 2410.435}  # RL Zoo benchmark.md, PPO, 1M steps, one run
 
 
 def calnet(env_id: str, seed: int, steps: int, episodes: int, out: Path, sets: list[str]) -> tuple[float, list[float]]:
-    from calnet_core.config import TrainConfig, defaults_for
-    from calnet_core.train import train_gym
+    from calnet_core.learn.config import TrainConfig, defaults_for
+    from calnet_core.learn.train import train_gym
     cfg = TrainConfig.load(CONFIG, [f"seed={seed}", f"total_steps={steps}", "checkpoint_every=0", f"env_id='{env_id}'", *sets],
                            defaults_for("ppo"))
     start = time.perf_counter()

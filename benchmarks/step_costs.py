@@ -18,12 +18,12 @@ import mujoco
 import numpy as np
 import torch
 
-from calnet_core.collector import Collector
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.env import BatchEnv
-from calnet_core.lean import LeanUpdater
-from calnet_core.registry import load_registry
-from calnet_core.train import new_module
+from calnet_core.learn.collector import Collector
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.lean import LeanUpdater
+from calnet_core.learn.train import new_module
+from calnet_core.tasks.env import BatchEnv
+from calnet_core.tasks.registry import load_registry
 
 
 def fastest(run, repeats: int) -> float:

@@ -33,12 +33,12 @@ from pathlib import Path
 
 import torch
 
-from calnet_core.cascade import assemble
-from calnet_core.composition import composition_task
-from calnet_core.config import EvalConfig, TrainConfig, defaults_for
-from calnet_core.evaluate import TrainingEval, evaluate
-from calnet_core.module import PolicyModule
-from calnet_core.train import TrainingInterrupted, train_attribute
+from calnet_core.apps.composition import composition_task
+from calnet_core.cascade.assemble import assemble
+from calnet_core.cascade.evaluate import TrainingEval, evaluate
+from calnet_core.learn.config import EvalConfig, TrainConfig, defaults_for
+from calnet_core.learn.train import TrainingInterrupted, train_attribute
+from calnet_core.policy.module import PolicyModule
 
 HERE = Path(__file__).parent.parent
 BASE = HERE / "examples" / "modules" / "ball2d_base.safetensors"

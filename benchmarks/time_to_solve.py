@@ -36,12 +36,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from calnet_core.cascade import Cascade
-from calnet_core.composition import composition_task
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.evaluate import evaluate
-from calnet_core.task import TaskSpec
-from calnet_core.train import train_attribute, train_base
+from calnet_core.apps.composition import composition_task
+from calnet_core.cascade.chain import Cascade
+from calnet_core.cascade.evaluate import evaluate
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.train import train_attribute, train_base
+from calnet_core.tasks.task import TaskSpec
 
 HERE = Path(__file__).parent.parent
 EPISODES, EVAL_SEED, STOP_SEED, FRESH_SEED, FRESH_EPISODES, TARGET = 200, 1000, 2000, 3000, 400, 0.95
@@ -112,7 +112,7 @@ def calnet_obstacle(seed: int, steps: int, update: str, workers: int = 1, sets: 
 
 
 def sb3_rate_of(model, task, clean: bool, episodes: int, seed: int) -> float:
-    from calnet_core.sb3 import CalnetVecEnv
+    from calnet_core.adapters.sb3 import CalnetVecEnv
     venv = CalnetVecEnv(task, num_envs=50, seed=seed)
     obs = venv.reset()
     outcomes: list[bool] = []
@@ -135,7 +135,7 @@ def sb3(train_task, eval_task, seed: int, cap: int, chunk: int, clean: bool, sto
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
 
-    from calnet_core.sb3 import CalnetVecEnv
+    from calnet_core.adapters.sb3 import CalnetVecEnv
     start = time.perf_counter()
     model = PPO("MlpPolicy", CalnetVecEnv(train_task, num_envs=64, seed=seed), n_steps=64, batch_size=1024,
                 device="cpu", seed=seed, verbose=0)

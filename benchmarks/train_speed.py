@@ -7,11 +7,11 @@ rollout length, minibatch, epochs, 64-64 tanh policy and value networks, one tor
 
 - calnet, synchronous loop (the default), overlapped (``ppo.overlap``), overlapped with the
   physics on two threads (``nthread = 2``: the physics takes the second core whenever the update
-  leaves it idle), and two processes (``workers = 2``, calnet_core.parallel) split by data (each
+  leaves it idle), and two processes (``workers = 2``, calnet_core.learn.group) split by data (each
   its share of every minibatch) and by networks (``worker_split = "networks"``: one updates the
   policy, the other the value network), counted after the first iteration (the workers' start-up
   is printed apart);
-- SB3 PPO on calnet's batched env (``calnet_core.sb3.CalnetVecEnv``): the strongest fair peer,
+- SB3 PPO on calnet's batched env (``calnet_core.adapters.sb3.CalnetVecEnv``): the strongest fair peer,
   with the physics on one thread and on two (the same care as calnet's two-thread contender);
 - SB3 PPO on ``CalnetEnv`` copies in a ``DummyVecEnv`` (what a Gymnasium user would do first);
 - the raw physics: the same compiled model stepped by ``mujoco.batch`` alone, the ceiling (on one
@@ -35,9 +35,9 @@ import mujoco
 import torch
 
 from calnet_core import CalnetEnv
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.env import BatchEnv
-from calnet_core.train import train_base
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.train import train_base
+from calnet_core.tasks.env import BatchEnv
 
 TASK = default_base_task("ball2d")
 NET = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": torch.nn.Tanh, "log_std_init": -0.5}
@@ -76,7 +76,7 @@ def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool, nth
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv
 
-    from calnet_core.sb3 import CalnetVecEnv
+    from calnet_core.adapters.sb3 import CalnetVecEnv
     envs, rollout, minibatch, epochs = settings
     if batched:
         venv = CalnetVecEnv(TASK, num_envs=envs, seed=0, nthread=nthread)

@@ -1,4 +1,4 @@
-"""The PPO update alone: the lean update (calnet_core.lean) against the reference (autograd,
+"""The PPO update alone: the lean update (calnet_core.learn.lean) against the reference (autograd,
 per-parameter Adam), the same rollout and minibatch order, interleaved in one process.
 
     python benchmarks/update_speed.py [--repeats 4]
@@ -12,9 +12,9 @@ import time
 
 import torch
 
-from calnet_core.lean import LeanUpdater
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.learn.lean import LeanUpdater
+from calnet_core.learn.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 
 
 def main() -> None:

@@ -25,10 +25,10 @@ import time
 
 import torch
 
-from calnet_core import parallel
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.runlog import RunLog
-from calnet_core.train import train_base
+from calnet_core.learn import group as parallel
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.runlog import RunLog
+from calnet_core.learn.train import train_base
 
 
 def config(envs: int, minibatch: int, workers: int, steps: int) -> TrainConfig:

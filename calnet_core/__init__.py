@@ -1,10 +1,16 @@
 """calnet: the Cascade Attribute Learning Network."""
 
-from calnet_core.attribute import Attribute, AttributeParams, AttributeStep
-from calnet_core.checks import Coordinate, Position
-from calnet_core.compose import ComposedTask, compose
-from calnet_core.env import BatchEnv
-from calnet_core.errors import (
+from calnet_core.adapters.gym_env import CalnetEnv, CalnetVectorEnv, make_env, register_envs
+from calnet_core.api.attribute import Attribute, AttributeParams, AttributeStep
+from calnet_core.api.hookspecs import PLUGIN_API, hookimpl
+from calnet_core.api.robot import Robot, RobotParams, StateField
+from calnet_core.api.sim import Sim
+from calnet_core.tasks.compose import ComposedTask, compose
+from calnet_core.tasks.env import BatchEnv
+from calnet_core.tasks.registry import get_registry, load_registry
+from calnet_core.tasks.task import AttributeSpec, TaskSpec, simple_task
+from calnet_core.util.checks import Coordinate, Position
+from calnet_core.util.errors import (
     ActionError,
     CalnetError,
     DuplicateNameError,
@@ -14,22 +20,16 @@ from calnet_core.errors import (
     TaskFileError,
     UnknownNameError,
 )
-from calnet_core.gym_env import CalnetEnv, CalnetVectorEnv, make_env, register_envs
-from calnet_core.hookspecs import PLUGIN_API, hookimpl
-from calnet_core.registry import get_registry, load_registry
-from calnet_core.robot import Robot, RobotParams, StateField
-from calnet_core.sim import Sim
-from calnet_core.task import AttributeSpec, TaskSpec, simple_task
 
 __version__ = "0.1.0"
 
 # The learning side imports torch; it loads on first use so that the environments alone stay light.
 _LAZY = {
-    "TrainConfig": "calnet_core.config", "train_base": "calnet_core.train", "train_attribute": "calnet_core.train",
-    "train_gym": "calnet_core.train", "train_flat": "calnet_core.train", "finetune": "calnet_core.train",
-    "PolicyModule": "calnet_core.module", "Cascade": "calnet_core.cascade", "assemble": "calnet_core.cascade",
-    "load_cascade": "calnet_core.cascade", "evaluate": "calnet_core.evaluate", "record_video": "calnet_core.evaluate",
-    "plot_runs": "calnet_core.plot", "run_demo": "calnet_core.demo",
+    "TrainConfig": "calnet_core.learn.config", "train_base": "calnet_core.learn.train", "train_attribute": "calnet_core.learn.train",
+    "train_gym": "calnet_core.learn.train", "train_flat": "calnet_core.learn.train", "finetune": "calnet_core.learn.train",
+    "PolicyModule": "calnet_core.policy.module", "Cascade": "calnet_core.cascade.chain", "assemble": "calnet_core.cascade.assemble",
+    "load_cascade": "calnet_core.cascade.chain", "evaluate": "calnet_core.cascade.evaluate", "record_video": "calnet_core.cascade.evaluate",
+    "plot_runs": "calnet_core.apps.plot", "run_demo": "calnet_core.apps.demo",
 }
 
 

@@ -17,7 +17,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from calnet_core.errors import CalnetError
+from calnet_core.util.errors import CalnetError
 
 P = ParamSpec("P")
 R = TypeVar("R")
@@ -43,7 +43,7 @@ def one_line_errors(command: Callable[P, R]) -> Callable[P, R]:
         try:
             return command(*args, **kwargs)
         except CalnetError as exc:
-            from calnet_core.train import TrainingInterrupted
+            from calnet_core.learn.train import TrainingInterrupted
             if isinstance(exc, TrainingInterrupted):
                 err_console.print(f"[bold yellow]interrupted:[/] {exc}", highlight=False, soft_wrap=True)
                 raise typer.Exit(code=130) from None
@@ -58,7 +58,7 @@ def one_line_errors(command: Callable[P, R]) -> Callable[P, R]:
 
 def _task(task_file: Path | None, robot: str | None, attributes: list[str], control: str,
           random_level: float | None):
-    from calnet_core.task import AttributeSpec, TaskSpec
+    from calnet_core.tasks.task import AttributeSpec, TaskSpec
     if task_file is not None:
         spec = TaskSpec.load(task_file)
     else:
@@ -84,7 +84,7 @@ def _description(cls: type) -> str:
 @one_line_errors
 def plugins(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False) -> None:
     """List every robot and attribute, who provides it, and plugins that failed to load."""
-    from calnet_core.registry import get_registry
+    from calnet_core.tasks.registry import get_registry
     registry = get_registry()
     rows = [{"kind": e.kind, "name": e.name, "plugin": e.provider.plugin,
              "distribution": e.provider.distribution, "version": e.provider.version,
@@ -122,8 +122,8 @@ def show(
     """Compose a task, step it with random actions, and describe (and render) it."""
     import numpy as np
 
-    from calnet_core.env import BatchEnv
-    from calnet_core.files import refuse_existing
+    from calnet_core.tasks.env import BatchEnv
+    from calnet_core.util.files import refuse_existing
     for path in (save_task, image):
         if path is not None:
             refuse_existing(path, force)
@@ -153,7 +153,7 @@ def show(
     if image is not None:
         import imageio.v3 as iio
 
-        from calnet_core.files import atomic_write_bytes
+        from calnet_core.util.files import atomic_write_bytes
         atomic_write_bytes(image, iio.imwrite("<bytes>", env.render(0), extension=image.suffix or ".png"))
         console.print(f"image written to {image}")
     env.close()
@@ -182,11 +182,11 @@ def train_group(
 
 @one_line_errors
 def _resume(run_dir: Path, quiet: bool) -> None:
-    from calnet_core.train import resume
+    from calnet_core.learn.train import resume
     result = resume(run_dir, progress=not quiet)
     _summary(result, run_dir)
 
-ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="a TOML training config (calnet_core.config.TrainConfig)")]
+ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="a TOML training config (calnet_core.learn.config.TrainConfig)")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", "-s", help="override a config field: KEY=VALUE, e.g. ppo.learning_rate=1e-3")]
 OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="run folder (default: runs/<kind>-<time>)")]
 StepsOpt = Annotated[int | None, typer.Option("--steps", help="environment-step budget (total_steps)")]
@@ -198,7 +198,7 @@ WorkersOpt = Annotated[int | None, typer.Option("--workers", help="processes tha
 
 def _config(kind: str, config: Path | None, overrides: list[str] | None, steps: int | None, seed: int | None,
             extra: dict | None = None, workers: int | None = None):
-    from calnet_core.config import TrainConfig, defaults_for
+    from calnet_core.learn.config import TrainConfig, defaults_for
     sets = list(overrides or [])
     if steps is not None:
         sets.append(f"total_steps={steps}")
@@ -221,7 +221,7 @@ def _run_dir(out: Path | None, kind: str) -> Path:
 
 def _refuse_existing(path: Path, force: bool) -> None:
     """A new run folder, or with --force an old one emptied of what calnet wrote (nothing else)."""
-    from calnet_core.files import prepare_folder
+    from calnet_core.util.files import prepare_folder
     prepare_folder(path, force)
 
 
@@ -261,9 +261,9 @@ def train_base_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Train a base module (target reaching) under Algorithm 1's curriculum."""
-    from calnet_core.config import default_base_task
-    from calnet_core.task import TaskSpec
-    from calnet_core.train import train_base
+    from calnet_core.learn.config import default_base_task
+    from calnet_core.learn.train import train_base
+    from calnet_core.tasks.task import TaskSpec
     cfg = _config("base", config, set_, steps, seed, workers=workers)
     if task is not None:
         spec = TaskSpec.load(task)
@@ -290,8 +290,8 @@ def train_attribute_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Train a compensate module for attribute NAME on top of a frozen base or cascade."""
-    from calnet_core.config import parse_value
-    from calnet_core.train import train_attribute
+    from calnet_core.learn.config import parse_value
+    from calnet_core.learn.train import train_attribute
     sets = list(set_ or [])
     if state_only:
         sets.append("compensate.sees_prev_action=false")
@@ -302,12 +302,12 @@ def train_attribute_cmd(
         if not sep:
             _fail(f"--param is KEY=VALUE, found {item!r}")
         params[key.strip()] = parse_value(raw.strip())
-    from calnet_core.registry import get_registry
+    from calnet_core.tasks.registry import get_registry
     get_registry().attribute(name)  # an unknown name fails here, with a suggestion
-    from calnet_core.task import AttributeSpec
+    from calnet_core.tasks.task import AttributeSpec
     cfg = cfg.model_copy(update={"attribute": AttributeSpec(name=name, params=params)})
     if task is not None:
-        from calnet_core.task import TaskSpec
+        from calnet_core.tasks.task import TaskSpec
         cfg = cfg.model_copy(update={"task": TaskSpec.load(task)})
     run_dir = _run_dir(out, name)
     _refuse_existing(run_dir, force)
@@ -327,8 +327,8 @@ def train_ppo_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Plain PPO: on a Gymnasium id, or on a whole calnet task under the curriculum (the paper's baselines)."""
-    from calnet_core.task import TaskSpec
-    from calnet_core.train import train_flat, train_gym
+    from calnet_core.learn.train import train_flat, train_gym
+    from calnet_core.tasks.task import TaskSpec
     if (env is None) == (task is None):
         _fail("expected exactly one of --env GYM_ID or --task FILE")
     run_dir = _run_dir(out, "ppo")
@@ -363,8 +363,8 @@ def train_finetune_cmd(
     quiet: QuietOpt = False,
 ) -> None:
     """Fine-tune the last module of a cascade on its task, the earlier modules frozen."""
-    from calnet_core.task import TaskSpec
-    from calnet_core.train import finetune
+    from calnet_core.learn.train import finetune
+    from calnet_core.tasks.task import TaskSpec
     cfg = _config("finetune", config, set_, steps, seed, workers=workers)
     if task is not None:
         cfg = cfg.model_copy(update={"task": TaskSpec.load(task)})
@@ -393,11 +393,11 @@ def assemble(
              "the one before it")] = "shared",
 ) -> None:
     """Chain a base and compensate modules into a cascade file; one module may serve several instances."""
-    from calnet_core.cascade import assemble as build
-    from calnet_core.files import refuse_existing
-    from calnet_core.module import PolicyModule
-    from calnet_core.ordering import describe_order
-    from calnet_core.task import TaskSpec
+    from calnet_core.cascade.assemble import assemble as build
+    from calnet_core.cascade.ordering import describe_order
+    from calnet_core.policy.module import PolicyModule
+    from calnet_core.tasks.task import TaskSpec
+    from calnet_core.util.files import refuse_existing
     refuse_existing(out, force, "cascade file")
     loaded: dict[Path, PolicyModule] = {}
     for path in [base, *(modules or [])]:
@@ -433,11 +433,11 @@ def eval_cmd(
     rate, return and length, with 95% intervals."""
     import torch
 
-    from calnet_core.cascade import load_policy
-    from calnet_core.evaluate import evaluate, evaluate_gym, record_video
-    from calnet_core.files import refuse_existing
-    from calnet_core.module import PolicyModule
-    from calnet_core.task import TaskSpec
+    from calnet_core.cascade.chain import load_policy
+    from calnet_core.cascade.evaluate import evaluate, evaluate_gym, record_video
+    from calnet_core.policy.module import PolicyModule
+    from calnet_core.tasks.task import TaskSpec
+    from calnet_core.util.files import refuse_existing
     torch.set_num_threads(1)  # small MLPs: one thread is never slower
     if video is not None:
         refuse_existing(video, force, "video file")
@@ -475,8 +475,8 @@ def plot(
     force: Annotated[bool, typer.Option(help="overwrite --out")] = False,
 ) -> None:
     """Plot episode return, success and random level against iterations (the paper's Fig. 7 axes)."""
-    from calnet_core.files import refuse_existing
-    from calnet_core.plot import plot_runs
+    from calnet_core.apps.plot import plot_runs
+    from calnet_core.util.files import refuse_existing
     refuse_existing(out, force, "plot file")
     if label and len(label) != len(runs):
         _fail(f"expected one --label per run ({len(runs)}), found {len(label)}")
@@ -493,7 +493,7 @@ def sweep(
     address: Annotated[str | None, typer.Option(help="the Ray cluster to use (with --ray; default: a local instance)")] = None,
 ) -> None:
     """Train and evaluate a grid of modules (bases first), skipping runs already done; one results table."""
-    from calnet_core.sweep import SweepConfig, run_sweep
+    from calnet_core.apps.sweep import SweepConfig, run_sweep
     config = SweepConfig.load(file)
     folder = out or Path("runs") / "sweeps" / config.name
     rows = run_sweep(config, folder, root=file.parent, ray_address=address, use_ray=ray or address is not None,
@@ -515,8 +515,8 @@ def demo(
     quiet: QuietOpt = False,
 ) -> None:
     """Train a base and an obstacle module on ball2d, assemble two obstacles zero-shot, evaluate, report."""
-    from calnet_core.demo import run_demo
-    from calnet_core.files import DEMO_ENTRIES, prepare_folder
+    from calnet_core.apps.demo import run_demo
+    from calnet_core.util.files import DEMO_ENTRIES, prepare_folder
     prepare_folder(out, force, DEMO_ENTRIES, "demo folder")
     result = run_demo(out, quick=quick, seed=seed, progress=not quiet, video=video,
                       log=lambda m: console.print(f"[bold]{m}[/]"))

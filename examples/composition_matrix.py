@@ -17,7 +17,7 @@ import argparse
 import json
 from pathlib import Path
 
-from calnet_core.composition import (
+from calnet_core.apps.composition import (
     ATTRIBUTES,
     Cell,
     ModuleSet,
@@ -28,7 +28,7 @@ from calnet_core.composition import (
     meets_targets,
     parse_task_params,
 )
-from calnet_core.errors import CalnetError
+from calnet_core.util.errors import CalnetError
 
 HERE = Path(__file__).parent
 SHIPPED = str(HERE / "modules" / "ball2d_{attr}.safetensors")

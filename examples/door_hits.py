@@ -16,8 +16,8 @@ import numpy as np
 import torch
 
 from calnet_core import BatchEnv
-from calnet_core.cascade import load_cascade
-from calnet_core.task import TaskSpec
+from calnet_core.cascade.chain import load_cascade
+from calnet_core.tasks.task import TaskSpec
 
 
 def door_hits(path: str, n: int = 400, seed: int = 1000) -> str:

@@ -19,8 +19,8 @@ import numpy as np
 import torch
 
 from calnet_core import BatchEnv
-from calnet_core.composition import ModuleSet
-from calnet_core.task import TaskSpec
+from calnet_core.apps.composition import ModuleSet
+from calnet_core.tasks.task import TaskSpec
 
 PATTERN = str(Path(__file__).parent / "modules" / "ball2d_{attr}.safetensors")
 N, SEED = 400, 1000

@@ -20,11 +20,11 @@ from pathlib import Path
 
 import torch
 
-from calnet_core.cascade import load_policy
-from calnet_core.evaluate import evaluate
-from calnet_core.module import PolicyModule
-from calnet_core.plot import read_metrics
-from calnet_core.task import TaskSpec
+from calnet_core.apps.plot import read_metrics
+from calnet_core.cascade.chain import load_policy
+from calnet_core.cascade.evaluate import evaluate
+from calnet_core.policy.module import PolicyModule
+from calnet_core.tasks.task import TaskSpec
 
 METHODS = {"calnet": ("CALNet (obstacle module on the base)", "cascade.safetensors"),
            "ppo_cl": ("PPO + curriculum", "module.safetensors"),

@@ -15,12 +15,12 @@ import argparse
 import tempfile
 from pathlib import Path
 
-from calnet_core.cascade import assemble
-from calnet_core.composition import composition_task
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.evaluate import evaluate
-from calnet_core.module import PolicyModule
-from calnet_core.train import finetune
+from calnet_core.apps.composition import composition_task
+from calnet_core.cascade.assemble import assemble
+from calnet_core.cascade.evaluate import evaluate
+from calnet_core.learn.config import TrainConfig, defaults_for
+from calnet_core.learn.train import finetune
+from calnet_core.policy.module import PolicyModule
 
 HERE = Path(__file__).parent
 

@@ -21,8 +21,8 @@ import argparse
 import numpy as np
 
 from calnet_core import BatchEnv
-from calnet_core.composition import composition_task
-from calnet_core.task import AttributeSpec, TaskSpec
+from calnet_core.apps.composition import composition_task
+from calnet_core.tasks.task import AttributeSpec, TaskSpec
 
 ARM2D_LINKS, ARM2D_LINK_RADIUS, ARM2D_JOINT2 = (0.5, 0.4), 0.025, 2.7
 
@@ -101,7 +101,7 @@ class Arm2D:
 
 
 class ByRoadmap:
-    """Any robot, by calnet's joint-space roadmap (calnet_core.roadmap; 16,384 samples for three joints)."""
+    """Any robot, by calnet's joint-space roadmap (calnet_core.api.roadmap; 16,384 samples for three joints)."""
 
     def __init__(self, env: BatchEnv):
         self.env = env

@@ -17,11 +17,11 @@ from pathlib import Path
 
 import torch
 
-from calnet_core.cascade import assemble
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.module import PolicyModule
-from calnet_core.task import TaskSpec
-from calnet_core.train import train_attribute
+from calnet_core.cascade.assemble import assemble
+from calnet_core.learn.config import TrainConfig, defaults_for
+from calnet_core.learn.train import train_attribute
+from calnet_core.policy.module import PolicyModule
+from calnet_core.tasks.task import TaskSpec
 
 MODULES = Path(__file__).parent / "modules"
 

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from calnet_core.cascade import Cascade, presence_mask
-from calnet_core.composition import ModuleSet
-from calnet_core.evaluate import evaluate
+from calnet_core.apps.composition import ModuleSet
+from calnet_core.cascade.chain import Cascade, presence_mask
+from calnet_core.cascade.evaluate import evaluate
 
 PATTERN = str(Path(__file__).parent / "modules" / "ball2d_{attr}.safetensors")
 TASKS = [("obstacle",) * 2, ("obstacle",) * 3, ("obstacle", "door"), ("door", "obstacle"), ("door", "speed_limit"),

@@ -29,10 +29,10 @@ from pathlib import Path
 
 import torch
 
-from calnet_core.cascade import FlatPolicy
-from calnet_core.composition import ATTRIBUTES, ModuleSet, composition_task
-from calnet_core.evaluate import EvalReport, evaluate
-from calnet_core.module import PolicyModule
+from calnet_core.apps.composition import ATTRIBUTES, ModuleSet, composition_task
+from calnet_core.cascade.chain import FlatPolicy
+from calnet_core.cascade.evaluate import EvalReport, evaluate
+from calnet_core.policy.module import PolicyModule
 
 HERE = Path(__file__).parent
 TASK = HERE / "tasks" / "ball2d_three_obstacles_shaped.toml"

@@ -16,16 +16,16 @@ import numpy as np
 import torch
 
 from calnet_core import BatchEnv
-from calnet_core.cascade import presence_mask
-from calnet_core.composition import ModuleSet, composition_task
+from calnet_core.apps.composition import ModuleSet, composition_task
+from calnet_core.cascade.chain import presence_mask
 
 PATTERN = str(Path(__file__).parent / "modules" / "ball2d_{attr}.safetensors")
 
 
 def orders(modules: ModuleSet) -> None:
     """The three instances (stretches 20-35%, 45-60%, 70-85% of the way) bound in other orders."""
-    from calnet_core.evaluate import evaluate
-    from calnet_core.task import TaskSpec
+    from calnet_core.cascade.evaluate import evaluate
+    from calnet_core.tasks.task import TaskSpec
     names = ("obstacle",) * 3
     given = composition_task(names).to_dict()
     for perm in [(0, 1, 2), (2, 1, 0), (1, 0, 2), (0, 2, 1)]:

@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from calnet_core.composition import ATTRIBUTES, ModuleSet, parse_task_params
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.errors import ConfigError
-from calnet_core.evaluate import evaluate
-from calnet_core.module import PolicyModule
-from calnet_core.train import train_attribute
+from calnet_core.apps.composition import ATTRIBUTES, ModuleSet, parse_task_params
+from calnet_core.cascade.evaluate import evaluate
+from calnet_core.learn.config import TrainConfig, defaults_for
+from calnet_core.learn.train import train_attribute
+from calnet_core.policy.module import PolicyModule
+from calnet_core.util.errors import ConfigError
 
 HERE = Path(__file__).parent
 PICK_SEED = 2000  # the picking episodes: not the matrix's (seed 1000)

@@ -14,8 +14,8 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
-from calnet_core.checks import Position
-from calnet_core.sim import Sim
+from calnet_core.api.sim import Sim
+from calnet_core.util.checks import Position
 
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
 
@@ -29,7 +29,7 @@ class ObstacleParams(AttributeParams):
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
     solvable: bool = Field(False, description="keep only placements that leave the robot a way to the target without "
-                           "touching the obstacle (a joint-space roadmap, calnet_core.roadmap; for arms, whose links "
+                           "touching the obstacle (a joint-space roadmap, calnet_core.api.roadmap; for arms, whose links "
                            "can be cut off from the target by an obstacle near the base)")
     sees_target: bool = Field(False, description="add the target's position relative to the robot to the "
                               "obstacle's state (its module then knows whether the obstacle lies before or past the target)")

@@ -7,8 +7,8 @@ import numpy as np
 from pydantic import Field
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
-from calnet_core.checks import Position
-from calnet_core.sim import Sim
+from calnet_core.api.sim import Sim
+from calnet_core.util.checks import Position
 
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
 

@@ -5,8 +5,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np
 import pytest
 
-from calnet_core.gym_env import BUILTIN_ROBOTS, TASK_IDS
-from calnet_core.registry import load_registry
+from calnet_core.adapters.gym_env import BUILTIN_ROBOTS, TASK_IDS
+from calnet_core.tasks.registry import load_registry
 
 ROBOTS = BUILTIN_ROBOTS
 TASKS = TASK_IDS  # every attribute alone on the base, and two obstacles

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from calnet_core.composition import Cell, ModuleSet, alone_rates, composition_task, composition_tasks, meets_targets
-from calnet_core.config import CompensateConfig, TrainConfig
-from calnet_core.evaluate import EvalReport, Mean, Rate
-from calnet_core.module import PolicyModule
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.perturbation import PrevActionPerturbation
-from calnet_core.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.apps.composition import Cell, ModuleSet, alone_rates, composition_task, composition_tasks, meets_targets
+from calnet_core.cascade.evaluate import EvalReport, Mean, Rate
+from calnet_core.learn.config import CompensateConfig, TrainConfig
+from calnet_core.learn.perturbation import PrevActionPerturbation
+from calnet_core.learn.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.policy.module import PolicyModule
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 
 
 def test_gated_policy_mean_is_the_gate_times_the_mlp_and_the_gate_sees_the_state_only():
@@ -89,7 +89,7 @@ def test_perturbation_is_seeded_and_leaves_unperturbed_episodes_alone():
 
 @pytest.mark.parametrize("mode", ["chain", "input", "hidden"])
 def test_perturbation_mode_decides_who_gets_the_perturbed_previous_action(mode):
-    from calnet_core.collector import Collector
+    from calnet_core.learn.collector import Collector
 
     class Prefix:
         def act(self, obs):
@@ -129,16 +129,16 @@ def test_a_module_sets_task_params_reach_every_instance_of_the_attribute():
 
 
 def test_braking_is_the_part_of_the_output_against_the_previous_action():
-    from calnet_core.collector import braking
+    from calnet_core.learn.collector import braking
     prev = torch.tensor([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.6, 0.8]])
     out = torch.tensor([[-0.3, 0.0], [0.0, 0.5], [0.4, -0.2], [-1.0, 1.0], [-0.6, -0.8]])
     torch.testing.assert_close(braking(out, prev), torch.tensor([0.3, 0.0, 0.0, 0.0, 1.0]))
 
 
 def test_penalty_options_are_validated_and_the_schedule_is_followed():
-    from calnet_core.config import defaults_for
-    from calnet_core.errors import ConfigError
-    from calnet_core.train import train_attribute, train_base
+    from calnet_core.learn.config import defaults_for
+    from calnet_core.learn.train import train_attribute, train_base
+    from calnet_core.util.errors import ConfigError
     with pytest.raises(ConfigError, match="penalty_on"):
         TrainConfig.load(None, ["compensate.penalty_on=everything"])
     with pytest.raises(ConfigError, match="prev_noise_corr"):
@@ -146,7 +146,7 @@ def test_penalty_options_are_validated_and_the_schedule_is_followed():
     tiny = ["total_steps=512", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=1",
             "curriculum.hold_iterations=0", "min_steps=512"]
     base = train_base(TrainConfig.load(None, tiny, defaults_for("base")), progress=False)
-    from calnet_core.cascade import Cascade
+    from calnet_core.cascade.chain import Cascade
     cfg = TrainConfig.load(None, [*tiny, 'attribute={name="obstacle"}', "compensate.action_penalty=0.0",
                                   "compensate.action_penalty_end=0.4", "compensate.penalty_on=weighted",
                                   "compensate.prev_noise=0.2", "compensate.prev_noise_prob=1.0", "net.gate=true",
@@ -159,8 +159,8 @@ def test_penalty_options_are_validated_and_the_schedule_is_followed():
 
 
 def test_task_params_parse_toml_values_and_refuse_what_is_not_attribute_key_value():
-    from calnet_core.composition import parse_task_params
-    from calnet_core.errors import ConfigError
+    from calnet_core.apps.composition import parse_task_params
+    from calnet_core.util.errors import ConfigError
     assert parse_task_params(["obstacle.sees_target=true", "obstacle.between_range=[0.2, 0.8]", "door.period=3"]) == {
         "obstacle": {"sees_target": True, "between_range": [0.2, 0.8]}, "door": {"period": 3}}
     for bad in ("obstacle.sees_target", "sees_target=true", "obstacle.=1"):
@@ -188,7 +188,7 @@ def test_the_three_obstacle_reference_trains_on_the_matrix_s_task_with_the_modul
     three obstacles: the instances and stretches of the way must be the matrix's, the reward the
     obstacle module's training reward (shaped reaching, a collision ending the episode; the module's
     collision cost of 10 since is not in the reference, which was trained at the default 1)."""
-    from calnet_core.task import TaskSpec
+    from calnet_core.tasks.task import TaskSpec
     ref = TaskSpec.load(Path(__file__).parents[1] / "examples" / "tasks" / "ball2d_three_obstacles_shaped.toml")
     three = composition_task(("obstacle",) * 3)
     assert [(a.id, a.name) for a in ref.attributes] == [(a.id, a.name) for a in three.attributes]
@@ -232,9 +232,9 @@ def test_targets_need_clean_success_and_each_violation_near_its_module_alone():
 @pytest.fixture(scope="module")
 def tiny_set():
     """A tiny base with tiny obstacle and speed-limit modules on it (their numbers mean nothing)."""
-    from calnet_core.cascade import Cascade
-    from calnet_core.config import defaults_for
-    from calnet_core.train import train_attribute, train_base
+    from calnet_core.cascade.chain import Cascade
+    from calnet_core.learn.config import defaults_for
+    from calnet_core.learn.train import train_attribute, train_base
     tiny = ["total_steps=256", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=1",
             "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=128"]
     base = train_base(TrainConfig.load(None, tiny, defaults_for("base")), progress=False).module
@@ -246,8 +246,9 @@ def tiny_set():
 
 
 def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragility(tiny_set, tmp_path):
-    from calnet_core.cascade import assemble, load_cascade
-    from calnet_core.ordering import activity, fragility
+    from calnet_core.cascade.assemble import assemble
+    from calnet_core.cascade.chain import load_cascade
+    from calnet_core.cascade.ordering import activity, fragility
     base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
     assert obstacle.meta.activity == pytest.approx(activity(obstacle, base)) and obstacle.meta.activity > 0
     assert obstacle.meta.fragility == pytest.approx(fragility(obstacle, base))  # recorded as measured
@@ -267,8 +268,8 @@ def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragili
 
 
 def test_auto_order_tries_the_orders_of_modules_whose_fragilities_it_cannot_tell_apart(tiny_set):
-    from calnet_core import ordering
-    from calnet_core.cascade import assemble
+    from calnet_core.cascade import ordering
+    from calnet_core.cascade.assemble import assemble
     assert ordering.tied_groups([3, 1, 2, 4], {3: 0.0, 1: 0.05, 2: 0.3, 4: 0.39}) == [[3, 1], [2, 4]]
     assert ordering.tied_groups([1, 2, 3], {1: 0.0, 2: 0.08, 3: 0.16}) == [[1, 2, 3]]  # a run, not pairs
     base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
@@ -286,8 +287,8 @@ def test_fragility_of_the_shipped_modules_puts_the_speed_limit_last():
     """Measured on real modules: a later offset breaks a speed limit more than an obstacle."""
     from pathlib import Path
 
-    from calnet_core.module import PolicyModule
-    from calnet_core.ordering import fragility
+    from calnet_core.cascade.ordering import fragility
+    from calnet_core.policy.module import PolicyModule
     modules = Path(__file__).parent.parent / "examples" / "modules"
     base = PolicyModule.load(modules / "ball2d_base.safetensors")
     frag = {a: fragility(PolicyModule.load(modules / f"ball2d_{a}.safetensors"), base, episodes=50)
@@ -297,9 +298,9 @@ def test_fragility_of_the_shipped_modules_puts_the_speed_limit_last():
 
 
 def test_search_order_tries_every_order_and_keeps_the_best(tiny_set):
-    from calnet_core import ordering
-    from calnet_core.cascade import assemble
-    from calnet_core.errors import IncompatibleError
+    from calnet_core.cascade import ordering
+    from calnet_core.cascade.assemble import assemble
+    from calnet_core.util.errors import IncompatibleError
     base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
     task = composition_task(("obstacle", "speed_limit"))
     given = assemble(base, [obstacle, speed], task)
@@ -317,8 +318,9 @@ def test_search_order_tries_every_order_and_keeps_the_best(tiny_set):
 def test_a_cascade_skips_the_module_of_an_obstacle_that_is_not_in_the_episode():
     # presence 0.5: about half the environments put the obstacle aside, out of reach
     from calnet_core import BatchEnv
-    from calnet_core.cascade import Cascade, assemble
-    from calnet_core.task import AttributeSpec, TaskSpec
+    from calnet_core.cascade.assemble import assemble
+    from calnet_core.cascade.chain import Cascade
+    from calnet_core.tasks.task import AttributeSpec, TaskSpec
     root = "examples/modules/ball2d_"
     base, obstacle = PolicyModule.load(root + "base.safetensors"), PolicyModule.load(root + "obstacle.safetensors")
     task = TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"),
@@ -343,7 +345,7 @@ def test_calnet_assemble_says_how_auto_ordered_the_shipped_obstacle_and_door(tmp
     from typer.testing import CliRunner
 
     from calnet_cli.main import app
-    from calnet_core.cascade import load_cascade
+    from calnet_core.cascade.chain import load_cascade
     modules = str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{}.safetensors")
     out = tmp_path / "c.safetensors"
     r = CliRunner().invoke(app, ["assemble", modules.format("base"), modules.format("door"), modules.format("obstacle"),
@@ -359,7 +361,7 @@ def test_calnet_assemble_says_how_auto_ordered_the_shipped_obstacle_and_door(tmp
 
 
 def _three_obstacles_cascade(instances):
-    from calnet_core.cascade import assemble
+    from calnet_core.cascade.assemble import assemble
     root = Path(__file__).parent.parent / "examples" / "modules"
     base, obstacle = (PolicyModule.load(root / f"ball2d_{n}.safetensors") for n in ("base", "obstacle"))
     names = ("obstacle",) * 3
@@ -393,7 +395,7 @@ def test_instances_of_one_module_share_the_action_before_them_and_their_correcti
 
 
 def test_with_a_shared_input_the_order_of_one_module_s_instances_does_not_matter():
-    from calnet_core.cascade import Cascade
+    from calnet_core.cascade.chain import Cascade
     for instances in ("shared", "series"):
         c = _three_obstacles_cascade(instances)
         obs = _obs(c, seed=3)
@@ -405,8 +407,8 @@ def test_with_a_shared_input_the_order_of_one_module_s_instances_does_not_matter
 def test_a_run_ends_where_another_module_comes_and_upto_ends_a_run_early():
     """obstacle > door > obstacle: the door breaks the run, so the second obstacle sees the door's
     correction; ``upto`` (the action of the first bindings) clips where it stops."""
-    from calnet_core.cascade import assemble
-    from calnet_core.task import AttributeSpec, TaskSpec
+    from calnet_core.cascade.assemble import assemble
+    from calnet_core.tasks.task import AttributeSpec, TaskSpec
     root = Path(__file__).parent.parent / "examples" / "modules"
     base, obstacle, door = (PolicyModule.load(root / f"ball2d_{n}.safetensors") for n in ("base", "obstacle", "door"))
     task = TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle"),
@@ -424,9 +426,9 @@ def test_a_run_ends_where_another_module_comes_and_upto_ends_a_run_early():
 
 
 def test_the_cascade_file_records_how_instances_are_fed_and_older_files_read_as_series(tmp_path):
-    from calnet_core.cascade import load_cascade
-    from calnet_core.errors import IncompatibleError, ModuleFileError
-    from calnet_core.module import read_file, write_file
+    from calnet_core.cascade.chain import load_cascade
+    from calnet_core.policy.module import read_file, write_file
+    from calnet_core.util.errors import IncompatibleError, ModuleFileError
     for instances in ("shared", "series"):
         path = _three_obstacles_cascade(instances).save(tmp_path / f"{instances}.safetensors")
         assert load_cascade(path).instances == instances
@@ -446,7 +448,7 @@ def test_calnet_assemble_records_how_instances_are_fed_and_refuses_another_word(
     from typer.testing import CliRunner
 
     from calnet_cli.main import app
-    from calnet_core.cascade import load_cascade
+    from calnet_core.cascade.chain import load_cascade
     root = Path(__file__).parent.parent / "examples"
     args = ["assemble", str(root / "modules" / "ball2d_base.safetensors"), str(root / "modules" / "ball2d_obstacle.safetensors"),
             "--task", str(root / "tasks" / "ball2d_two_obstacles.toml")]

@@ -7,9 +7,9 @@ from pydantic import Field
 from typer.testing import CliRunner
 
 from calnet_core import Attribute, AttributeParams, AttributeStep, BatchEnv, StateField, hookimpl
-from calnet_core.errors import PluginError, UnknownNameError
-from calnet_core.registry import load_registry
-from calnet_core.task import TaskSpec
+from calnet_core.tasks.registry import load_registry
+from calnet_core.tasks.task import TaskSpec
+from calnet_core.util.errors import PluginError, UnknownNameError
 
 
 def _plugin(*classes):
@@ -112,7 +112,7 @@ NoDocs.__doc__ = None
 def test_calnet_plugins_lists_a_plugin_without_description_or_docstring(monkeypatch):
     from calnet_cli.main import app
     registry = load_registry(extra_plugins=[("no_docs", _plugin(NoDocs))])
-    monkeypatch.setattr("calnet_core.registry._REGISTRY", registry)
+    monkeypatch.setattr("calnet_core.tasks.registry._REGISTRY", registry)
     result = CliRunner().invoke(app, ["plugins", "--json"])
     assert result.exit_code == 0, result.output
     import json
@@ -137,7 +137,7 @@ def test_unknown_attribute_errors_name_the_plugins_that_failed_to_load():
 
 @pytest.mark.parametrize("reserved", ["all", "obs"])
 def test_reserved_instance_ids_are_refused_in_tasks(reserved):
-    from calnet_core.errors import TaskFileError
+    from calnet_core.util.errors import TaskFileError
     with pytest.raises(TaskFileError, match=f"attribute id '{reserved}' is reserved"):
         TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching", "id": reserved}]})
 
@@ -148,8 +148,8 @@ def test_module_scope_is_explicit_and_old_files_still_load(tmp_path):
 
     import safetensors.torch
 
-    from calnet_core.cascade import FlatPolicy, load_policy
-    from calnet_core.module import PolicyModule, read_file
+    from calnet_core.cascade.chain import FlatPolicy, load_policy
+    from calnet_core.policy.module import PolicyModule, read_file
     tensors, meta = read_file("examples/modules/ball2d_base.safetensors")
     assert PolicyModule.load("examples/modules/ball2d_base.safetensors").meta.scope == "instance"
     old = {k: v for k, v in meta.items() if k != "scope"}
@@ -172,7 +172,7 @@ def _versioned(api):
 
 def test_a_plugin_for_another_major_api_version_is_refused_and_a_newer_minor_warns():
     from calnet_core import PLUGIN_API
-    from calnet_core.registry import PluginAPIWarning
+    from calnet_core.tasks.registry import PluginAPIWarning
     assert PLUGIN_API.split(".")[0] == "1"
     registry = load_registry(extra_plugins=[("future", _versioned("2.0"))])
     (broken,) = [b for b in registry.broken if b.plugin == "future"]
@@ -197,7 +197,7 @@ def test_gymnasium_ids_come_from_the_registry_for_any_robot():
     import gymnasium as gym
 
     from calnet_core import Robot, RobotParams
-    from calnet_core.gym_env import register_envs, robot_id
+    from calnet_core.adapters.gym_env import register_envs, robot_id
     from calnet_robots.ball2d import Ball2D
     assert [robot_id(n) for n in ("ball2d", "arm3d", "my_arm", "x")] == ["Ball2D", "Arm3D", "MyArm", "X"]
 
@@ -277,7 +277,7 @@ class OldStyle(Attribute):
 
 
 def test_a_plugin_relying_on_changed_semantics_loads_with_a_warning():
-    from calnet_core.registry import PluginAPIWarning
+    from calnet_core.tasks.registry import PluginAPIWarning
     with pytest.warns(PluginAPIWarning, match="before_step is no longer called at reset"):
         registry = load_registry(extra_plugins=[("old", _plugin(OldStyle))])
     assert "old_style" in registry.attributes  # deprecated, not broken
@@ -290,7 +290,7 @@ def test_a_plugin_relying_on_changed_semantics_loads_with_a_warning():
 def test_a_robot_needs_no_actuator_or_sensor_code_and_is_checked_for_base_and_ee():
     import mujoco
 
-    from calnet_core.errors import IncompatibleError
+    from calnet_core.util.errors import IncompatibleError
     from calnet_robots.ball2d import Ball2D
 
     class NoSite(Ball2D):

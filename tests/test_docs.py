@@ -13,8 +13,8 @@ from typer.testing import CliRunner
 
 from calnet_cli.main import app
 from calnet_core import BatchEnv, TaskSpec
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.registry import load_registry
+from calnet_core.learn.config import TrainConfig, defaults_for
+from calnet_core.tasks.registry import load_registry
 
 ROOT = Path(__file__).parents[1]
 GUIDE = ROOT / "docs" / "plugins.md"
@@ -75,7 +75,7 @@ def test_the_wall_stands_across_the_way_turned_and_is_hit(registry):
         obs, _, _, _, info = env.step(np.clip(5 * delta, -1, 1))
         hits += info["violation"]["wall"].sum()
     assert hits > 0
-    from calnet_core.errors import IncompatibleError
+    from calnet_core.util.errors import IncompatibleError
     spatial = TaskSpec.from_dict({**tomllib.loads(task_toml), "robot": "arm3d"})
     with pytest.raises(IncompatibleError, match="wall needs a planar robot"):
         BatchEnv(spatial, num_envs=1, registry=registry)
@@ -94,7 +94,7 @@ def test_the_config_and_the_commands_run(registry, tmp_path, monkeypatch):
     TrainConfig.load(None, None, {**defaults_for("attribute"), **tomllib.loads(config)})  # validates whole
     (tmp_path / "wall.toml").write_text(config)
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr("calnet_core.registry._REGISTRY", registry)
+    monkeypatch.setattr("calnet_core.tasks.registry._REGISTRY", registry)
     commands = [line for b in blocks("bash") for line in b.splitlines() if line.startswith("calnet ")]
     assert [c.split()[1] for c in commands] == ["train", "plot", "eval", "assemble", "eval"]
     for command in commands:

@@ -10,9 +10,9 @@ from conftest import ROBOTS, TASKS, random_actions
 from gymnasium.utils.env_checker import check_env
 
 from calnet_core import BatchEnv, CalnetEnv, simple_task
-from calnet_core.compose import compose
-from calnet_core.errors import InvalidParamsError
-from calnet_core.task import AttributeSpec, TaskSpec
+from calnet_core.tasks.compose import compose
+from calnet_core.tasks.task import AttributeSpec, TaskSpec
+from calnet_core.util.errors import InvalidParamsError
 
 
 @pytest.mark.parametrize("control", ["position", "force"])

@@ -6,12 +6,12 @@ from __future__ import annotations
 import pytest
 import torch
 
-from calnet_core.cascade import load_cascade
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.errors import CalnetError, ConfigError
-from calnet_core.module import PolicyModule
-from calnet_core.task import TaskSpec
-from calnet_core.train import train_attribute, train_base, train_gym
+from calnet_core.cascade.chain import load_cascade
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.train import train_attribute, train_base, train_gym
+from calnet_core.policy.module import PolicyModule
+from calnet_core.tasks.task import TaskSpec
+from calnet_core.util.errors import CalnetError, ConfigError
 
 FAST = ["curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=16", "ppo.rollout_steps=32",
         "ppo.minibatch_size=256", "ppo.lr_schedule='constant'"]
@@ -67,7 +67,7 @@ def test_two_workers_stop_together_at_the_evaluation_that_passes(tmp_path):
 def test_a_compensate_module_is_evaluated_in_its_cascade_and_the_best_cascade_kept(tmp_path):
     cfg = TrainConfig.load(None, [*FAST, "total_steps=8192", "eval.every=4096", "eval.episodes=10",
                                   "attribute.name='obstacle'"], defaults_for("attribute"))
-    from calnet_core.train import train_base as tb
+    from calnet_core.learn.train import train_base as tb
     base = tb(base_config("total_steps=4096"), tmp_path / "base", progress=False)
     assert base.module is not None
     result = train_attribute(cfg, tmp_path / "base" / "module.safetensors", tmp_path / "run", progress=False)
@@ -101,7 +101,7 @@ def test_an_evaluation_task_that_does_not_fit_is_refused_before_training(tmp_pat
 
 
 def test_the_monolithic_baseline_is_evaluated_as_a_flat_policy(tmp_path):
-    from calnet_core.train import train_flat
+    from calnet_core.learn.train import train_flat
     task = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]},
                               where="test")
     cfg = base_config("total_steps=4096", "eval.every=2048", "eval.episodes=10").model_copy(update={"task": task})
@@ -122,8 +122,8 @@ def test_a_gymnasium_id_is_evaluated_on_its_return_only():
 
 
 def test_a_resumed_run_evaluates_where_the_first_would_have_and_keeps_a_better_best():
-    from calnet_core.config import EvalConfig
-    from calnet_core.evaluate import TrainingEval
+    from calnet_core.cascade.evaluate import TrainingEval
+    from calnet_core.learn.config import EvalConfig
     found = iter([0.7, 0.9])
     kept: list[dict[str, float]] = []
     spec = EvalConfig(every=4096, stop_at=0.85)
@@ -137,8 +137,8 @@ def test_a_resumed_run_evaluates_where_the_first_would_have_and_keeps_a_better_b
 
 
 def test_stop_after_waits_for_that_many_passing_evaluations_in_a_row():
-    from calnet_core.config import EvalConfig
-    from calnet_core.evaluate import TrainingEval
+    from calnet_core.cascade.evaluate import TrainingEval
+    from calnet_core.learn.config import EvalConfig
     found = iter([0.97, 0.94, 0.96, 0.97])
     spec = EvalConfig(every=4096, stop_at=0.96, stop_after=2)
     evaluator = TrainingEval(spec, lambda: {"clean_success": next(found), "success": 1.0, "return": 0.0})

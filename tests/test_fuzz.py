@@ -12,12 +12,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from calnet_core import BatchEnv
-from calnet_core.cascade import load_policy
-from calnet_core.compose import compose
-from calnet_core.errors import CalnetError
-from calnet_core.evaluate import evaluate
-from calnet_core.module import read_file
-from calnet_core.task import TaskSpec
+from calnet_core.cascade.chain import load_policy
+from calnet_core.cascade.evaluate import evaluate
+from calnet_core.policy.module import read_file
+from calnet_core.tasks.compose import compose
+from calnet_core.tasks.task import TaskSpec
+from calnet_core.util.errors import CalnetError
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # an overflow is a finding too
 FUZZ = settings(max_examples=150, deadline=None, derandomize=True,

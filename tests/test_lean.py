@@ -5,9 +5,9 @@ import copy
 import pytest
 import torch
 
-from calnet_core.lean import LeanUpdater
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.learn.lean import LeanUpdater
+from calnet_core.learn.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 
 
 def make_case(net: NetConfig, seed: int = 0, steps: int = 32, envs: int = 16, obs: int = 9, act: int = 3, value_in: int = 11):
@@ -72,14 +72,14 @@ def test_lean_update_moves_the_parameters_and_keeps_them_views_of_one_buffer():
 
 
 def test_lean_update_refuses_an_activation_it_does_not_know():
-    from calnet_core.errors import ConfigError
+    from calnet_core.util.errors import ConfigError
     policy, value, *_ = make_case(NetConfig(activation="elu"))
     with pytest.raises(ConfigError, match="set ppo.update = 'reference'"):
         LeanUpdater(policy, value, 1e-3)
 
 
 def test_flat_adam_takes_torch_adams_steps_and_resumes_from_either_state():
-    from calnet_core.lean import FlatAdam
+    from calnet_core.learn.lean import FlatAdam
     torch.manual_seed(0)
     grads = [0.01 * torch.randn(500) for _ in range(60)]
     start = torch.randn(500)

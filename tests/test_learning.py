@@ -11,13 +11,14 @@ import torch
 from typer.testing import CliRunner
 
 from calnet_cli.main import app
-from calnet_core.cascade import Binding, Cascade, assemble, load_cascade
-from calnet_core.config import TrainConfig, defaults_for
-from calnet_core.errors import ConfigError, IncompatibleError, ModuleFileError
-from calnet_core.evaluate import evaluate, wilson
-from calnet_core.module import PolicyModule
-from calnet_core.task import TaskSpec
-from calnet_core.train import finetune, train_attribute, train_base, train_gym
+from calnet_core.cascade.assemble import assemble
+from calnet_core.cascade.chain import Binding, Cascade, load_cascade
+from calnet_core.cascade.evaluate import evaluate, wilson
+from calnet_core.learn.config import TrainConfig, defaults_for
+from calnet_core.learn.train import finetune, train_attribute, train_base, train_gym
+from calnet_core.policy.module import PolicyModule
+from calnet_core.tasks.task import TaskSpec
+from calnet_core.util.errors import ConfigError, IncompatibleError, ModuleFileError
 
 TINY = ["total_steps=256", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=2",
         "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=128", "checkpoint_every=1"]
@@ -331,13 +332,13 @@ def test_demo_quick_writes_the_report(tmp_path):
 def test_a_cascade_of_modules_with_mismatched_bindings_is_refused(trained):
     c = trained["obstacle"].cascade
     with pytest.raises(IncompatibleError, match="position 1 of a cascade takes a compensate module"):
-        from calnet_core.cascade import validate
-        from calnet_core.compose import compose
+        from calnet_core.cascade.chain import validate
+        from calnet_core.tasks.compose import compose
         validate(Cascade(c.task, c.modules, [Binding(0, "reaching"), Binding(0, "obstacle")]), compose(c.task))
 
 
 def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
-    from calnet_core.train import train_flat
+    from calnet_core.learn.train import train_flat
     task = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]})
     cfg = tiny("base", 'curriculum.init_mode="reverse"').model_copy(update={"task": task})
     result = train_flat(cfg, tmp_path, progress=False)
@@ -347,7 +348,7 @@ def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
     assert "random_level" in result.metrics[-1]
     with pytest.raises(ModuleFileError, match="monolithic PPO policy"):
         load_cascade(tmp_path / "module.safetensors")
-    from calnet_core.cascade import load_policy
+    from calnet_core.cascade.chain import load_policy
     report = evaluate(load_policy(tmp_path / "module.safetensors"), episodes=4, num_envs=2)
     assert report.episodes == 4 and "obstacle" in report.violations
     with pytest.raises(IncompatibleError, match="inputs do not match the task"):
@@ -442,7 +443,7 @@ def test_shipped_modules_compose_across_attributes():
     evaluation before this release the third and fourth."""
     from pathlib import Path
 
-    from calnet_core.composition import ModuleSet, composition_task
+    from calnet_core.apps.composition import ModuleSet, composition_task
     modules = ModuleSet.from_pattern("shipped", str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{attr}.safetensors"),
                                      ("obstacle", "door", "speed_limit", "force_disturbance"))
     names = ("obstacle", "speed_limit")
@@ -479,7 +480,7 @@ def test_a_curriculum_on_a_gymnasium_id_is_refused_not_ignored():
     cfg = TrainConfig.load(None, ["env_id=InvertedPendulum-v5", "curriculum.enabled=true"], defaults_for("ppo"))
     with pytest.raises(ConfigError, match="expected curriculum.enabled = false"):
         train_gym(cfg, progress=False)
-    from calnet_core.sources import GymSource
+    from calnet_core.learn.sources import GymSource
     source = GymSource("InvertedPendulum-v5", 2)
     source.set_random_level(1.0)  # the terminal level is every Gymnasium env's own
     with pytest.raises(ConfigError, match="a curriculum needs a calnet task"):

@@ -1,4 +1,4 @@
-"""Data-parallel training (calnet_core.parallel): workers that average gradients each minibatch."""
+"""Data-parallel training (calnet_core.learn.group): workers that average gradients each minibatch."""
 
 from __future__ import annotations
 
@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.errors import ConfigError
-from calnet_core.lean import LeanUpdater
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.parallel import WorkerError, channel_sizes, join_group, make_group
-from calnet_core.ppo import PPOConfig, Rollout
-from calnet_core.train import train_base, train_flat
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.group import WorkerError, channel_sizes, join_group, make_group
+from calnet_core.learn.lean import LeanUpdater
+from calnet_core.learn.ppo import PPOConfig, Rollout
+from calnet_core.learn.train import train_base, train_flat
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
+from calnet_core.util.errors import ConfigError
 
 
 def small_config(*sets: str) -> TrainConfig:
@@ -56,7 +56,7 @@ def test_two_workers_split_by_networks_learn_reaching_and_a_seed_fixes_the_resul
 
 def test_the_start_method_does_not_change_a_training(monkeypatch):
     """Workers from the forkserver (calnet imported once) train what spawned ones do, bit for bit."""
-    import calnet_core.parallel as parallel
+    import calnet_core.learn.group as parallel
     cfg = small_config("total_steps=4096", "workers=2")
     forked = tensors(train_base(cfg, progress=False))
     assert parallel.context().get_start_method() == "forkserver"  # Linux has one
@@ -234,7 +234,7 @@ def test_the_pipeline_returns_every_ranks_previous_post_in_rank_order():
 
 
 def test_the_full_demo_trains_in_two_workers_and_the_quick_one_in_one():
-    from calnet_core.demo import BUDGETS, _config
+    from calnet_core.apps.demo import BUDGETS, _config
     for kind in ("base", "attribute"):
         full = _config(kind, BUDGETS["full"][kind if kind == "base" else "obstacle"], 0, quick=False)
         quick = _config(kind, 16_384, 0, quick=True)
@@ -261,7 +261,7 @@ def test_ctrl_c_stops_both_workers_at_the_same_iteration_with_an_interrupted_mod
     import subprocess
     import sys
 
-    from calnet_core.module import read_file
+    from calnet_core.policy.module import read_file
     run = tmp_path / "run"
     proc = subprocess.Popen([sys.executable, "-m", "calnet_cli.main", "train", "base", "--steps", "2000000",
                              "--workers", "2", "-q", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32",

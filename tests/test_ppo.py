@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from calnet_core.curriculum import Curriculum, CurriculumConfig
-from calnet_core.episodes import Episodes
-from calnet_core.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet, gaussian_log_prob
-from calnet_core.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ppo_update, ramp
+from calnet_core.learn.curriculum import Curriculum, CurriculumConfig
+from calnet_core.learn.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ppo_update, ramp
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet, gaussian_log_prob
+from calnet_core.tasks.episodes import Episodes
 
 
 def reference_gae(rewards, values, dones, last, gamma, lam):
@@ -265,13 +265,13 @@ def test_one_normalizer_standing_for_both_collects_what_two_do():
     """Where the value network sees the module's own state (a base), the collector merges and
     applies the policy's normalizer once a step and copies its moments into the value's: the
     rollouts and both normalizers come out as with the two merged and applied apart, bit for bit."""
-    from calnet_core.cascade import load_cascade
-    from calnet_core.collector import Collector
-    from calnet_core.config import TrainConfig, default_base_task, defaults_for
-    from calnet_core.env import BatchEnv
-    from calnet_core.registry import load_registry
-    from calnet_core.task import TaskSpec
-    from calnet_core.train import new_module
+    from calnet_core.cascade.chain import load_cascade
+    from calnet_core.learn.collector import Collector
+    from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+    from calnet_core.learn.train import new_module
+    from calnet_core.tasks.env import BatchEnv
+    from calnet_core.tasks.registry import load_registry
+    from calnet_core.tasks.task import TaskSpec
 
     registry = load_registry()
     cfg = TrainConfig.load(None, ["ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=32"], defaults_for("base"))
@@ -313,7 +313,7 @@ def _returns_seen(rewards: np.ndarray, ends: np.ndarray, gamma: float) -> np.nda
 
 
 def test_reward_scaling_divides_by_the_std_of_the_discounted_returns_and_clips():
-    from calnet_core.collector import RewardScaler
+    from calnet_core.learn.collector import RewardScaler
     rng = np.random.default_rng(0)
     rewards, ends = rng.normal(3.0, 2.0, size=(60, 8)), rng.random((60, 8)) < 0.1
     scaler = RewardScaler(8, 0.9, clip=10.0)
@@ -331,7 +331,7 @@ def test_reward_scaling_is_sb3_vecnormalize_step_for_step():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 
-    from calnet_core.collector import RewardScaler
+    from calnet_core.learn.collector import RewardScaler
     rng = np.random.default_rng(1)
     scaler, rms, ret = RewardScaler(4, 0.99, clip=10.0), RunningMeanStd(shape=()), np.zeros(4)
     for _ in range(100):
@@ -344,8 +344,8 @@ def test_reward_scaling_is_sb3_vecnormalize_step_for_step():
 
 
 def test_reward_scaling_with_workers_is_refused():
-    from calnet_core.config import TrainConfig, defaults_for
-    from calnet_core.errors import ConfigError
+    from calnet_core.learn.config import TrainConfig, defaults_for
+    from calnet_core.util.errors import ConfigError
     with pytest.raises(ConfigError, match="workers > 1 and ppo.normalize_rewards = true do not go together"):
         TrainConfig.load(None, ["workers=2", "ppo.normalize_rewards=true"], defaults_for("base"))
 

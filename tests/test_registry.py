@@ -6,9 +6,10 @@ import sys
 
 import pytest
 
-from calnet_core import Attribute, AttributeParams, hookimpl, hookspecs
-from calnet_core.errors import UnknownNameError
-from calnet_core.registry import get_registry, load_registry
+from calnet_core import Attribute, AttributeParams, hookimpl
+from calnet_core.api import hookspecs
+from calnet_core.tasks.registry import get_registry, load_registry
+from calnet_core.util.errors import UnknownNameError
 
 BUILTIN_ROBOTS = {"ball2d", "arm2d", "arm3d"}
 BUILTIN_ATTRIBUTES = {"reaching", "obstacle", "door", "speed_limit", "force_disturbance"}
@@ -145,7 +146,7 @@ def test_autoload_env_var_keeps_builtins(monkeypatch):
 
 
 def test_no_plugin_manager_at_import_time():
-    code = ("import calnet_core, calnet_core.registry as r, gymnasium as gym; "
+    code = ("import calnet_core, calnet_core.tasks.registry as r, gymnasium as gym; "
             "assert r._REGISTRY is None; assert 'calnet/Ball2D-Reaching-v0' in gym.registry; "
             "import sys; assert 'calnet_plugins.obstacle' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -13,7 +13,7 @@ import torch
 from typer.testing import CliRunner
 
 from calnet_cli.main import app
-from calnet_core.module import read_file
+from calnet_core.policy.module import read_file
 
 SMALL = ["-q", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32", "-s", "ppo.minibatch_size=256",
          "-s", "checkpoint_every=2"]

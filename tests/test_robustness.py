@@ -10,13 +10,13 @@ import pytest
 import safetensors.torch
 
 from calnet_core import BatchEnv, CalnetEnv
-from calnet_core.cascade import Cascade
-from calnet_core.compose import compose
-from calnet_core.config import TrainConfig
-from calnet_core.errors import ActionError, CalnetError, ConfigError, InvalidParamsError, ModuleFileError, TaskFileError
-from calnet_core.evaluate import evaluate
-from calnet_core.module import PolicyModule, read_file
-from calnet_core.task import TaskSpec
+from calnet_core.cascade.chain import Cascade
+from calnet_core.cascade.evaluate import evaluate
+from calnet_core.learn.config import TrainConfig
+from calnet_core.policy.module import PolicyModule, read_file
+from calnet_core.tasks.compose import compose
+from calnet_core.tasks.task import TaskSpec
+from calnet_core.util.errors import ActionError, CalnetError, ConfigError, InvalidParamsError, ModuleFileError, TaskFileError
 
 BASE = "examples/modules/ball2d_base.safetensors"
 OBSTACLE = "examples/modules/ball2d_obstacle.safetensors"

@@ -1,13 +1,13 @@
-"""Stable-Baselines3 on calnet's batched environment (calnet_core.sb3)."""
+"""Stable-Baselines3 on calnet's batched environment (calnet_core.adapters.sb3)."""
 
 import numpy as np
 import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from calnet_core.config import default_base_task
-from calnet_core.sb3 import CalnetVecEnv
-from calnet_core.task import TaskSpec
+from calnet_core.adapters.sb3 import CalnetVecEnv
+from calnet_core.learn.config import default_base_task
+from calnet_core.tasks.task import TaskSpec
 
 
 def success_rate(model, venv, episodes: int) -> float:

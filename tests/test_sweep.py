@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from calnet_cli.main import app
-from calnet_core.sweep import SweepConfig, plan
+from calnet_core.apps.sweep import SweepConfig, plan
 
 TINY = '''
 name = "tiny"
@@ -129,7 +129,7 @@ eval_params = { between_range = [0.6, 0.8] }
 
 
 def test_a_run_with_workers_declares_a_cpu_for_each_to_ray(tmp_path):
-    from calnet_core.sweep import run_cpus
+    from calnet_core.apps.sweep import run_cpus
     text = TINY.replace('"curriculum.enabled=false", "checkpoint_every=0"]',
                         '"curriculum.enabled=false", "checkpoint_every=0", "workers=2"]', 1)
     runs = {r.key: r for r in plan(SweepConfig.load(_sweep(tmp_path, text)), tmp_path)}

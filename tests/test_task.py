@@ -15,8 +15,8 @@ from calnet_core import (
     hookimpl,
     simple_task,
 )
-from calnet_core.registry import load_registry
-from calnet_core.task import AttributeSpec, TaskSpec
+from calnet_core.tasks.registry import load_registry
+from calnet_core.tasks.task import AttributeSpec, TaskSpec
 
 
 @pytest.mark.parametrize("suffix", [".toml", ".json"])

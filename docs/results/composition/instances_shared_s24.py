@@ -12,9 +12,9 @@ import json
 import sys
 from pathlib import Path
 
-from calnet_core.cascade import Cascade
-from calnet_core.composition import Cell, ModuleSet, alone_rates, meets_targets
-from calnet_core.evaluate import evaluate
+from calnet_core.cascade.chain import Cascade
+from calnet_core.apps.composition import Cell, ModuleSet, alone_rates, meets_targets
+from calnet_core.cascade.evaluate import evaluate
 
 HERE = Path(__file__).parent
 THREE = ("obstacle",) * 3

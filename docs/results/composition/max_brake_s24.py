@@ -14,9 +14,9 @@ import sys
 
 import torch
 
-from calnet_core.cascade import Cascade, presence_mask
-from calnet_core.composition import ModuleSet
-from calnet_core.evaluate import evaluate
+from calnet_core.cascade.chain import Cascade, presence_mask
+from calnet_core.apps.composition import ModuleSet
+from calnet_core.cascade.evaluate import evaluate
 
 BLEND = 0.0
 

@@ -6,8 +6,8 @@ python docs/results/composition/obstacle_cells_other_episodes_s21.py "NAME=DIR/{
 
 import sys
 
-from calnet_core.composition import ModuleSet
-from calnet_core.evaluate import evaluate
+from calnet_core.apps.composition import ModuleSet
+from calnet_core.cascade.evaluate import evaluate
 
 
 def main() -> None:

@@ -14,9 +14,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "examples"))
 from test_time_variants import state_slice
 
-from calnet_core.cascade import Cascade, presence_mask
-from calnet_core.composition import ModuleSet
-from calnet_core.evaluate import evaluate
+from calnet_core.cascade.chain import Cascade, presence_mask
+from calnet_core.apps.composition import ModuleSet
+from calnet_core.cascade.evaluate import evaluate
 
 
 class RadiusGate(Cascade):

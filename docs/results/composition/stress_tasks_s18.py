@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from calnet_core.composition import ATTRIBUTES, ModuleSet
-from calnet_core.evaluate import evaluate
-from calnet_core.module import PolicyModule
+from calnet_core.apps.composition import ATTRIBUTES, ModuleSet
+from calnet_core.cascade.evaluate import evaluate
+from calnet_core.policy.module import PolicyModule
 
 MODULES = Path(__file__).parents[3] / "examples" / "modules"
 STRESS = {"default": {}, "wide 0.15-0.9": {"between_range": [0.15, 0.9]}, "radius 0.2": {"radius": 0.2},

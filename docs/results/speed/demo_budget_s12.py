@@ -4,7 +4,7 @@ import sys
 
 import torch
 
-import calnet_core.demo as D
+import calnet_core.apps.demo as D
 
 
 def rates(v):

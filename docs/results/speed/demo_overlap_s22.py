@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-import calnet_core.demo as D
+import calnet_core.apps.demo as D
 
 
 def rates(v):

@@ -8,8 +8,8 @@ import json
 import sys
 import time
 
-import calnet_core.demo as d
-from calnet_core.config import TrainConfig
+import calnet_core.apps.demo as d
+from calnet_core.learn.config import TrainConfig
 
 variant, seed, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
 EXTRA = {"A": [], "B": ["ppo.num_envs=256", "ppo.rollout_steps=16"], "C": ["ppo.num_envs=256", "ppo.rollout_steps=16"]}

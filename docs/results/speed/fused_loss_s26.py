@@ -19,9 +19,9 @@ from pathlib import Path
 import torch
 from torch.utils.cpp_extension import load_inline
 
-from calnet_core.lean import LeanUpdater, _Stats
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.ppo import PPOConfig
+from calnet_core.learn.lean import LeanUpdater, _Stats
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
+from calnet_core.learn.ppo import PPOConfig
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from step_parts_s25 import best_us  # the one-off beside this one: the fastest of five rounds, in us

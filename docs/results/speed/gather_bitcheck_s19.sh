@@ -3,7 +3,7 @@
 # change after COMMIT): the same trainings, the same tensors. Run from the checkout (calnet
 # installed from it); OUT is a scratch folder.
 #   bash docs/results/speed/gather_bitcheck_s19.sh OUT [COMMIT]
-# "before" runs the CLI with calnet_core.lean replaced by COMMIT's (from git; lean.py must be the
+# "before" runs the CLI with calnet_core.learn.lean replaced by COMMIT's (from git; lean.py must be the
 # only file of calnet_core that changed since), "after" the checkout as it is.
 # Session 22 ran it with COMMIT 08a0050 for the update's fewer passes.
 set -euo pipefail
@@ -16,11 +16,11 @@ import os, runpy, subprocess, sys, types
 which, args = sys.argv[1], sys.argv[2:]
 if which == "before":
     before = os.environ["BEFORE"]
-    source = subprocess.run(["git", "show", f"{before}:calnet_core/lean.py"], check=True, capture_output=True, text=True).stdout
+    source = subprocess.run(["git", "show", f"{before}:calnet_core/learn/lean.py"], check=True, capture_output=True, text=True).stdout
     import calnet_core
-    lean = types.ModuleType("calnet_core.lean")
-    exec(compile(source, f"calnet_core/lean.py@{before}", "exec"), lean.__dict__)
-    sys.modules["calnet_core.lean"] = calnet_core.lean = lean
+    lean = types.ModuleType("calnet_core.learn.lean")
+    exec(compile(source, f"calnet_core/learn/lean.py@{before}", "exec"), lean.__dict__)
+    sys.modules["calnet_core.learn.lean"] = calnet_core.learn.lean = lean
     assert before != "7e58954" or "index_select" not in source
 sys.argv = ["calnet", *args]
 runpy.run_module("calnet_cli.main", run_name="__main__")

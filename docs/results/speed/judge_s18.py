@@ -4,9 +4,9 @@ import sys
 
 import torch
 
-from calnet_core.cascade import load_cascade
-from calnet_core.composition import composition_task
-from calnet_core.evaluate import evaluate
+from calnet_core.cascade.chain import load_cascade
+from calnet_core.apps.composition import composition_task
+from calnet_core.cascade.evaluate import evaluate
 
 torch.set_num_threads(1)
 for path in sys.argv[1:]:

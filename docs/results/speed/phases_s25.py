@@ -13,8 +13,8 @@ import sys
 
 import torch
 
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.train import train_base
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.train import train_base
 
 
 def main() -> None:

@@ -10,8 +10,8 @@ import time
 
 import torch
 
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.train import train_base
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.train import train_base
 
 torch.set_num_threads(1)
 overlap = sys.argv[1]

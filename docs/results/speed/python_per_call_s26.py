@@ -16,10 +16,10 @@ from pathlib import Path
 import mujoco
 import torch
 
-from calnet_core.collector import Collector
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.env import BatchEnv
-from calnet_core.module import PolicyModule
+from calnet_core.learn.collector import Collector
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.tasks.env import BatchEnv
+from calnet_core.policy.module import PolicyModule
 
 BASE = Path(__file__).resolve().parents[3] / "examples" / "modules" / "ball2d_base.safetensors"
 physics = [0.0]

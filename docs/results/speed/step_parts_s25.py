@@ -19,13 +19,13 @@ from pathlib import Path
 import torch
 
 import calnet_core
-from calnet_core.collector import Collector
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.env import BatchEnv
-from calnet_core.lean import LeanUpdater
-from calnet_core.module import PolicyModule
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.ppo import PPOConfig
+from calnet_core.learn.collector import Collector
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.tasks.env import BatchEnv
+from calnet_core.learn.lean import LeanUpdater
+from calnet_core.policy.module import PolicyModule
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
+from calnet_core.learn.ppo import PPOConfig
 
 BASE = Path(__file__).resolve().parents[3] / "examples" / "modules" / "ball2d_base.safetensors"
 
@@ -53,7 +53,7 @@ def update_steps() -> tuple[float, float]:
     x, a, adv, logp, ret = torch.randn(m, obs), torch.randn(m, act), torch.randn(m), torch.randn(m), torch.randn(m)
     extra: tuple = ()
     if "stats" in inspect.signature(updater._policy_step).parameters:  # after session 25: rows to keep
-        from calnet_core.lean import _Stats
+        from calnet_core.learn.lean import _Stats
         extra = (_Stats(4, m, act, False, True, False), 0)
     with torch.no_grad():
         return (best_us(lambda: updater._policy_step(x, a, adv, logp, config, 0.0, 0.0, *extra), 300),

@@ -18,8 +18,8 @@ import sys
 CHILD = """
 import sys
 import torch
-from calnet_core.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.train import train_base
+from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
+from calnet_core.learn.train import train_base
 torch.set_num_threads(1)
 steps, envs, extra = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3:]
 rollout = max(8, 4096 // envs)

@@ -11,9 +11,9 @@ import time
 
 import torch
 
-from calnet_core.lean import LeanUpdater
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.ppo import PPOConfig, Rollout
+from calnet_core.learn.lean import LeanUpdater
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
+from calnet_core.learn.ppo import PPOConfig, Rollout
 
 OBS, ACT, T, N, M, EPOCHS = 12, 2, 64, 64, 1024, 10
 

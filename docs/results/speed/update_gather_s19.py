@@ -20,8 +20,8 @@ from pathlib import Path
 import torch
 
 from calnet_core import lean
-from calnet_core.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.ppo import PPOConfig, Rollout
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
+from calnet_core.learn.ppo import PPOConfig, Rollout
 
 ROOT = Path(__file__).resolve().parents[3]
 BEFORE = sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else "7e58954"
@@ -39,7 +39,7 @@ def load_source(source: str, name: str):
 
 
 def old_lean():
-    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:calnet_core/lean.py"], check=True,
+    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:calnet_core/learn/lean.py"], check=True,
                             capture_output=True, text=True).stdout
     return load_source(source, "lean_before")
 

@@ -1,6 +1,6 @@
 """One-off: where one minibatch of the lean update goes, by part: the policy's forward, loss and
 backward; the value's; and the rest (gradient norm, Adam, statistics). A copy of
-``calnet_core/lean.py`` with timers around the three parts is loaded beside the real one, and
+``calnet_core/learn/lean.py`` with timers around the three parts is loaded beside the real one, and
 five updates per setting are timed on the ball2d-sized rollout of ``update_gather_s19.py``
 (64 envs x 64 steps, 10 epochs, 64-64 tanh), at minibatch 512 (one worker's share with
 ``workers = 2``) and 1024.
@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from update_gather_s19 import case, load_source
 
 from calnet_core import lean
-from calnet_core.ppo import PPOConfig
+from calnet_core.learn.ppo import PPOConfig
 
 MARKS = [  # (line of lean.py, what goes before it)
     ("                self.flat.grad.zero_()\n", "                _t0 = time.perf_counter()\n"),

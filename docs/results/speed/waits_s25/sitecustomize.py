@@ -7,7 +7,7 @@ exchanges:
     PYTHONPATH=docs/results/speed/waits_s25 python docs/results/speed/phases_s25.py workers=2 worker_split=networks
 
 The timers wrap calnet's functions without changing what they compute. They are put in when
-``calnet_core.loop`` is first imported (an import hook), not at start-up: a start-up import of
+``calnet_core.learn.loop`` is first imported (an import hook), not at start-up: a start-up import of
 calnet would run again in every helper process a library starts, and those start more.
 """
 
@@ -78,10 +78,10 @@ def _patch(loop) -> None:
 
 
 class _Hook(importlib.abc.MetaPathFinder):
-    """Finds ``calnet_core.loop`` as usual and patches it right after it has run."""
+    """Finds ``calnet_core.learn.loop`` as usual and patches it right after it has run."""
 
     def find_spec(self, name, path, target=None):
-        if name != "calnet_core.loop":
+        if name != "calnet_core.learn.loop":
             return None
         sys.meta_path.remove(self)
         spec = importlib.util.find_spec(name)

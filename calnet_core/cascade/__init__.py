@@ -1,0 +1,1 @@
+"""Cascades of modules: the chain, the assembler, module ordering and evaluation."""

@@ -1,0 +1,1 @@
+"""Policy networks and module files (safetensors with JSON metadata)."""

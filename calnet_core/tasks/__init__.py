@@ -1,0 +1,1 @@
+"""Tasks and environments: task specs, the plugin registry, composition into one MuJoCo model, the batched env."""

@@ -1,0 +1,1 @@
+"""Small helpers every layer may use: typed errors, number checks, atomic file writes."""
