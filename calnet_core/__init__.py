@@ -1,5 +1,14 @@
 """calnet: the Cascade Attribute Learning Network."""
 
+import sys
+
+from calnet_core.api import attribute as _attribute
+from calnet_core.api import hookspecs as _hookspecs
+from calnet_core.api import roadmap as _roadmap
+from calnet_core.api import robot as _robot
+from calnet_core.api import sim as _sim
+from calnet_core.util import checks as _checks
+from calnet_core.util import errors as _errors
 from calnet_core.adapters.gym_env import CalnetEnv, CalnetVectorEnv, make_env, register_envs
 from calnet_core.api.attribute import Attribute, AttributeParams, AttributeStep
 from calnet_core.api.hookspecs import PLUGIN_API, hookimpl
@@ -41,6 +50,15 @@ def __getattr__(name: str):
 
 
 register_envs()
+
+# Plugin API 1.0 documented these modules at calnet_core's top level (``from calnet_core.sim import
+# Sim``); they moved into ``calnet_core.api`` and ``calnet_core.util``, and the old paths still import.
+_MOVED = {"attribute": _attribute, "robot": _robot, "sim": _sim, "hookspecs": _hookspecs, "roadmap": _roadmap,
+          "checks": _checks, "errors": _errors}
+for _name, _module in _MOVED.items():
+    sys.modules.setdefault(f"{__name__}.{_name}", _module)
+    globals().setdefault(_name, _module)
+del _name, _module
 
 __all__ = [
                                 "ActionError",

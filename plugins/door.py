@@ -13,8 +13,7 @@ import mujoco
 import numpy as np
 from pydantic import Field, model_validator
 
-from calnet_core import Attribute, AttributeParams, AttributeStep, StateField, hookimpl
-from calnet_core.api.sim import Sim
+from calnet_core.api import Attribute, AttributeParams, AttributeStep, Sim, StateField, hookimpl
 from calnet_plugins.schedule import cycle_position, random_phase
 
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for

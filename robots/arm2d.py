@@ -6,7 +6,7 @@ import math
 
 import mujoco
 
-from calnet_core import Robot, RobotParams, hookimpl
+from calnet_core.api import Robot, RobotParams, hookimpl
 
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import mujoco
 
-from calnet_core import Robot, RobotParams, hookimpl
+from calnet_core.api import Robot, RobotParams, hookimpl
 
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
 

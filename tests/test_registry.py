@@ -162,3 +162,17 @@ def test_every_hook_is_documented_and_tested():
         assert hook in guide, f"{hook} is not documented in docs/plugins.md"
         implementers = {impl.plugin_name for impl in getattr(registry.plugin_manager.hook, hook).get_hookimpls()}
         assert implementers, f"no installed plugin implements {hook}"
+
+
+def test_the_module_paths_of_plugin_api_1_0_still_import():
+    """Plugins written for API 1.0 imported calnet_core.sim, .checks, .hookspecs and the like;
+    they are the same objects as calnet_core.api's."""
+    import calnet_core.robot
+    from calnet_core import api, hookspecs
+    from calnet_core.attribute import Attribute as OldAttribute
+    from calnet_core.checks import Position as OldPosition
+    from calnet_core.errors import IncompatibleError as OldIncompatible
+    from calnet_core.sim import Sim as OldSim
+
+    assert (OldAttribute, OldPosition, OldIncompatible, OldSim) == (api.Attribute, api.Position, api.IncompatibleError, api.Sim)
+    assert calnet_core.robot.Robot is api.Robot and hookspecs.hookimpl is api.hookimpl

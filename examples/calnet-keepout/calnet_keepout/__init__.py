@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 from pydantic import Field
 
-from calnet_core import Attribute, AttributeParams, AttributeStep, IncompatibleError, StateField, hookimpl
+from calnet_core.api import Attribute, AttributeParams, AttributeStep, IncompatibleError, StateField, hookimpl
 
 CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
 
