@@ -66,8 +66,7 @@ def time_raw(env: BatchEnv, initial: np.ndarray, controls: np.ndarray) -> float:
 
 
 def time_sync_vector(robot: str, attributes, n: int, actions: np.ndarray) -> float:
-    venv = gym.vector.SyncVectorEnv([lambda: CalnetEnv(robot=robot, attributes=attributes)
-                                     for _ in range(n)])
+    venv = gym.vector.SyncVectorEnv([lambda: CalnetEnv(robot=robot, attributes=attributes) for _ in range(n)])
     venv.reset(seed=0)
     start = time.perf_counter()
     for a in actions:
@@ -92,8 +91,7 @@ def main() -> None:
         t_raw = best_of(args.repeats, lambda env=env, i=initial, u=controls: time_raw(env, i, u))
         # SyncVectorEnv is slow: time a fifth of the steps and scale
         short = actions[: max(args.steps // 5, 10)]
-        t_sync = best_of(max(1, args.repeats // 2),
-                         lambda r=robot, a=attributes, s=short: time_sync_vector(r, a, args.envs, s))
+        t_sync = best_of(max(1, args.repeats // 2), lambda r=robot, a=attributes, s=short: time_sync_vector(r, a, args.envs, s))
         t_sync *= len(actions) / len(short)
         sps = lambda t: args.envs * args.steps / t  # noqa: E731
         print(f"\n{label} ({env.sim.substeps} substeps a step, {env.batch.nthread} threads)")

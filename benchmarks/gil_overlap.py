@@ -63,9 +63,11 @@ def main() -> None:
         other()
         thread.join()
         together = time.perf_counter() - t
-        print(f"{name:12} physics {alone_physics:.2f} s, {name} {alone_other:.2f} s, together {together:.2f} s "
-              f"(their sum {alone_physics + alone_other:.2f}, the larger {max(alone_physics, alone_other):.2f})",
-              flush=True)
+        print(
+            f"{name:12} physics {alone_physics:.2f} s, {name} {alone_other:.2f} s, together {together:.2f} s "
+            f"(their sum {alone_physics + alone_other:.2f}, the larger {max(alone_physics, alone_other):.2f})",
+            flush=True,
+        )
     env.close()
 
 

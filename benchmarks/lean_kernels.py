@@ -76,9 +76,12 @@ def main() -> None:
                     up.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(r + 1))
                     times[k].append(time.perf_counter() - start)
             plain, lean = (statistics.median(times[k]) for k in ("plain", "lean"))
-            print(f"gate {gate!s:5}  minibatch {minibatch:4d}: plain kernels {plain * 1e3:6.1f} ms, these {lean * 1e3:6.1f} ms, "
-                  f"{plain / lean:.2f}x; largest parameter difference to the reference after one update: plain "
-                  f"{dist['plain']:.1e}, these {dist['lean']:.1e}", flush=True)
+            print(
+                f"gate {gate!s:5}  minibatch {minibatch:4d}: plain kernels {plain * 1e3:6.1f} ms, these {lean * 1e3:6.1f} ms, "
+                f"{plain / lean:.2f}x; largest parameter difference to the reference after one update: plain "
+                f"{dist['plain']:.1e}, these {dist['lean']:.1e}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

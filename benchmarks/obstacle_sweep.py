@@ -7,6 +7,7 @@ e.g. ``python benchmarks/obstacle_sweep.py lr1e3 0 1200000 25 ppo.learning_rate=
 docs/results.md ("Tuning the obstacle module") are in docs/results/sweeps/obstacle_1200k_seed0.jsonl.
 Run it from an installed, frozen copy of calnet: a run reads calnet's code as it goes.
 """
+
 import json
 import shutil
 import sys
@@ -30,12 +31,14 @@ name, seed, steps, every = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(
 args = sys.argv[5:]
 results = Path(args[args.index("--out") + 1]) if "--out" in args else Path("sweep_results.jsonl")
 if "--out" in args:
-    del args[args.index("--out"):args.index("--out") + 2]
+    del args[args.index("--out") : args.index("--out") + 2]
 out = Path(f"runs/sweep/{name}_s{seed}")
 shutil.rmtree(out, ignore_errors=True)
-cfg = TrainConfig.load(HERE / "examples/configs/obstacle.toml",
-                       [f"seed={seed}", f"checkpoint_every={every}", f"total_steps={steps}", f"min_steps={steps}", *args],
-                       defaults_for("attribute"))
+cfg = TrainConfig.load(
+    HERE / "examples/configs/obstacle.toml",
+    [f"seed={seed}", f"checkpoint_every={every}", f"total_steps={steps}", f"min_steps={steps}", *args],
+    defaults_for("attribute"),
+)
 t0 = time.perf_counter()
 res = train_attribute(cfg, HERE / "examples/modules/ball2d_base.safetensors", out, progress=False)
 train_s = time.perf_counter() - t0
@@ -45,8 +48,9 @@ for ck in [*sorted((out / "checkpoints").glob("iter_*.safetensors")), out / "mod
     m = PolicyModule.load(ck)
     it = int(ck.stem.split("_")[1]) if ck.stem.startswith("iter") else max(rows)
     rep = evaluate(assemble(base, [m], task), episodes=200, seed=1000)
-    curve.append({"ck": ck.name, "steps": rows[it]["steps"], "time": rows[it]["time"], "clean": rep.clean_success.rate,
-                  "success": rep.success.rate})
+    curve.append(
+        {"ck": ck.name, "steps": rows[it]["steps"], "time": rows[it]["time"], "clean": rep.clean_success.rate, "success": rep.success.rate}
+    )
     print(name, seed, curve[-1], flush=True)
 first = next((c for c in curve if c["clean"] >= 0.95), None)
 rec = {"name": name, "seed": seed, "overrides": args, "train_s": train_s, "curve": curve, "first95": first}

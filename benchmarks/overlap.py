@@ -24,8 +24,10 @@ from calnet_core.learn.loop import seed_everything
 from calnet_core.learn.train import train_attribute, train_base
 
 HERE = Path(__file__).parent.parent
-COMPARISONS = {"overlap": {"synchronous": "ppo.overlap=false", "overlapped": "ppo.overlap=true"},
-               "workers": {"one process": "workers=1", "2 workers": "workers=2"}}
+COMPARISONS = {
+    "overlap": {"synchronous": "ppo.overlap=false", "overlapped": "ppo.overlap=true"},
+    "workers": {"one process": "workers=1", "2 workers": "workers=2"},
+}
 MODES = COMPARISONS["overlap"]
 
 
@@ -39,11 +41,13 @@ def run(kind: str, mode: str, seed: int, out: Path) -> tuple[int | None, float, 
     overrides = [MODES[mode], f"seed={seed}", "checkpoint_every=0"]
     start = time.perf_counter()
     if kind == "base":
-        result = train_base(TrainConfig.load(HERE / "examples" / "configs" / "base.toml", overrides, defaults_for("base")),
-                            run_dir, progress=False)
+        result = train_base(
+            TrainConfig.load(HERE / "examples" / "configs" / "base.toml", overrides, defaults_for("base")), run_dir, progress=False
+        )
     else:
-        cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml", [*overrides, "total_steps=1000000",
-                                                                               "min_steps=0"], defaults_for("attribute"))
+        cfg = TrainConfig.load(
+            HERE / "examples" / "configs" / "obstacle.toml", [*overrides, "total_steps=1000000", "min_steps=0"], defaults_for("attribute")
+        )
         result = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", run_dir, progress=False)
     return first_terminal(result.metrics), time.perf_counter() - start, run_dir
 
@@ -68,16 +72,19 @@ def main() -> None:
             for mode in MODES:  # interleaved: the machine's load falls on both alike
                 results[mode].append(run(kind, mode, seed, args.out))
                 steps, seconds, _ = results[mode][-1]
-                print(f"{kind:8} {mode:12} seed {seed}: terminal level at {steps or 'never':>9} steps, {seconds:6.1f} s",
-                      flush=True)
+                print(f"{kind:8} {mode:12} seed {seed}: terminal level at {steps or 'never':>9} steps, {seconds:6.1f} s", flush=True)
         for mode, rs in results.items():
             reached = [s for s, _, _ in rs if s is not None]
-            print(f"{kind:8} {mode:12} median steps to the terminal level "
-                  f"{statistics.median(reached) if reached else 'never'} ({len(reached)}/{len(rs)} seeds), "
-                  f"median wall clock {statistics.median(t for _, t, _ in rs):.1f} s")
+            print(
+                f"{kind:8} {mode:12} median steps to the terminal level "
+                f"{statistics.median(reached) if reached else 'never'} ({len(reached)}/{len(rs)} seeds), "
+                f"median wall clock {statistics.median(t for _, t, _ in rs):.1f} s"
+            )
         ratios = [s[1] / o[1] for s, o in zip(results[first], results[second], strict=True)]
-        print(f"{kind:8} wall clock {first} / {second}: median {statistics.median(ratios):.2f}x "
-              f"(per seed {', '.join(f'{r:.2f}' for r in ratios)})")
+        print(
+            f"{kind:8} wall clock {first} / {second}: median {statistics.median(ratios):.2f}x "
+            f"(per seed {', '.join(f'{r:.2f}' for r in ratios)})"
+        )
         dirs = [d for m in MODES for _, _, d in results[m]]
         labels = [f"{m}, seed {k}" for m in MODES for k in seeds]
         plot_runs(dirs, args.out / f"{kind}_{args.compare}.png", labels=labels, x_axis="steps")

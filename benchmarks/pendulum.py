@@ -50,11 +50,15 @@ def pendulum(cap: int) -> None:
     ours_seconds = time.perf_counter() - start
     ours = evaluate_gym(result.module, episodes=20, seed=100)
     last = [r["episode_return"] for r in result.metrics[-3:] if "episode_return" in r]
-    print(f"\n3. {env_id}: SB3 PPO defaults reached a mean return of 950 over its last 20 training episodes "
-          f"after {budget:,} steps ({'solved' if callback.solved_at else 'NOT solved within the cap'}, {sb3_seconds:.0f} s)")
-    print(f"   calnet PPO ({cfg.ppo.num_envs} envs x {cfg.ppo.rollout_steps}, minibatch {cfg.ppo.minibatch_size}) with the same "
-          f"{result.module.meta.steps:,} steps, {ours_seconds:.0f} s: deterministic return over 20 episodes "
-          f"{ours.mean:.1f} [{ours.low:.1f}, {ours.high:.1f}]; last training iterations {np.mean(last) if last else float('nan'):.1f}")
+    print(
+        f"\n3. {env_id}: SB3 PPO defaults reached a mean return of 950 over its last 20 training episodes "
+        f"after {budget:,} steps ({'solved' if callback.solved_at else 'NOT solved within the cap'}, {sb3_seconds:.0f} s)"
+    )
+    print(
+        f"   calnet PPO ({cfg.ppo.num_envs} envs x {cfg.ppo.rollout_steps}, minibatch {cfg.ppo.minibatch_size}) with the same "
+        f"{result.module.meta.steps:,} steps, {ours_seconds:.0f} s: deterministic return over 20 episodes "
+        f"{ours.mean:.1f} [{ours.low:.1f}, {ours.high:.1f}]; last training iterations {np.mean(last) if last else float('nan'):.1f}"
+    )
     print(f"   target >= 950: {'met' if ours.mean >= 950 else 'missed'}")
 
 

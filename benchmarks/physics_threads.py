@@ -28,18 +28,25 @@ def main() -> None:
     loop: dict[int, list[float]] = {1: [], 2: []}
     for k in range(args.rounds):
         for threads in (1, 2):
-            cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
-                                   [f"nthread={threads}", f"total_steps={args.steps}", f"min_steps={args.steps}",
-                                    "checkpoint_every=0"], defaults_for("attribute"))
+            cfg = TrainConfig.load(
+                HERE / "examples" / "configs" / "obstacle.toml",
+                [f"nthread={threads}", f"total_steps={args.steps}", f"min_steps={args.steps}", "checkpoint_every=0"],
+                defaults_for("attribute"),
+            )
             rows = train_attribute(cfg, HERE / "examples" / "modules" / "ball2d_base.safetensors", progress=False).metrics
             loop[threads].append(rows[-1]["time"])
-            print(f"round {k}: nthread={threads} {rows[-1]['time']:.2f} s (rollout "
-                  f"{sum(r['rollout_seconds'] for r in rows):.2f} s, update {sum(r['update_seconds'] for r in rows):.2f} s), "
-                  f"load {os.getloadavg()[0]:.2f}", flush=True)
+            print(
+                f"round {k}: nthread={threads} {rows[-1]['time']:.2f} s (rollout "
+                f"{sum(r['rollout_seconds'] for r in rows):.2f} s, update {sum(r['update_seconds'] for r in rows):.2f} s), "
+                f"load {os.getloadavg()[0]:.2f}",
+                flush=True,
+            )
     one, two = statistics.median(loop[1]), statistics.median(loop[2])
-    print(f"median: nthread=1 {one:.2f} s, nthread=2 {two:.2f} s; 1 thread / 2 threads = {one / two:.2f}x "
-          f"(range {min(a / b for a, b in zip(loop[1], loop[2], strict=True)):.2f}-"
-          f"{max(a / b for a, b in zip(loop[1], loop[2], strict=True)):.2f})")
+    print(
+        f"median: nthread=1 {one:.2f} s, nthread=2 {two:.2f} s; 1 thread / 2 threads = {one / two:.2f}x "
+        f"(range {min(a / b for a, b in zip(loop[1], loop[2], strict=True)):.2f}-"
+        f"{max(a / b for a, b in zip(loop[1], loop[2], strict=True)):.2f})"
+    )
 
 
 if __name__ == "__main__":

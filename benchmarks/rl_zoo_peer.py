@@ -33,8 +33,10 @@ RL_ZOO = {"Hopper-v3": 2410.435}  # RL Zoo benchmark.md, PPO, 1M steps, one run
 def calnet(env_id: str, seed: int, steps: int, episodes: int, out: Path, sets: list[str]) -> tuple[float, list[float]]:
     from calnet_core.learn.config import TrainConfig, defaults_for
     from calnet_core.learn.train import train_gym
-    cfg = TrainConfig.load(CONFIG, [f"seed={seed}", f"total_steps={steps}", "checkpoint_every=0", f"env_id='{env_id}'", *sets],
-                           defaults_for("ppo"))
+
+    cfg = TrainConfig.load(
+        CONFIG, [f"seed={seed}", f"total_steps={steps}", "checkpoint_every=0", f"env_id='{env_id}'", *sets], defaults_for("ppo")
+    )
     start = time.perf_counter()
     module = train_gym(cfg, out, progress=False).module
     seconds = time.perf_counter() - start
@@ -55,11 +57,30 @@ def calnet(env_id: str, seed: int, steps: int, episodes: int, out: Path, sets: l
 def sb3(env_id: str, seed: int, steps: int, episodes: int) -> tuple[float, list[float]]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
     venv = VecNormalize(DummyVecEnv([lambda: gym.make(env_id)]), gamma=0.999)  # RL Zoo passes the algorithm's gamma
-    model = PPO("MlpPolicy", venv, n_steps=512, batch_size=32, n_epochs=5, gamma=0.999, gae_lambda=0.99,
-                learning_rate=9.80828e-05, ent_coef=0.00229519, clip_range=0.2, max_grad_norm=0.7, vf_coef=0.835671,
-                policy_kwargs={"log_std_init": -2, "ortho_init": False, "activation_fn": torch.nn.ReLU,
-                               "net_arch": {"pi": [256, 256], "vf": [256, 256]}}, seed=seed, verbose=0)
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=512,
+        batch_size=32,
+        n_epochs=5,
+        gamma=0.999,
+        gae_lambda=0.99,
+        learning_rate=9.80828e-05,
+        ent_coef=0.00229519,
+        clip_range=0.2,
+        max_grad_norm=0.7,
+        vf_coef=0.835671,
+        policy_kwargs={
+            "log_std_init": -2,
+            "ortho_init": False,
+            "activation_fn": torch.nn.ReLU,
+            "net_arch": {"pi": [256, 256], "vf": [256, 256]},
+        },
+        seed=seed,
+        verbose=0,
+    )
     start = time.perf_counter()
     model.learn(steps)
     seconds = time.perf_counter() - start
@@ -85,18 +106,36 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1_000_000)
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--out", default="runs/rl_zoo_peer", help="calnet's run folder")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a change to calnet's config, as `calnet train --set` (e.g. net.init=torch, SB3's ortho_init=False)")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a change to calnet's config, as `calnet train --set` (e.g. net.init=torch, SB3's ortho_init=False)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.who == "calnet":
         seconds, returns = calnet(args.env, args.seed, args.steps, args.episodes, Path(args.out) / f"seed_{args.seed}", args.set)
     else:
         seconds, returns = sb3(args.env, args.seed, args.steps, args.episodes)
-    print(json.dumps({"who": args.who, "env": args.env, "seed": args.seed, "steps": args.steps, "set": args.set,
-                      "train_seconds": round(seconds, 1), "episodes": args.episodes,
-                      "mean_return": round(statistics.mean(returns), 1), "std_return": round(statistics.pstdev(returns), 1),
-                      "min_return": round(min(returns), 1), "rl_zoo_v3": RL_ZOO.get(args.env.replace("-v5", "-v3"))}))
+    print(
+        json.dumps(
+            {
+                "who": args.who,
+                "env": args.env,
+                "seed": args.seed,
+                "steps": args.steps,
+                "set": args.set,
+                "train_seconds": round(seconds, 1),
+                "episodes": args.episodes,
+                "mean_return": round(statistics.mean(returns), 1),
+                "std_return": round(statistics.pstdev(returns), 1),
+                "min_return": round(min(returns), 1),
+                "rl_zoo_v3": RL_ZOO.get(args.env.replace("-v5", "-v3")),
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

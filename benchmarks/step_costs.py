@@ -38,8 +38,11 @@ def fastest(run, repeats: int) -> float:
 def costs(envs: int, repeats: int) -> dict[str, float]:
     steps = 4096 // 64  # the rollout length of 64 envs x 64 steps
     minibatch = min(1024, envs * steps // 4)
-    cfg = TrainConfig.load(None, ["curriculum.enabled=false", f"ppo.num_envs={envs}", f"ppo.rollout_steps={steps}",
-                                  f"ppo.minibatch_size={minibatch}"], defaults_for("base"))
+    cfg = TrainConfig.load(
+        None,
+        ["curriculum.enabled=false", f"ppo.num_envs={envs}", f"ppo.rollout_steps={steps}", f"ppo.minibatch_size={minibatch}"],
+        defaults_for("base"),
+    )
     env = BatchEnv(default_base_task("ball2d"), num_envs=envs, seed=0, nthread=cfg.nthread)
     module = new_module(env, "reaching", "base", cfg, load_registry())
     generator = torch.Generator().manual_seed(0)
@@ -57,10 +60,12 @@ def costs(envs: int, repeats: int) -> dict[str, float]:
             env.batch.step(nstep=env.sim.substeps, stage=mujoco.mjtStage.mjSTAGE_VEL)
 
     per_step = 1e6 / steps
-    return {"rollout": fastest(lambda: collector.collect(1.0, 0.0), repeats) * per_step,
-            "env": fastest(env_alone, repeats) * per_step,
-            "physics": fastest(physics_alone, repeats) * per_step,
-            "update": fastest(lambda: updater.update(*rollout, cfg.ppo, generator), repeats) * per_step}
+    return {
+        "rollout": fastest(lambda: collector.collect(1.0, 0.0), repeats) * per_step,
+        "env": fastest(env_alone, repeats) * per_step,
+        "physics": fastest(physics_alone, repeats) * per_step,
+        "update": fastest(lambda: updater.update(*rollout, cfg.ppo, generator), repeats) * per_step,
+    }
 
 
 def main() -> None:
@@ -71,9 +76,12 @@ def main() -> None:
     torch.set_num_threads(1)
     for envs in args.envs:
         c = costs(envs, args.repeats)
-        print(f"{envs:5d} envs, us per rollout step: rollout {c['rollout']:.0f} (env {c['env']:.0f}, of it physics "
-              f"{c['physics']:.0f}; policy, normalizers and bookkeeping {c['rollout'] - c['env']:.0f}), "
-              f"update {c['update']:.0f}", flush=True)
+        print(
+            f"{envs:5d} envs, us per rollout step: rollout {c['rollout']:.0f} (env {c['env']:.0f}, of it physics "
+            f"{c['physics']:.0f}; policy, normalizers and bookkeeping {c['rollout'] - c['env']:.0f}), "
+            f"update {c['update']:.0f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -51,15 +51,26 @@ def record(seed: int, out: Path, until: int, sets: list[str]) -> None:
     (then stop it as Ctrl-C would), and judge each checkpoint once the training has ended."""
     judged = composition_task(("obstacle",))
     run_dir = out / f"seed{seed}"
-    cfg = TrainConfig.load(HERE / "examples" / "configs" / "obstacle.toml",
-                           [f"seed={seed}", *HELD_OUT, f"eval.every={CHUNK}", f"eval.episodes={EPISODES}",
-                            f"eval.seed={STOP_SEED}", "eval.metric='clean_success'", *sets], defaults_for("attribute"))
+    cfg = TrainConfig.load(
+        HERE / "examples" / "configs" / "obstacle.toml",
+        [
+            f"seed={seed}",
+            *HELD_OUT,
+            f"eval.every={CHUNK}",
+            f"eval.episodes={EPISODES}",
+            f"eval.seed={STOP_SEED}",
+            "eval.metric='clean_success'",
+            *sets,
+        ],
+        defaults_for("attribute"),
+    )
     per_iteration = cfg.ppo.num_envs * cfg.ppo.rollout_steps
     if CHUNK % per_iteration or until % CHUNK:
-        raise SystemExit(f"expected {CHUNK:,} steps between evaluations to be whole iterations of {per_iteration:,} "
-                         f"and --until a multiple of {CHUNK:,}, found {until:,}")
-    cfg = cfg.model_copy(update={"checkpoint_every": CHUNK // per_iteration,
-                                 "eval": cfg.eval.model_copy(update={"task": judged})})
+        raise SystemExit(
+            f"expected {CHUNK:,} steps between evaluations to be whole iterations of {per_iteration:,} "
+            f"and --until a multiple of {CHUNK:,}, found {until:,}"
+        )
+    cfg = cfg.model_copy(update={"checkpoint_every": CHUNK // per_iteration, "eval": cfg.eval.model_copy(update={"task": judged})})
     stopped = threading.Event()
 
     def watch() -> None:  # stop the training after the checkpoint at ``until`` (as a SIGTERM would)
@@ -67,6 +78,7 @@ def record(seed: int, out: Path, until: int, sets: list[str]) -> None:
             if (run_dir / "checkpoints" / f"iter_{until // per_iteration:05d}.safetensors").exists():
                 os.kill(os.getpid(), signal.SIGTERM)
                 return
+
     watcher = threading.Thread(target=watch, daemon=True)
     watcher.start()
     try:
@@ -81,8 +93,7 @@ def record(seed: int, out: Path, until: int, sets: list[str]) -> None:
             module = PolicyModule.load(path)
             start = time.perf_counter()
             rate = evaluate(assemble(base, [module], judged), judged, episodes=EPISODES, seed=JUDGE_SEED).clean_success.rate
-            f.write(json.dumps({"steps": module.meta.steps, "judged": rate,
-                                "judge_seconds": round(time.perf_counter() - start, 3)}) + "\n")
+            f.write(json.dumps({"steps": module.meta.steps, "judged": rate, "judge_seconds": round(time.perf_counter() - start, 3)}) + "\n")
 
 
 def trajectory(run_dir: Path) -> list[dict[str, float]]:
@@ -93,13 +104,25 @@ def trajectory(run_dir: Path) -> list[dict[str, float]]:
         if "eval_clean_success" not in row or row["steps"] not in judged:
             continue
         j = judged[row["steps"]]
-        rows.append({"steps": row["steps"], "time": row["time"], "stop_eval": row["eval_clean_success"],
-                     "judged": j["judged"], "judge_seconds": j["judge_seconds"]})
+        rows.append(
+            {
+                "steps": row["steps"],
+                "time": row["time"],
+                "stop_eval": row["eval_clean_success"],
+                "judged": j["judged"],
+                "judge_seconds": j["judge_seconds"],
+            }
+        )
     return rows
 
 
-RULES = {"first >= 0.95": (0.95, 1), "first >= 0.96": (0.96, 1), "first >= 0.97": (0.97, 1),
-         "two in a row >= 0.95": (0.95, 2), "two in a row >= 0.96": (0.96, 2)}
+RULES = {
+    "first >= 0.95": (0.95, 1),
+    "first >= 0.96": (0.96, 1),
+    "first >= 0.97": (0.97, 1),
+    "two in a row >= 0.95": (0.95, 2),
+    "two in a row >= 0.96": (0.96, 2),
+}
 
 
 def first_stop(rows: list[dict[str, float]], at: float, times: int) -> dict[str, float] | None:
@@ -126,8 +149,9 @@ def replay(out: Path) -> None:
                 cells.append(f"{name}: no stop by {rows[-1]['steps']:,}")
             else:
                 ok = "passes" if stop["judged"] >= TARGET else "FAILS"
-                cells.append(f"{name}: {stop['steps']:,} steps, {stop['time'] + 2 * stop['judge_seconds']:.0f} s, "
-                             f"judged {stop['judged']:.1%} {ok}")
+                cells.append(
+                    f"{name}: {stop['steps']:,} steps, {stop['time'] + 2 * stop['judge_seconds']:.0f} s, judged {stop['judged']:.1%} {ok}"
+                )
         print(f"{rule:22} " + "; ".join(cells))
 
 
@@ -136,8 +160,14 @@ def main() -> None:
     parser.add_argument("what", choices=["record", "replay"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--out", type=Path, default=Path("runs/stop_rules"))
-    parser.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
-                        help="a change to the held-out config (repeatable), e.g. compensate.action_penalty=0.03")
+    parser.add_argument(
+        "--set",
+        dest="sets",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a change to the held-out config (repeatable), e.g. compensate.action_penalty=0.03",
+    )
     parser.add_argument("--until", type=int, default=1_703_936, help="record up to this many steps (13 evaluations)")
     args = parser.parse_args()
     torch.set_num_threads(1)

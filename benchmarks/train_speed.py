@@ -52,17 +52,30 @@ def settings_for(envs: int) -> tuple[int, int, int, int]:
 STARTUP: list[float] = []  # the workers' start-up, seconds (spawning, importing, building the env)
 
 
-def calnet_rate(steps: int, settings: tuple[int, int, int, int], overlap: bool, workers: int = 1,
-                nthread: int = 1, split: str = "data") -> float:
+def calnet_rate(
+    steps: int, settings: tuple[int, int, int, int], overlap: bool, workers: int = 1, nthread: int = 1, split: str = "data"
+) -> float:
     """Steps per second of the training loop after its first iteration (the loop's own clock);
     with workers, the first iteration also waits for the worker processes to start, which is
     recorded in STARTUP instead."""
     envs, rollout, minibatch, epochs = settings
-    cfg = TrainConfig.load(None, [f"total_steps={steps}", "curriculum.enabled=false", "checkpoint_every=0",
-                                  f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}", f"ppo.minibatch_size={minibatch}",
-                                  f"ppo.epochs={epochs}", f"ppo.overlap={str(overlap).lower()}", f"workers={workers}",
-                                  f"nthread={nthread}", f"worker_split='{split}'"],
-                           defaults_for("base"))
+    cfg = TrainConfig.load(
+        None,
+        [
+            f"total_steps={steps}",
+            "curriculum.enabled=false",
+            "checkpoint_every=0",
+            f"ppo.num_envs={envs}",
+            f"ppo.rollout_steps={rollout}",
+            f"ppo.minibatch_size={minibatch}",
+            f"ppo.epochs={epochs}",
+            f"ppo.overlap={str(overlap).lower()}",
+            f"workers={workers}",
+            f"nthread={nthread}",
+            f"worker_split='{split}'",
+        ],
+        defaults_for("base"),
+    )
     rows = train_base(cfg.model_copy(update={"task": TASK}), progress=False).metrics
     first, last = rows[0], rows[-1]
     rate = (last["steps"] - first["steps"]) / (last["time"] - first["time"])
@@ -77,13 +90,15 @@ def sb3_rate(steps: int, settings: tuple[int, int, int, int], batched: bool, nth
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from calnet_core.adapters.sb3 import CalnetVecEnv
+
     envs, rollout, minibatch, epochs = settings
     if batched:
         venv = CalnetVecEnv(TASK, num_envs=envs, seed=0, nthread=nthread)
     else:
         venv = DummyVecEnv([lambda: gym.wrappers.FlattenObservation(CalnetEnv(TASK)) for _ in range(envs)])
-    model = PPO("MlpPolicy", venv, n_steps=rollout, batch_size=minibatch, n_epochs=epochs, policy_kwargs=dict(NET),
-                device="cpu", seed=0, verbose=0)
+    model = PPO(
+        "MlpPolicy", venv, n_steps=rollout, batch_size=minibatch, n_epochs=epochs, policy_kwargs=dict(NET), device="cpu", seed=0, verbose=0
+    )
     model.set_logger(Logger(None, []))  # else learn() leaves a /tmp/SB3-* folder
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
@@ -111,8 +126,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=65536, help="environment steps per training run")
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--envs", type=int, nargs="*", default=[64, 1024])
-    parser.add_argument("--dummy-max-envs", type=int, default=256,
-                        help="SB3 on a DummyVecEnv only up to this many envs (1024 Python envs take minutes to build)")
+    parser.add_argument(
+        "--dummy-max-envs",
+        type=int,
+        default=256,
+        help="SB3 on a DummyVecEnv only up to this many envs (1024 Python envs take minutes to build)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     for envs in args.envs:
@@ -122,8 +141,7 @@ def main() -> None:
             "calnet overlapped": lambda s=settings: calnet_rate(args.steps, s, overlap=True),
             "calnet overlapped, 2 physics threads": lambda s=settings: calnet_rate(args.steps, s, overlap=True, nthread=2),
             "calnet, 2 workers": lambda s=settings: calnet_rate(args.steps, s, overlap=False, workers=2),
-            "calnet, 2 workers by networks": lambda s=settings: calnet_rate(args.steps, s, overlap=False, workers=2,
-                                                                           split="networks"),
+            "calnet, 2 workers by networks": lambda s=settings: calnet_rate(args.steps, s, overlap=False, workers=2, split="networks"),
             "SB3 on CalnetVecEnv": lambda s=settings: sb3_rate(args.steps, s, batched=True),
             "SB3 on CalnetVecEnv, 2 threads": lambda s=settings: sb3_rate(args.steps, s, batched=True, nthread=2),
             "raw mujoco.batch": lambda e=envs: raw_rate(args.steps, e),
@@ -139,9 +157,11 @@ def main() -> None:
                 rates[name].append(run())
             loads.append(os.getloadavg()[0])
         env_n, rollout, minibatch, epochs = settings
-        print(f"\n{env_n} envs x {rollout} steps, minibatch {minibatch}, {epochs} epochs, 64-64 tanh, ball2d reaching; "
-              f"{args.steps:,} steps a run, {args.rounds} rounds, load average {min(loads):.1f}-{max(loads):.1f} on "
-              f"{os.cpu_count()} cores")
+        print(
+            f"\n{env_n} envs x {rollout} steps, minibatch {minibatch}, {epochs} epochs, 64-64 tanh, ball2d reaching; "
+            f"{args.steps:,} steps a run, {args.rounds} rounds, load average {min(loads):.1f}-{max(loads):.1f} on "
+            f"{os.cpu_count()} cores"
+        )
         for name, values in rates.items():
             print(f"  {name:36} {statistics.median(values):9,.0f} steps/s  [{min(values):,.0f}, {max(values):,.0f}]")
 
@@ -151,30 +171,47 @@ def main() -> None:
         print(f"  calnet / SB3 on CalnetVecEnv      {spread(per_round('calnet', 'SB3 on CalnetVecEnv'))}  (target >= 2x)")
         if "SB3 on DummyVecEnv" in rates:
             print(f"  calnet / SB3 on DummyVecEnv       {spread(per_round('calnet', 'SB3 on DummyVecEnv'))}")
-        print(f"  calnet, 2 workers / SB3 on CalnetVecEnv, 2 threads  "
-              f"{spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv, 2 threads'))}  (target >= 2x: the strongest peer)")
-        print(f"  calnet, 2 workers / SB3 on CalnetVecEnv  {spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv'))}"
-              "  (the peer on one physics thread)")
-        print(f"  calnet, 2 workers by networks / SB3 on CalnetVecEnv, 2 threads  "
-              f"{spread(per_round('calnet, 2 workers by networks', 'SB3 on CalnetVecEnv, 2 threads'))}"
-              "  (target >= 2x: the strongest peer)")
-        print(f"  calnet, 2 workers by networks / by data  "
-              f"{spread(per_round('calnet, 2 workers by networks', 'calnet, 2 workers'))}")
-        print(f"  calnet overlapped / SB3 on CalnetVecEnv  {spread(per_round('calnet overlapped', 'SB3 on CalnetVecEnv'))}"
-              "  (steps/s only: the one-iteration lag costs samples)")
+        print(
+            f"  calnet, 2 workers / SB3 on CalnetVecEnv, 2 threads  "
+            f"{spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv, 2 threads'))}  (target >= 2x: the strongest peer)"
+        )
+        print(
+            f"  calnet, 2 workers / SB3 on CalnetVecEnv  {spread(per_round('calnet, 2 workers', 'SB3 on CalnetVecEnv'))}"
+            "  (the peer on one physics thread)"
+        )
+        print(
+            f"  calnet, 2 workers by networks / SB3 on CalnetVecEnv, 2 threads  "
+            f"{spread(per_round('calnet, 2 workers by networks', 'SB3 on CalnetVecEnv, 2 threads'))}"
+            "  (target >= 2x: the strongest peer)"
+        )
+        print(f"  calnet, 2 workers by networks / by data  {spread(per_round('calnet, 2 workers by networks', 'calnet, 2 workers'))}")
+        print(
+            f"  calnet overlapped / SB3 on CalnetVecEnv  {spread(per_round('calnet overlapped', 'SB3 on CalnetVecEnv'))}"
+            "  (steps/s only: the one-iteration lag costs samples)"
+        )
         print(f"  calnet overlapped / synchronous   {spread(per_round('calnet overlapped', 'calnet'))}")
-        print(f"  calnet, 2 workers / one process   {spread(per_round('calnet, 2 workers', 'calnet'))}"
-              f"  (start-up of the workers, not counted: {statistics.median(STARTUP):.1f} s)")
+        print(
+            f"  calnet, 2 workers / one process   {spread(per_round('calnet, 2 workers', 'calnet'))}"
+            f"  (start-up of the workers, not counted: {statistics.median(STARTUP):.1f} s)"
+        )
         print(f"  calnet / raw physics              {spread(per_round('calnet', 'raw mujoco.batch'))}  (target >= 0.8)")
         print(f"  overlapped / raw physics          {spread(per_round('calnet overlapped', 'raw mujoco.batch'))}")
-        print(f"  overlapped, 2 physics threads / raw physics  "
-              f"{spread(per_round('calnet overlapped, 2 physics threads', 'raw mujoco.batch'))}  (target >= 0.8)")
-        print(f"  overlapped, 2 physics threads / SB3 on CalnetVecEnv, 2 threads  "
-              f"{spread(per_round('calnet overlapped, 2 physics threads', 'SB3 on CalnetVecEnv, 2 threads'))}")
-        print(f"  2 workers / raw physics           {spread(per_round('calnet, 2 workers', 'raw mujoco.batch'))}"
-              f"  (and / raw on 2 threads: {spread(per_round('calnet, 2 workers', 'raw, 2 threads')).strip()})")
-        print(f"  2 workers by networks / raw physics  "
-              f"{spread(per_round('calnet, 2 workers by networks', 'raw mujoco.batch'))}  (target >= 0.8)")
+        print(
+            f"  overlapped, 2 physics threads / raw physics  "
+            f"{spread(per_round('calnet overlapped, 2 physics threads', 'raw mujoco.batch'))}  (target >= 0.8)"
+        )
+        print(
+            f"  overlapped, 2 physics threads / SB3 on CalnetVecEnv, 2 threads  "
+            f"{spread(per_round('calnet overlapped, 2 physics threads', 'SB3 on CalnetVecEnv, 2 threads'))}"
+        )
+        print(
+            f"  2 workers / raw physics           {spread(per_round('calnet, 2 workers', 'raw mujoco.batch'))}"
+            f"  (and / raw on 2 threads: {spread(per_round('calnet, 2 workers', 'raw, 2 threads')).strip()})"
+        )
+        print(
+            f"  2 workers by networks / raw physics  "
+            f"{spread(per_round('calnet, 2 workers by networks', 'raw mujoco.batch'))}  (target >= 0.8)"
+        )
 
 
 if __name__ == "__main__":

@@ -36,8 +36,7 @@ def main() -> None:
             adv, ret = torch.randn(64, 64), torch.randn(64, 64)
             cfg = PPOConfig(minibatch_size=minibatch)
             ref_policy, ref_value = copy.deepcopy(policy), copy.deepcopy(value)
-            optimizer = torch.optim.Adam([*ref_policy.parameters(), *ref_value.parameters()], lr=3e-4, eps=1e-5,
-                                         fused=True)
+            optimizer = torch.optim.Adam([*ref_policy.parameters(), *ref_value.parameters()], lr=3e-4, eps=1e-5, fused=True)
             lean = LeanUpdater(policy, value, 3e-4)
             ref, ours = [], []
             for k in range(args.repeats):
@@ -47,8 +46,10 @@ def main() -> None:
                 start = time.perf_counter()
                 lean.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(k))
                 ours.append(time.perf_counter() - start)
-            print(f"64 envs x 64 steps, 10 epochs, minibatch {minibatch:4}, gate {gate!s:5}: reference "
-                  f"{min(ref) * 1000:6.1f} ms, lean {min(ours) * 1000:6.1f} ms, {min(ref) / min(ours):.2f}x")
+            print(
+                f"64 envs x 64 steps, 10 epochs, minibatch {minibatch:4}, gate {gate!s:5}: reference "
+                f"{min(ref) * 1000:6.1f} ms, lean {min(ours) * 1000:6.1f} ms, {min(ref) / min(ours):.2f}x"
+            )
 
 
 if __name__ == "__main__":

@@ -32,9 +32,19 @@ from calnet_core.learn.train import train_base
 
 
 def config(envs: int, minibatch: int, workers: int, steps: int) -> TrainConfig:
-    cfg = TrainConfig.load(None, ["curriculum.enabled=false", "checkpoint_every=0", f"ppo.num_envs={envs}",
-                                  "ppo.rollout_steps=64", f"ppo.minibatch_size={minibatch}", f"workers={workers}",
-                                  f"total_steps={steps}"], defaults_for("base"))
+    cfg = TrainConfig.load(
+        None,
+        [
+            "curriculum.enabled=false",
+            "checkpoint_every=0",
+            f"ppo.num_envs={envs}",
+            "ppo.rollout_steps=64",
+            f"ppo.minibatch_size={minibatch}",
+            f"workers={workers}",
+            f"total_steps={steps}",
+        ],
+        defaults_for("base"),
+    )
     return cfg.model_copy(update={"task": default_base_task()})
 
 
@@ -96,8 +106,7 @@ def two_workers(steps: int) -> tuple[float, float, float]:
 def show(name: str, r: tuple[float, float, float]) -> None:
     rollout, update, waited = r
     extra = f", of it waiting {waited:.1f} ms" if waited else ""
-    print(f"  {name:38} iteration {rollout + update:6.1f} ms: rollout {rollout:5.1f}, update {update:5.1f}{extra}",
-          flush=True)
+    print(f"  {name:38} iteration {rollout + update:6.1f} ms: rollout {rollout:5.1f}, update {update:5.1f}{extra}", flush=True)
 
 
 def main() -> None:

@@ -22,8 +22,7 @@ from calnet_core.util.errors import CalnetError
 P = ParamSpec("P")
 R = TypeVar("R")
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
-                  help="calnet: learn task attributes separately and assemble them (CALNet).")
+app = typer.Typer(add_completion=False, no_args_is_help=True, help="calnet: learn task attributes separately and assemble them (CALNet).")
 console = Console()
 err_console = Console(stderr=True)
 
@@ -44,6 +43,7 @@ def one_line_errors(command: Callable[P, R]) -> Callable[P, R]:
             return command(*args, **kwargs)
         except CalnetError as exc:
             from calnet_core.learn.train import TrainingInterrupted
+
             if isinstance(exc, TrainingInterrupted):
                 err_console.print(f"[bold yellow]interrupted:[/] {exc}", highlight=False, soft_wrap=True)
                 raise typer.Exit(code=130) from None
@@ -56,16 +56,20 @@ def one_line_errors(command: Callable[P, R]) -> Callable[P, R]:
     return wrapper
 
 
-def _task(task_file: Path | None, robot: str | None, attributes: list[str], control: str,
-          random_level: float | None):
+def _task(task_file: Path | None, robot: str | None, attributes: list[str], control: str, random_level: float | None):
     from calnet_core.tasks.task import AttributeSpec, TaskSpec
+
     if task_file is not None:
         spec = TaskSpec.load(task_file)
     else:
-        spec = TaskSpec.from_dict({"robot": robot or "ball2d", "control": control,
-                                   "attributes": [AttributeSpec(name=a).model_dump(exclude_none=True)
-                                                  for a in (attributes or ["reaching"])]},
-                                  where="task from the command line")
+        spec = TaskSpec.from_dict(
+            {
+                "robot": robot or "ball2d",
+                "control": control,
+                "attributes": [AttributeSpec(name=a).model_dump(exclude_none=True) for a in (attributes or ["reaching"])],
+            },
+            where="task from the command line",
+        )
     if random_level is not None:
         spec = TaskSpec.from_dict({**spec.to_dict(), "random_level": random_level})
     return spec
@@ -85,12 +89,20 @@ def _description(cls: type) -> str:
 def plugins(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] = False) -> None:
     """List every robot and attribute, who provides it, and plugins that failed to load."""
     from calnet_core.tasks.registry import get_registry
+
     registry = get_registry()
-    rows = [{"kind": e.kind, "name": e.name, "plugin": e.provider.plugin,
-             "distribution": e.provider.distribution, "version": e.provider.version,
-             "description": _description(e.cls)} for e in registry.entries()]
-    broken = [{"plugin": b.plugin, "distribution": b.distribution, "error": b.error}
-              for b in registry.broken]
+    rows = [
+        {
+            "kind": e.kind,
+            "name": e.name,
+            "plugin": e.provider.plugin,
+            "distribution": e.provider.distribution,
+            "version": e.provider.version,
+            "description": _description(e.cls),
+        }
+        for e in registry.entries()
+    ]
+    broken = [{"plugin": b.plugin, "distribution": b.distribution, "error": b.error} for b in registry.broken]
     if as_json:
         print(json.dumps({"plugins": rows, "broken": broken}, indent=2))
         return
@@ -101,8 +113,7 @@ def plugins(as_json: Annotated[bool, typer.Option("--json", help="print JSON")] 
         table.add_row(r["kind"], r["name"], r["distribution"], r["version"], r["description"])
     console.print(table)
     for b in broken:
-        err_console.print(f"[yellow]broken plugin[/] {b['plugin']} ({b['distribution']}): {b['error']}",
-                          highlight=False, soft_wrap=True)
+        err_console.print(f"[yellow]broken plugin[/] {b['plugin']} ({b['distribution']}): {b['error']}", highlight=False, soft_wrap=True)
 
 
 @app.command()
@@ -124,6 +135,7 @@ def show(
 
     from calnet_core.tasks.env import BatchEnv
     from calnet_core.util.files import refuse_existing
+
     for path in (save_task, image):
         if path is not None:
             refuse_existing(path, force)
@@ -141,12 +153,17 @@ def show(
     table.add_column("reward terms")
     for attribute in env.attributes:
         fields = env.state_fields[attribute.instance]
-        table.add_row(attribute.instance, ", ".join(f"{f.name}[{f.size}]" for f in fields)
-                      + f" ({sum(f.size for f in fields)})", ", ".join(attribute.reward_terms) or "-")
+        table.add_row(
+            attribute.instance,
+            ", ".join(f"{f.name}[{f.size}]" for f in fields) + f" ({sum(f.size for f in fields)})",
+            ", ".join(attribute.reward_terms) or "-",
+        )
     console.print(table)
-    console.print(f"robot {spec.robot} ({spec.control}), action size {env.robot.nu}, "
-                  f"{env.model.nbody} bodies, {env.model.ngeom} geoms; "
-                  f"return of {steps} random steps: {total:.3f}")
+    console.print(
+        f"robot {spec.robot} ({spec.control}), action size {env.robot.nu}, "
+        f"{env.model.nbody} bodies, {env.model.ngeom} geoms; "
+        f"return of {steps} random steps: {total:.3f}"
+    )
     if save_task is not None:
         spec.save(save_task)
         console.print(f"task spec written to {save_task}")
@@ -154,6 +171,7 @@ def show(
         import imageio.v3 as iio
 
         from calnet_core.util.files import atomic_write_bytes
+
         atomic_write_bytes(image, iio.imwrite("<bytes>", env.render(0), extension=image.suffix or ".png"))
         console.print(f"image written to {image}")
     env.close()
@@ -183,8 +201,10 @@ def train_group(
 @one_line_errors
 def _resume(run_dir: Path, quiet: bool) -> None:
     from calnet_core.learn.train import resume
+
     result = resume(run_dir, progress=not quiet)
     _summary(result, run_dir)
+
 
 ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="a TOML training config (calnet_core.learn.config.TrainConfig)")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", "-s", help="override a config field: KEY=VALUE, e.g. ppo.learning_rate=1e-3")]
@@ -192,13 +212,25 @@ OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="run folder (de
 StepsOpt = Annotated[int | None, typer.Option("--steps", help="environment-step budget (total_steps)")]
 SeedOpt = Annotated[int | None, typer.Option("--seed", help="random seed")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")]
-WorkersOpt = Annotated[int | None, typer.Option("--workers", help="processes that train together, one per core "
-                                                "(workers; data parallel, a seed fixes the result for each count)")]
+WorkersOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--workers", help="processes that train together, one per core (workers; data parallel, a seed fixes the result for each count)"
+    ),
+]
 
 
-def _config(kind: str, config: Path | None, overrides: list[str] | None, steps: int | None, seed: int | None,
-            extra: dict | None = None, workers: int | None = None):
+def _config(
+    kind: str,
+    config: Path | None,
+    overrides: list[str] | None,
+    steps: int | None,
+    seed: int | None,
+    extra: dict | None = None,
+    workers: int | None = None,
+):
     from calnet_core.learn.config import TrainConfig, defaults_for
+
     sets = list(overrides or [])
     if steps is not None:
         sets.append(f"total_steps={steps}")
@@ -214,6 +246,7 @@ def _config(kind: str, config: Path | None, overrides: list[str] | None, steps: 
 
 def _run_dir(out: Path | None, kind: str) -> Path:
     import datetime as dt
+
     if out is not None:
         return out
     return Path("runs") / f"{kind}-{dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
@@ -222,24 +255,29 @@ def _run_dir(out: Path | None, kind: str) -> Path:
 def _refuse_existing(path: Path, force: bool) -> None:
     """A new run folder, or with --force an old one emptied of what calnet wrote (nothing else)."""
     from calnet_core.util.files import prepare_folder
+
     prepare_folder(path, force)
 
 
 def _summary(result, run_dir: Path) -> None:
     meta = result.module.meta
     last = result.metrics[-1] if result.metrics else {}
-    console.print(f"trained {meta.describe()}: {meta.steps:,} steps, {meta.iterations} iterations, "
-                  f"random level {meta.random_level}, last success rate {last.get('success_rate', float('nan')):.1%}")
+    console.print(
+        f"trained {meta.describe()}: {meta.steps:,} steps, {meta.iterations} iterations, "
+        f"random level {meta.random_level}, last success rate {last.get('success_rate', float('nan')):.1%}"
+    )
     if meta.evaluation is not None:  # eval.every: the last evaluation during training, and whether it stopped it
         spec = meta.train_config.get("eval", {})
         found = meta.evaluation
         stop = spec.get("stop_at")
         metric = spec.get("metric", "clean_success")
         passed = stop is not None and found.get(metric, -float("inf")) >= stop
-        console.print(f"last evaluation at {int(found['steps']):,} steps ({spec.get('episodes')} episodes, seed "
-                      f"{spec.get('seed')}): clean success {found['clean_success']:.1%}, success {found['success']:.1%}"
-                      if "clean_success" in found else
-                      f"last evaluation at {int(found['steps']):,} steps: mean return {found['return']:.2f}")
+        console.print(
+            f"last evaluation at {int(found['steps']):,} steps ({spec.get('episodes')} episodes, seed "
+            f"{spec.get('seed')}): clean success {found['clean_success']:.1%}, success {found['success']:.1%}"
+            if "clean_success" in found
+            else f"last evaluation at {int(found['steps']):,} steps: mean return {found['return']:.2f}"
+        )
         if passed:
             console.print(f"stopped there: {metric} reached eval.stop_at = {stop:g}")
     console.print(f"module written to {run_dir / 'module.safetensors'}")
@@ -252,7 +290,11 @@ def _summary(result, run_dir: Path) -> None:
 @train_app.command("base")
 @one_line_errors
 def train_base_cmd(
-    config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    out: OutOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
     workers: WorkersOpt = None,
     robot: Annotated[str | None, typer.Option(help="robot (default ball2d) when the config has no task")] = None,
     control: Annotated[str, typer.Option(help="position or force")] = "position",
@@ -264,6 +306,7 @@ def train_base_cmd(
     from calnet_core.learn.config import default_base_task
     from calnet_core.learn.train import train_base
     from calnet_core.tasks.task import TaskSpec
+
     cfg = _config("base", config, set_, steps, seed, workers=workers)
     if task is not None:
         spec = TaskSpec.load(task)
@@ -280,18 +323,24 @@ def train_base_cmd(
 def train_attribute_cmd(
     name: Annotated[str, typer.Argument(help="the attribute to learn, e.g. obstacle")],
     on: Annotated[Path, typer.Option("--on", help="the base module or cascade to build on (frozen)")],
-    config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    out: OutOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
     workers: WorkersOpt = None,
     param: Annotated[list[str] | None, typer.Option("--param", "-p", help="an attribute parameter, KEY=VALUE")] = None,
     state_only: Annotated[bool, typer.Option("--state-only", help="the compensate network sees s_i only, not a_{i-1}")] = False,
-    task: Annotated[Path | None, typer.Option(
-        help="train on this task: the cascade's instances, then NAME's (default: the cascade's task plus NAME)")] = None,
+    task: Annotated[
+        Path | None, typer.Option(help="train on this task: the cascade's instances, then NAME's (default: the cascade's task plus NAME)")
+    ] = None,
     force: Annotated[bool, typer.Option(help="start an existing run folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Train a compensate module for attribute NAME on top of a frozen base or cascade."""
     from calnet_core.learn.config import parse_value
     from calnet_core.learn.train import train_attribute
+
     sets = list(set_ or [])
     if state_only:
         sets.append("compensate.sees_prev_action=false")
@@ -303,11 +352,14 @@ def train_attribute_cmd(
             _fail(f"--param is KEY=VALUE, found {item!r}")
         params[key.strip()] = parse_value(raw.strip())
     from calnet_core.tasks.registry import get_registry
+
     get_registry().attribute(name)  # an unknown name fails here, with a suggestion
     from calnet_core.tasks.task import AttributeSpec
+
     cfg = cfg.model_copy(update={"attribute": AttributeSpec(name=name, params=params)})
     if task is not None:
         from calnet_core.tasks.task import TaskSpec
+
         cfg = cfg.model_copy(update={"task": TaskSpec.load(task)})
     run_dir = _run_dir(out, name)
     _refuse_existing(run_dir, force)
@@ -318,17 +370,23 @@ def train_attribute_cmd(
 @one_line_errors
 def train_ppo_cmd(
     env: Annotated[str | None, typer.Option("--env", help="a Gymnasium id, e.g. InvertedPendulum-v5")] = None,
-    task: Annotated[Path | None, typer.Option(
-        help="a calnet task file: one PPO network on every instance's state (the paper's baseline)")] = None,
+    task: Annotated[
+        Path | None, typer.Option(help="a calnet task file: one PPO network on every instance's state (the paper's baseline)")
+    ] = None,
     reverse: Annotated[bool, typer.Option(help="with --task: reverse curriculum (RCL), initial states around the target")] = False,
     no_curriculum: Annotated[bool, typer.Option("--no-curriculum", help="with --task: train at the terminal level throughout")] = False,
-    config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    out: OutOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
     force: Annotated[bool, typer.Option(help="start an existing run folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
 ) -> None:
     """Plain PPO: on a Gymnasium id, or on a whole calnet task under the curriculum (the paper's baselines)."""
     from calnet_core.learn.train import train_flat, train_gym
     from calnet_core.tasks.task import TaskSpec
+
     if (env is None) == (task is None):
         _fail("expected exactly one of --env GYM_ID or --task FILE")
     run_dir = _run_dir(out, "ppo")
@@ -348,8 +406,10 @@ def train_ppo_cmd(
         result = train_flat(cfg, run_dir, progress=not quiet)
         name = str(task)
     last = [r["episode_return"] for r in result.metrics[-5:] if "episode_return" in r]
-    console.print(f"trained PPO on {name}: {result.module.meta.steps:,} steps; mean return of the last "
-                  f"iterations {sum(last) / max(len(last), 1):.2f}; module written to {run_dir / 'module.safetensors'}")
+    console.print(
+        f"trained PPO on {name}: {result.module.meta.steps:,} steps; mean return of the last "
+        f"iterations {sum(last) / max(len(last), 1):.2f}; module written to {run_dir / 'module.safetensors'}"
+    )
 
 
 @train_app.command("finetune")
@@ -357,7 +417,11 @@ def train_ppo_cmd(
 def train_finetune_cmd(
     cascade: Annotated[Path, typer.Argument(help="a cascade (or base module) file")],
     task: Annotated[Path | None, typer.Option(help="fine-tune on this task instead of the cascade's")] = None,
-    config: ConfigOpt = None, set_: SetOpt = None, out: OutOpt = None, steps: StepsOpt = None, seed: SeedOpt = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+    out: OutOpt = None,
+    steps: StepsOpt = None,
+    seed: SeedOpt = None,
     workers: WorkersOpt = None,
     force: Annotated[bool, typer.Option(help="start an existing run folder again (its old files are removed)")] = False,
     quiet: QuietOpt = False,
@@ -365,6 +429,7 @@ def train_finetune_cmd(
     """Fine-tune the last module of a cascade on its task, the earlier modules frozen."""
     from calnet_core.learn.train import finetune
     from calnet_core.tasks.task import TaskSpec
+
     cfg = _config("finetune", config, set_, steps, seed, workers=workers)
     if task is not None:
         cfg = cfg.model_copy(update={"task": TaskSpec.load(task)})
@@ -380,17 +445,26 @@ def assemble(
     base: Annotated[Path, typer.Argument(help="the base module file")],
     modules: Annotated[list[Path] | None, typer.Argument(help="compensate module files, in cascade order")] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="the cascade file to write")] = Path("cascade.safetensors"),
-    task: Annotated[Path | None, typer.Option(
-        help="a task file to bind the modules to (default: the base's task plus one instance per module)")] = None,
+    task: Annotated[
+        Path | None, typer.Option(help="a task file to bind the modules to (default: the base's task plus one instance per module)")
+    ] = None,
     force: Annotated[bool, typer.Option(help="overwrite --out")] = False,
-    order: Annotated[str, typer.Option(
-        help="'given': the order of the task (or of MODULES); 'auto': by fragility, the most fragile last, "
-             "near-ties tried on the task (docs/results.md); "
-             "'search': try every order on the task, keep the best clean success")] = "given",
-    instances: Annotated[str, typer.Option(
-        help="how the instances of one module side by side in the chain are fed: 'shared': each gets the action "
-             "before them and their corrections are summed (their order does not matter); 'series': each gets "
-             "the one before it")] = "shared",
+    order: Annotated[
+        str,
+        typer.Option(
+            help="'given': the order of the task (or of MODULES); 'auto': by fragility, the most fragile last, "
+            "near-ties tried on the task (docs/results.md); "
+            "'search': try every order on the task, keep the best clean success"
+        ),
+    ] = "given",
+    instances: Annotated[
+        str,
+        typer.Option(
+            help="how the instances of one module side by side in the chain are fed: 'shared': each gets the action "
+            "before them and their corrections are summed (their order does not matter); 'series': each gets "
+            "the one before it"
+        ),
+    ] = "shared",
 ) -> None:
     """Chain a base and compensate modules into a cascade file; one module may serve several instances."""
     from calnet_core.cascade.assemble import assemble as build
@@ -398,6 +472,7 @@ def assemble(
     from calnet_core.policy.module import PolicyModule
     from calnet_core.tasks.task import TaskSpec
     from calnet_core.util.files import refuse_existing
+
     refuse_existing(out, force, "cascade file")
     loaded: dict[Path, PolicyModule] = {}
     for path in [base, *(modules or [])]:
@@ -405,8 +480,7 @@ def assemble(
         if key not in loaded:
             loaded[key] = PolicyModule.load(path)
     spec = TaskSpec.load(task) if task is not None else None
-    cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec, order=order,
-                    instances=instances)
+    cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec, order=order, instances=instances)
     cascade.save(out)
     for line in cascade.describe():
         console.print(f"  {line}", highlight=False)
@@ -438,6 +512,7 @@ def eval_cmd(
     from calnet_core.policy.module import PolicyModule
     from calnet_core.tasks.task import TaskSpec
     from calnet_core.util.files import refuse_existing
+
     torch.set_num_threads(1)  # small MLPs: one thread is never slower
     if video is not None:
         refuse_existing(video, force, "video file")
@@ -450,8 +525,9 @@ def eval_cmd(
             console.print(f"{cascade.meta.env_id}: {episodes} episodes, return {result.text()}", highlight=False)
         return
     spec = TaskSpec.load(task) if task is not None else None
-    report = evaluate(cascade, spec, episodes=episodes, num_envs=num_envs, seed=seed,
-                      deterministic=not stochastic, random_level=random_level)
+    report = evaluate(
+        cascade, spec, episodes=episodes, num_envs=num_envs, seed=seed, deterministic=not stochastic, random_level=random_level
+    )
     if as_json:
         print(report.model_dump_json(indent=2))
     else:
@@ -477,6 +553,7 @@ def plot(
     """Plot episode return, success and random level against iterations (the paper's Fig. 7 axes)."""
     from calnet_core.apps.plot import plot_runs
     from calnet_core.util.files import refuse_existing
+
     refuse_existing(out, force, "plot file")
     if label and len(label) != len(runs):
         _fail(f"expected one --label per run ({len(runs)}), found {len(label)}")
@@ -494,10 +571,17 @@ def sweep(
 ) -> None:
     """Train and evaluate a grid of modules (bases first), skipping runs already done; one results table."""
     from calnet_core.apps.sweep import SweepConfig, run_sweep
+
     config = SweepConfig.load(file)
     folder = out or Path("runs") / "sweeps" / config.name
-    rows = run_sweep(config, folder, root=file.parent, ray_address=address, use_ray=ray or address is not None,
-                     log=lambda m: console.print(m, highlight=False, soft_wrap=True))
+    rows = run_sweep(
+        config,
+        folder,
+        root=file.parent,
+        ray_address=address,
+        use_ray=ray or address is not None,
+        log=lambda m: console.print(m, highlight=False, soft_wrap=True),
+    )
     done = sum(r["status"] == "done" for r in rows)
     console.print(f"{done} of {len(rows)} runs done; results in {folder / 'results.md'} (.csv, .json)")
     if done < len(rows):
@@ -517,13 +601,17 @@ def demo(
     """Train a base and an obstacle module on ball2d, assemble two obstacles zero-shot, evaluate, report."""
     from calnet_core.apps.demo import run_demo
     from calnet_core.util.files import DEMO_ENTRIES, prepare_folder
+
     prepare_folder(out, force, DEMO_ENTRIES, "demo folder")
-    result = run_demo(out, quick=quick, seed=seed, progress=not quiet, video=video,
-                      log=lambda m: console.print(f"[bold]{m}[/]"))
+    result = run_demo(out, quick=quick, seed=seed, progress=not quiet, video=video, log=lambda m: console.print(f"[bold]{m}[/]"))
     for name, report in result.reports.items():
         coll = report.violations_by_attribute.get("obstacle")
-        console.print(f"  {name:<48} clean success {report.clean_success.rate:6.1%}   success {report.success.rate:6.1%}"
-                      + (f"   collisions {coll.rate:6.1%}" if coll else ""), highlight=False, soft_wrap=True)
+        console.print(
+            f"  {name:<48} clean success {report.clean_success.rate:6.1%}   success {report.success.rate:6.1%}"
+            + (f"   collisions {coll.rate:6.1%}" if coll else ""),
+            highlight=False,
+            soft_wrap=True,
+        )
     console.print(f"report written to {result.report_path} ({result.seconds:.0f} s)")
 
 

@@ -45,15 +45,20 @@ def violations(report) -> str:
 
 def table(results: dict[str, list[Cell]]) -> list[str]:
     """One row per (set, task): clean success, then success and each violation, and the base alone."""
-    lines = ["| set | task: reaching + | cascade order | clean success [95% CI] | success | violations "
-             "| base alone: clean, violations | meets target |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| set | task: reaching + | cascade order | clean success [95% CI] | success | violations "
+        "| base alone: clean, violations | meets target |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, cells in results.items():
         alone = alone_rates(cells)
         for c in cells:
             ok = "" if len(c.names) == 1 else ("yes" if meets_targets(c, alone) else "no")
-            lines.append(f"| {name} | {c.label} | {' > '.join(c.stages)} | {rate(c.cascade.clean_success)} "
-                         f"| {c.cascade.success.rate:.1%} | "
-                         f"{violations(c.cascade)} | {c.base_alone.clean_success.rate:.1%}, {violations(c.base_alone)} | {ok} |")
+            lines.append(
+                f"| {name} | {c.label} | {' > '.join(c.stages)} | {rate(c.cascade.clean_success)} "
+                f"| {c.cascade.success.rate:.1%} | "
+                f"{violations(c.cascade)} | {c.base_alone.clean_success.rate:.1%}, {violations(c.base_alone)} | {ok} |"
+            )
     return lines
 
 
@@ -123,8 +128,11 @@ def heatmap(results: dict[str, list[Cell]], path: Path) -> None:
         three = cells.get(("obstacle", "obstacle", "obstacle"))
         extra = f"\nobstacle x3: {three.cascade.clean_success.rate:.1%}" if three else ""
         ax.set_title(f"{name}{extra}", fontsize=10)
-    fig.suptitle("clean success (reached, no violation) of zero-shot cascades, 400 episodes each\n"
-                 "row: the task's first attribute, column: its second; diagonal: the module alone", fontsize=10)
+    fig.suptitle(
+        "clean success (reached, no violation) of zero-shot cascades, 400 episodes each\n"
+        "row: the task's first attribute, column: its second; diagonal: the module alone",
+        fontsize=10,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -137,13 +145,11 @@ def slug(name: str) -> str:
 
 def save(path: Path, name: str, cells: list[Cell], **info: object) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"name": name, **info, "cells": [c.model_dump(mode="json") for c in cells]},
-                               indent=1) + "\n")
+    path.write_text(json.dumps({"name": name, **info, "cells": [c.model_dump(mode="json") for c in cells]}, indent=1) + "\n")
 
 
 def printed(c: Cell, prefix: str = "") -> None:
-    print(f"  {prefix}{c.label} ({' > '.join(c.stages)}): clean {c.cascade.clean_success.rate:.1%}, "
-          f"{violations(c.cascade)}", flush=True)
+    print(f"  {prefix}{c.label} ({' > '.join(c.stages)}): clean {c.cascade.clean_success.rate:.1%}, {violations(c.cascade)}", flush=True)
 
 
 def finetuned(modules: ModuleSet, cells: list[Cell], steps: int, order: str, episodes: int, seed: int) -> list[Cell]:
@@ -161,26 +167,50 @@ def finetuned(modules: ModuleSet, cells: list[Cell], steps: int, order: str, epi
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--set", action="append", default=[], metavar="NAME=PATTERN",
-                        help="a module set: PATTERN names its files with {attr} (base, obstacle, ...)")
-    parser.add_argument("--order", action="append", choices=["given", "auto", "search"],
-                        help="the assembler's order (repeat to compare; default: given)")
-    parser.add_argument("--finetune", type=int, default=0, metavar="STEPS",
-                        help="also fine-tune the last module of each composed cascade that misses the target, "
-                             "for STEPS environment steps on its task (the paper's fallback)")
-    parser.add_argument("--task-param", action="append", default=[], metavar="ATTRIBUTE.KEY=VALUE",
-                        help="set a parameter on every instance of ATTRIBUTE in every task (a TOML value), e.g. "
-                             "obstacle.sees_target=true for modules trained with it")
-    parser.add_argument("--instances", choices=["shared", "series"], default="shared",
-                        help="how a cascade feeds the instances of one module (three obstacles): 'shared', the "
-                             "default since it existed, or 'series', as every matrix before it")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=PATTERN",
+        help="a module set: PATTERN names its files with {attr} (base, obstacle, ...)",
+    )
+    parser.add_argument(
+        "--order", action="append", choices=["given", "auto", "search"], help="the assembler's order (repeat to compare; default: given)"
+    )
+    parser.add_argument(
+        "--finetune",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="also fine-tune the last module of each composed cascade that misses the target, "
+        "for STEPS environment steps on its task (the paper's fallback)",
+    )
+    parser.add_argument(
+        "--task-param",
+        action="append",
+        default=[],
+        metavar="ATTRIBUTE.KEY=VALUE",
+        help="set a parameter on every instance of ATTRIBUTE in every task (a TOML value), e.g. "
+        "obstacle.sees_target=true for modules trained with it",
+    )
+    parser.add_argument(
+        "--instances",
+        choices=["shared", "series"],
+        default="shared",
+        help="how a cascade feeds the instances of one module (three obstacles): 'shared', the "
+        "default since it existed, or 'series', as every matrix before it",
+    )
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (training used 0 and 1)")
-    parser.add_argument("--json-dir", type=Path, default=Path("composition_matrix"),
-                        help="where each set's JSON goes (default: ./composition_matrix; the docs' are in "
-                             "docs/results/composition)")
-    parser.add_argument("--heatmap", type=Path, help="the heatmap image (default: JSON_DIR/composition.png; "
-                        "the docs' is docs/images/composition.png)")
+    parser.add_argument(
+        "--json-dir",
+        type=Path,
+        default=Path("composition_matrix"),
+        help="where each set's JSON goes (default: ./composition_matrix; the docs' are in docs/results/composition)",
+    )
+    parser.add_argument(
+        "--heatmap", type=Path, help="the heatmap image (default: JSON_DIR/composition.png; the docs' is docs/images/composition.png)"
+    )
     parser.add_argument("--from-json", type=Path, nargs="*", help="redraw from saved sets, no evaluation")
     args = parser.parse_args()
     import torch
@@ -204,10 +234,8 @@ def main() -> None:
         for order in args.order or ["given"]:
             name = set_name if order == "given" else f"{set_name}, order {order}"
             name += ", instances in series" if args.instances == "series" else ""
-            info = {"pattern": pattern, "order": order, "instances": args.instances, "episodes": args.episodes,
-                    "seed": args.seed}
-            results[name] = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed,
-                                         order=order, on_cell=printed)
+            info = {"pattern": pattern, "order": order, "instances": args.instances, "episodes": args.episodes, "seed": args.seed}
+            results[name] = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed, order=order, on_cell=printed)
             save(args.json_dir / f"{slug(name)}.json", name, results[name], **info)
             if args.finetune:
                 tuned = f"{name}, fine-tuned {args.finetune:,} steps"

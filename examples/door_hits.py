@@ -37,8 +37,7 @@ def door_hits(path: str, n: int = 400, seed: int = 1000) -> str:
         open_now = door.is_open(env.sim).copy()  # the door during this step
         obs, _, terminated, truncated, info = env.step(cascade(obs, present=env.presence()).astype(np.float64))
         first = info["violation"][door.instance] & ~done & ~hit_before
-        inside = np.abs(env.robot.ee_in_plane - door.home[:, :env.robot.dim]).max(axis=1) \
-            < door.params.half_size + env.robot.ee_radius
+        inside = np.abs(env.robot.ee_in_plane - door.home[:, : env.robot.dim]).max(axis=1) < door.params.half_size + env.robot.ee_radius
         counts["end effector in the box"] += int((first & inside).sum())
         counts["a link (end effector outside)"] += int((first & ~inside).sum())
         counts["closed onto the robot"] += int((first & open_before).sum())

@@ -38,8 +38,10 @@ def run(modules: ModuleSet, names: tuple[str, ...], clear_start: bool, skip: boo
     env = BatchEnv(task, N, seed=SEED)
     obs, _ = env.reset(seed=SEED)
     door = next((a for a in env.attributes if a.name == "door"), None)
-    out = {"doorway": door.in_doorway(np.arange(N)) if door else np.zeros(N, bool),
-           "aside": ~np.stack(list(env.presence().values()) or [np.ones(N, bool)]).all(0)}
+    out = {
+        "doorway": door.in_doorway(np.arange(N)) if door else np.zeros(N, bool),
+        "aside": ~np.stack(list(env.presence().values()) or [np.ones(N, bool)]).all(0),
+    }
     done, success, bad, first = (np.zeros(N, bool) for _ in range(4))
     hits: dict[str, np.ndarray] = {}
     step = 0
@@ -64,20 +66,26 @@ def rates(r: dict[str, np.ndarray], rows: np.ndarray) -> str:
 
 def main() -> None:
     torch.set_num_threads(1)
-    modules = ModuleSet.from_pattern("set", sys.argv[1] if len(sys.argv) > 1 else PATTERN,
-                                     ("obstacle", "door", "speed_limit", "force_disturbance"))
+    modules = ModuleSet.from_pattern(
+        "set", sys.argv[1] if len(sys.argv) > 1 else PATTERN, ("obstacle", "door", "speed_limit", "force_disturbance")
+    )
     print("1. the door closed on a ball starting in its doorway")
     for clear in (False, True):
         r = run(modules, ("door",), clear, skip=True)
-        print(f"   door alone, clear_start = {clear}: {rates(r, np.ones(N, bool))}; {r['doorway'].mean():.1%} of "
-              f"the episodes start in the doorway, {r['first'].mean():.1%} hit the door at the first step")
+        print(
+            f"   door alone, clear_start = {clear}: {rates(r, np.ones(N, bool))}; {r['doorway'].mean():.1%} of "
+            f"the episodes start in the doorway, {r['first'].mean():.1%} hit the door at the first step"
+        )
     print("2. an obstacle put aside, seen on the target")
     for names in [("obstacle",), ("obstacle", "door"), ("door", "obstacle"), ("obstacle",) * 3]:
         for skip in (False, True):
             r = run(modules, names, clear_start=True, skip=skip)
             a = r["aside"]
-            print(f"   {' > '.join(names)}, {'skipped' if skip else 'acting'} where aside: {rates(r, np.ones(N, bool))}; "
-                  f"{a.mean():.1%} with an obstacle aside: {rates(r, a)}; the others: {rates(r, ~a)}", flush=True)
+            print(
+                f"   {' > '.join(names)}, {'skipped' if skip else 'acting'} where aside: {rates(r, np.ones(N, bool))}; "
+                f"{a.mean():.1%} with an obstacle aside: {rates(r, a)}; the others: {rates(r, ~a)}",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

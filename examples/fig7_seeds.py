@@ -26,9 +26,11 @@ from calnet_core.cascade.evaluate import evaluate
 from calnet_core.policy.module import PolicyModule
 from calnet_core.tasks.task import TaskSpec
 
-METHODS = {"calnet": ("CALNet (obstacle module on the base)", "cascade.safetensors"),
-           "ppo_cl": ("PPO + curriculum", "module.safetensors"),
-           "ppo_rcl": ("PPO + reverse curriculum", "module.safetensors")}
+METHODS = {
+    "calnet": ("CALNet (obstacle module on the base)", "cascade.safetensors"),
+    "ppo_cl": ("PPO + curriculum", "module.safetensors"),
+    "ppo_rcl": ("PPO + reverse curriculum", "module.safetensors"),
+}
 TASK = Path(__file__).parent / "tasks" / "ball2d_obstacle_way.toml"
 
 
@@ -64,10 +66,17 @@ def main() -> None:
             iterations, steps = to_terminal(rows)
             policy = load_policy(folder / method / policy_file)
             report = evaluate(policy, task, episodes=args.episodes, seed=1000)
-            results[method].append({"seed_folder": str(folder), "iterations_to_terminal": iterations,
-                                    "steps_to_terminal": steps, "iterations": rows[-1]["iteration"],
-                                    "clean_success": report.clean_success.rate, "success": report.success.rate,
-                                    "collisions": report.violations_by_attribute["obstacle"].rate})
+            results[method].append(
+                {
+                    "seed_folder": str(folder),
+                    "iterations_to_terminal": iterations,
+                    "steps_to_terminal": steps,
+                    "iterations": rows[-1]["iteration"],
+                    "clean_success": report.clean_success.rate,
+                    "success": report.success.rate,
+                    "collisions": report.violations_by_attribute["obstacle"].rate,
+                }
+            )
     base = PolicyModule.load(Path(__file__).parent / "modules" / "ball2d_base.safetensors").meta
     print(f"{len(args.seeds)} seeds; the base CALNet builds on cost {base.iterations} iterations, {base.steps:,} steps")
     print("| method | iterations to level 1 | steps to level 1 | clean success at level 1 | collisions |")
@@ -76,20 +85,29 @@ def main() -> None:
         rs = results[method]
         clean = ", ".join(f"{r['clean_success']:.1%}" for r in rs)
         coll = ", ".join(f"{r['collisions']:.1%}" for r in rs)
-        print(f"| {label} | {spread([r['iterations_to_terminal'] for r in rs])} | "
-              f"{spread([r['steps_to_terminal'] for r in rs])} | {clean} | {coll} |")
+        print(
+            f"| {label} | {spread([r['iterations_to_terminal'] for r in rs])} | "
+            f"{spread([r['steps_to_terminal'] for r in rs])} | {clean} | {coll} |"
+        )
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "fig7_seeds.json").write_text(json.dumps(results, indent=2) + "\n")
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(7, 4))
     colors = {"calnet": "tab:blue", "ppo_cl": "tab:orange", "ppo_rcl": "tab:green"}
     for method, (label, _) in methods.items():
         for k, folder in enumerate(args.seeds):
             rows = read_metrics(folder / method)
-            ax.plot([r["steps"] for r in rows], [r["random_level"] for r in rows], color=colors[method],
-                    alpha=0.8, label=label if k == 0 else None)
+            ax.plot(
+                [r["steps"] for r in rows],
+                [r["random_level"] for r in rows],
+                color=colors[method],
+                alpha=0.8,
+                label=label if k == 0 else None,
+            )
     ax.set_xlabel("environment steps")
     ax.set_ylabel("random level")
     ax.set_title(f"Fig. 7 over {len(args.seeds)} seeds: ball2d + obstacle (way placement)")

@@ -27,8 +27,10 @@ HERE = Path(__file__).parent
 
 def line(name: str, report) -> str:
     per = " / ".join(f"{report.violations[i].rate:.1%}" for i in sorted(report.violations))
-    return (f"{name:34} clean success {report.clean_success.text()}, success {report.success.rate:.1%}, "
-            f"collisions {report.violations_by_attribute['obstacle'].rate:.1%} ({per} by obstacle)")
+    return (
+        f"{name:34} clean success {report.clean_success.text()}, success {report.success.rate:.1%}, "
+        f"collisions {report.violations_by_attribute['obstacle'].rate:.1%} ({per} by obstacle)"
+    )
 
 
 def main() -> None:
@@ -47,8 +49,7 @@ def main() -> None:
     print(line("zero-shot (three copies)", evaluate(cascade, task, args.episodes, seed=args.eval_seed)), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         cascade.save(Path(tmp) / "cascade.safetensors")
-        config = TrainConfig.load(None, [f"total_steps={args.steps}", f"seed={args.seed}", "checkpoint_every=0"],
-                                  defaults_for("finetune"))
+        config = TrainConfig.load(None, [f"total_steps={args.steps}", f"seed={args.seed}", "checkpoint_every=0"], defaults_for("finetune"))
         result = finetune(config, Path(tmp) / "cascade.safetensors", Path(tmp) / "run", progress=False)
     assert result.cascade is not None
     tuned = evaluate(result.cascade, task, args.episodes, seed=args.eval_seed)

@@ -61,8 +61,7 @@ class Ball2D:
         k = np.clip(np.rint((point[:2] + 1.0) / (self.xs[1] - self.xs[0])).astype(int), 0, len(self.xs) - 1)
         return int(k[0]), int(k[1])
 
-    def check(self, obs: dict[str, np.ndarray], row: int, obstacles: list[tuple[np.ndarray, float]],
-              touch: float) -> str:
+    def check(self, obs: dict[str, np.ndarray], row: int, obstacles: list[tuple[np.ndarray, float]], touch: float) -> str:
         start, goal = obs["reaching"][row, 4:6], obs["reaching"][row, 8:10]
         free = np.ones(self.x.shape, dtype=bool)
         for centre, radius in obstacles:
@@ -86,8 +85,7 @@ class Arm2D:
         n = len(self.q1) - 1
         return round(float(q[0] + np.pi) / (2 * np.pi) * n), round(float(q[1] + ARM2D_JOINT2) / (2 * ARM2D_JOINT2) * n)
 
-    def check(self, obs: dict[str, np.ndarray], row: int, obstacles: list[tuple[np.ndarray, float]],
-              touch: float) -> str:
+    def check(self, obs: dict[str, np.ndarray], row: int, obstacles: list[tuple[np.ndarray, float]], touch: float) -> str:
         q, goal = obs["reaching"][row, 0:2], obs["reaching"][row, 8:10]
         free = np.ones(self.ee.shape[:2], dtype=bool)
         for centre, radius in obstacles:
@@ -106,21 +104,26 @@ class ByRoadmap:
     def __init__(self, env: BatchEnv):
         self.env = env
 
-    def check(self, obs: dict[str, np.ndarray], row: int, obstacles: list[tuple[np.ndarray, float]],
-              touch: float) -> str:
+    def check(self, obs: dict[str, np.ndarray], row: int, obstacles: list[tuple[np.ndarray, float]], touch: float) -> str:
         robot, rows = self.env.robot, np.array([row])
         centres = [np.append(c, robot.plane_z) if robot.planar else c for c, _ in obstacles]
         if any(robot.surface_distance(rows, c[None])[0] <= r for c, (_, r) in zip(centres, obstacles, strict=True)):
             return "starts in contact"
-        reachable = [robot.roadmap().reachable(robot.qpos[rows].copy(), self.env.sim.goal[rows], touch, c[None], r)[0]
-                     for c, (_, r) in zip(centres, obstacles, strict=True)]
+        reachable = [
+            robot.roadmap().reachable(robot.qpos[rows].copy(), self.env.sim.goal[rows], touch, c[None], r)[0]
+            for c, (_, r) in zip(centres, obstacles, strict=True)
+        ]
         return "feasible" if all(reachable) else "blocked"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--robot", choices=["ball2d", "arm2d", "arm3d"], default="arm2d",
-                        help="arm3d: by calnet's joint-space roadmap instead of a grid (approximate)")
+    parser.add_argument(
+        "--robot",
+        choices=["ball2d", "arm2d", "arm3d"],
+        default="arm2d",
+        help="arm3d: by calnet's joint-space roadmap instead of a grid (approximate)",
+    )
     parser.add_argument("--obstacles", type=int, default=1, help="ball2d: 1-3, placed as in the composition task")
     parser.add_argument("--solvable", action="store_true", help="arm2d: the obstacle's solvable placement")
     parser.add_argument("--episodes", type=int, default=400)
@@ -129,23 +132,27 @@ def main() -> None:
     if args.robot == "ball2d":
         task = composition_task(["obstacle"] * args.obstacles)
     else:
-        task = TaskSpec(robot=args.robot, control="position",
-                        attributes=[AttributeSpec(name="reaching"),
-                                    AttributeSpec(name="obstacle", params={"solvable": args.solvable})])
+        task = TaskSpec(
+            robot=args.robot,
+            control="position",
+            attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"solvable": args.solvable})],
+        )
     num_envs = 50
     env = BatchEnv(task, num_envs, seed=args.seed)
     radii = {a.instance: a.params.radius for a in env.task.attributes if a.name == "obstacle"}
     touch = next(a for a in env.task.attributes if a.name == "reaching").params.target_radius + env.robot.ee_radius
-    space = {"ball2d": lambda: Ball2D(env.robot.ee_radius), "arm2d": lambda: Arm2D(env.robot.ee_radius),
-             "arm3d": lambda: ByRoadmap(env)}[args.robot]()
+    space = {"ball2d": lambda: Ball2D(env.robot.ee_radius), "arm2d": lambda: Arm2D(env.robot.ee_radius), "arm3d": lambda: ByRoadmap(env)}[
+        args.robot
+    ]()
     agent = 2 * env.robot.nu + 2 * env.robot.dim  # qpos, qvel, ee position and velocity come first
     counts: dict[str, int] = {}
     for batch in range(-(-args.episodes // num_envs)):
         obs, _ = env.reset(seed=args.seed + batch)  # fresh initial states: the physics is not needed
         for row in range(num_envs):
             at = slice(agent, agent + env.robot.dim)  # an attribute's first field: the obstacle's or the target's position
-            obstacles = [(obs[i][row, at], r) for i, r in radii.items()
-                         if not np.allclose(obs[i][row, at], obs["reaching"][row, at])]  # put aside: shown at the goal
+            obstacles = [
+                (obs[i][row, at], r) for i, r in radii.items() if not np.allclose(obs[i][row, at], obs["reaching"][row, at])
+            ]  # put aside: shown at the goal
             verdict = space.check(obs, row, obstacles, touch) if obstacles else "no obstacle (put aside)"
             counts[verdict] = counts.get(verdict, 0) + 1
     total = sum(counts.values())

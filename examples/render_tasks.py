@@ -7,8 +7,7 @@ import numpy as np
 
 from calnet_core import BatchEnv, simple_task
 
-TASKS = [("ball2d", ("reaching", "obstacle", "obstacle")), ("arm2d", ("reaching", "door")),
-         ("arm3d", ("reaching", "obstacle"))]
+TASKS = [("ball2d", ("reaching", "obstacle", "obstacle")), ("arm2d", ("reaching", "door")), ("arm3d", ("reaching", "obstacle"))]
 
 
 def main(out: str) -> None:

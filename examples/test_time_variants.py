@@ -30,8 +30,15 @@ from calnet_core.cascade.chain import Cascade, presence_mask
 from calnet_core.cascade.evaluate import evaluate
 
 PATTERN = str(Path(__file__).parent / "modules" / "ball2d_{attr}.safetensors")
-TASKS = [("obstacle",) * 2, ("obstacle",) * 3, ("obstacle", "door"), ("door", "obstacle"), ("door", "speed_limit"),
-         ("obstacle", "speed_limit"), ("speed_limit", "door")]
+TASKS = [
+    ("obstacle",) * 2,
+    ("obstacle",) * 3,
+    ("obstacle", "door"),
+    ("door", "obstacle"),
+    ("door", "speed_limit"),
+    ("obstacle", "speed_limit"),
+    ("speed_limit", "door"),
+]
 
 
 class ParallelInputs(Cascade):
@@ -110,14 +117,12 @@ class DistanceOrdered(Cascade):
         module = self.modules[rest[0].module]
         instances = [b.instance for b in rest]
         rel, radius = state_slice(module.meta, "obstacle_rel"), state_slice(module.meta, "obstacle_radius")
-        here = np.stack([np.broadcast_to(np.asarray(presence_mask(present, i), dtype=float).reshape(-1), len(obs[i]))
-                         for i in instances])
+        here = np.stack([np.broadcast_to(np.asarray(presence_mask(present, i), dtype=float).reshape(-1), len(obs[i])) for i in instances])
         gap = np.stack([np.linalg.norm(obs[i][:, rel], axis=1) - obs[i][:, radius.start] for i in instances])
         gap = np.where(here > 0, gap, np.inf)  # an obstacle put aside goes first, where it adds nothing
         order = np.argsort(-gap if self.nearest_last else gap, axis=0, kind="stable")
         states, envs = np.stack([obs[i] for i in instances]), np.arange(gap.shape[1])
-        action = self.modules[base.module].act(torch.as_tensor(obs[base.instance]), None, deterministic,
-                                               generator).clamp(-1.0, 1.0)
+        action = self.modules[base.module].act(torch.as_tensor(obs[base.instance]), None, deterministic, generator).clamp(-1.0, 1.0)
         for k in range(len(instances)):
             out = module.act(torch.as_tensor(states[order[k], envs]), action, deterministic, generator)
             mask = torch.as_tensor(here[order[k], envs], dtype=torch.float32)[:, None]

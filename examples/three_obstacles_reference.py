@@ -42,8 +42,25 @@ THREE = ("obstacle",) * 3
 def trained(out: Path, method: str, seed: int, steps: int, task: Path = TASK, overrides: tuple[str, ...] = ()) -> Path:
     run = out / f"{method}_seed_{seed}"
     if not (run / "module.safetensors").is_file():
-        cmd = [sys.executable, "-m", "calnet_cli.main", "train", "ppo", "--task", str(task), "--steps", str(steps),
-               "--set", f"min_steps={steps}", "--seed", str(seed), "--out", str(run), "--force", "--quiet"]
+        cmd = [
+            sys.executable,
+            "-m",
+            "calnet_cli.main",
+            "train",
+            "ppo",
+            "--task",
+            str(task),
+            "--steps",
+            str(steps),
+            "--set",
+            f"min_steps={steps}",
+            "--seed",
+            str(seed),
+            "--out",
+            str(run),
+            "--force",
+            "--quiet",
+        ]
         cmd += [arg for kv in overrides for arg in ("--set", kv)]
         subprocess.run(cmd + (["--reverse"] if method == "rcl" else []), check=True)
     return run / "module.safetensors"
@@ -52,8 +69,10 @@ def trained(out: Path, method: str, seed: int, steps: int, task: Path = TASK, ov
 def row(label: str, r: EvalReport) -> str:
     c = r.clean_success
     by = ", ".join(f"{k} {x.rate:.1%}" for k, x in r.violations.items())
-    return (f"| {label} | {c.rate:.1%} [{c.low:.1%}, {c.high:.1%}] | {r.success.rate:.1%} | "
-            f"{r.violations_by_attribute['obstacle'].rate:.1%} ({by}) |")
+    return (
+        f"| {label} | {c.rate:.1%} [{c.low:.1%}, {c.high:.1%}] | {r.success.rate:.1%} | "
+        f"{r.violations_by_attribute['obstacle'].rate:.1%} ({by}) |"
+    )
 
 
 def main() -> None:
@@ -65,16 +84,26 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", choices=["cl", "rcl"], default=["cl", "rcl"])
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="the evaluation seed")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="a config override for every training (repeatable)")
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override for every training (repeatable)",
+    )
     parser.add_argument("--task", type=Path, default=TASK, help="the training task (default: %(default)s)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     task = composition_task(THREE)
     shipped = ModuleSet.from_pattern("shipped", str(HERE / "modules" / "ball2d_{attr}.safetensors"), ATTRIBUTES)
     matrix = " (the matrix's evaluation)" if (args.episodes, args.seed) == (400, 1000) else ""
-    lines = [f"Three obstacles, {args.episodes} episodes, seed {args.seed}{matrix}; trained on {args.task.name}", "",
-             "| policy | clean success [95% CI] | success | collisions, any (by obstacle) |", "|---|---|---|---|"]
+    lines = [
+        f"Three obstacles, {args.episodes} episodes, seed {args.seed}{matrix}; trained on {args.task.name}",
+        "",
+        "| policy | clean success [95% CI] | success | collisions, any (by obstacle) |",
+        "|---|---|---|---|",
+    ]
     zero_shot = evaluate(shipped.cascade(THREE, task, order="auto"), episodes=args.episodes, seed=args.seed)
     lines.append(row("zero-shot: the shipped obstacle module bound three times", zero_shot))
     print(lines[-1], flush=True)

@@ -26,6 +26,7 @@ def orders(modules: ModuleSet) -> None:
     """The three instances (stretches 20-35%, 45-60%, 70-85% of the way) bound in other orders."""
     from calnet_core.cascade.evaluate import evaluate
     from calnet_core.tasks.task import TaskSpec
+
     names = ("obstacle",) * 3
     given = composition_task(names).to_dict()
     for perm in [(0, 1, 2), (2, 1, 0), (1, 0, 2), (0, 2, 1)]:
@@ -82,25 +83,29 @@ def main() -> None:
     side = (parts * across[:, None]).sum(-1)
     active = (np.linalg.norm(parts[:, 1:], axis=-1) > 0.05).sum(1)
     print(f"{len(failed)} of {n} episodes do not reach the target; in their last state:")
-    print(f"  median speed {np.median(speed):.3f} m/s, median distance to the target "
-          f"{np.median(np.linalg.norm(goal - ball, axis=1)):.2f} m")
+    print(
+        f"  median speed {np.median(speed):.3f} m/s, median distance to the target {np.median(np.linalg.norm(goal - ball, axis=1)):.2f} m"
+    )
     labels = ["base"] + [b.instance for b in cascade.bindings[1:]]
     for j, label in enumerate(labels):
         print(f"  {label:11s} adds {along[:, j].mean():+.2f} toward the target, {np.abs(side[:, j]).mean():.2f} across (mean)")
-    print(f"  obstacle modules acting (|added| > 0.05): {np.bincount(active, minlength=4).tolist()} "
-          "episodes with 0, 1, 2, 3 of them")
+    print(f"  obstacle modules acting (|added| > 0.05): {np.bincount(active, minlength=4).tolist()} episodes with 0, 1, 2, 3 of them")
     same_side = np.abs(np.sign(side[:, 1:]).sum(1)) == side.shape[1] - 1
-    print(f"  the obstacle modules push to the same side in {same_side.mean():.0%} of them; across the way "
-          f"they add {np.abs(side[:, 1:].sum(1)).mean():.2f} together against {np.abs(side[:, 1:]).sum(1).mean():.2f} "
-          "in sum of sizes (mean)")
+    print(
+        f"  the obstacle modules push to the same side in {same_side.mean():.0%} of them; across the way "
+        f"they add {np.abs(side[:, 1:].sum(1)).mean():.2f} together against {np.abs(side[:, 1:]).sum(1).mean():.2f} "
+        "in sum of sizes (mean)"
+    )
     distance = np.linalg.norm(goal - ball, axis=1)
     for b in cascade.bindings[1:]:
         o = last_obs[b.instance][failed]  # the agent state (8), then the obstacle's position, offset, radius
         rel, radius = o[:, 10:12], o[:, 12]
         gap = np.linalg.norm(rel, axis=1) - radius - env.robot.ee_radius
         ahead = (rel * toward).sum(1) / np.linalg.norm(rel, axis=1) > 0
-        print(f"  {b.instance}: ahead of the ball in {ahead.mean():.0%}, past the target in "
-              f"{(np.linalg.norm(rel, axis=1) > distance).mean():.0%}, median gap to it {np.median(gap):.2f} m")
+        print(
+            f"  {b.instance}: ahead of the ball in {ahead.mean():.0%}, past the target in "
+            f"{(np.linalg.norm(rel, axis=1) > distance).mean():.0%}, median gap to it {np.median(gap):.2f} m"
+        )
     print("episodes not reaching the target, by the length of the way from start to target:")
     failed_mask = ~reached
     for low, high in [(0.0, 0.4), (0.4, 0.6), (0.6, 0.8), (0.8, 1.0), (1.0, 1.4), (1.4, np.inf)]:

@@ -28,17 +28,31 @@ class DoorParams(AttributeParams):
     open_duration: float = Field(1.5, gt=0, le=1e4, description="seconds the door stays open each period")
     randomize_phase: bool = Field(True, description="draw the opening time each episode")
     hit_penalty: float = Field(1.0, ge=0, description="penalty for each step touching the closed door")
-    margin: float = Field(0.0, ge=0, le=1e4, description="training aid: the hit penalty also applies to each step "
-                          "inside the door's box in the last `margin` seconds before it closes, a safety margin "
-                          "in time; a violation is still touching the closed door")
-    margin_robot: bool = Field(False, description="the margin watches the part of the robot's surface nearest "
-                               "the box's centre (an arm's links too), not the end effector's centre")
-    sees_nearest: bool = Field(False, description="add the door's position relative to the nearest point of the "
-                               "robot's surface and that point's distance to the box (an arm's links, not only "
-                               "its end effector, can touch the closed door)")
-    clear_start: bool = Field(True, description="an episode whose robot starts in the doorway (touching or inside "
-                              "the box) starts with the door just opened: closed on the robot at t = 0, it is a hit "
-                              "no policy can avoid")
+    margin: float = Field(
+        0.0,
+        ge=0,
+        le=1e4,
+        description="training aid: the hit penalty also applies to each step "
+        "inside the door's box in the last `margin` seconds before it closes, a safety margin "
+        "in time; a violation is still touching the closed door",
+    )
+    margin_robot: bool = Field(
+        False,
+        description="the margin watches the part of the robot's surface nearest "
+        "the box's centre (an arm's links too), not the end effector's centre",
+    )
+    sees_nearest: bool = Field(
+        False,
+        description="add the door's position relative to the nearest point of the "
+        "robot's surface and that point's distance to the box (an arm's links, not only "
+        "its end effector, can touch the closed door)",
+    )
+    clear_start: bool = Field(
+        True,
+        description="an episode whose robot starts in the doorway (touching or inside "
+        "the box) starts with the door just opened: closed on the robot at t = 0, it is a hit "
+        "no policy can avoid",
+    )
 
     @model_validator(mode="after")
     def _fits(self) -> DoorParams:
@@ -62,8 +76,7 @@ class Door(Attribute):
         spec = mujoco.MjSpec()
         body = spec.worldbody.add_body(name="door", mocap=True)
         h = self.params.half_size
-        body.add_geom(name="panel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[h, h, h],
-                      rgba=[0.25, 0.45, 0.95, 0.45])
+        body.add_geom(name="panel", type=mujoco.mjtGeom.mjGEOM_BOX, size=[h, h, h], rgba=[0.25, 0.45, 0.95, 0.45])
         return spec
 
     def connect(self, spec: mujoco.MjSpec) -> None:
@@ -71,8 +84,7 @@ class Door(Attribute):
 
     def state_fields(self) -> list[StateField]:
         d = self.robot.dim
-        fields = [StateField("door_pos", d), StateField("door_rel", d), StateField("door_open", 1),
-                  StateField("door_time_to_toggle", 1)]
+        fields = [StateField("door_pos", d), StateField("door_rel", d), StateField("door_open", 1), StateField("door_time_to_toggle", 1)]
         if self.params.sees_nearest:
             fields += [StateField("nearest_rel", d), StateField("nearest_gap", 1)]
         return fields

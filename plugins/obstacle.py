@@ -26,28 +26,57 @@ class ObstacleParams(AttributeParams):
     radius: float = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
-    solvable: bool = Field(False, description="keep only placements that leave the robot a way to the target without "
-                           "touching the obstacle (a joint-space roadmap, calnet_core.api.roadmap; for arms, whose links "
-                           "can be cut off from the target by an obstacle near the base)")
-    sees_target: bool = Field(False, description="add the target's position relative to the robot to the "
-                              "obstacle's state (its module then knows whether the obstacle lies before or past the target)")
-    sees_nearest: bool = Field(False, description="add the obstacle's position relative to the nearest point of the "
-                               "robot's surface and the gap to it (an arm's links, not only its end effector)")
-    presence: float = Field(1.0, ge=0, le=1, description="fraction of episodes the obstacle is there; in the others "
-                            "it is put aside (off the plane, as when no place is found): a training aid, with solid = false")
-    solid: bool = Field(True, description="False: a phantom, observed but not there (no contact, no penalty, no "
-                        "violation): a training aid, so that the module trained after it meets another module's pushes")
-    proximity_penalty: float = Field(0.0, ge=0, le=100, description="training aid: penalty per step while any "
-                                     "part of the robot is within proximity_margin of the surface, rising linearly "
-                                     "to this at contact (0: off)")
+    solvable: bool = Field(
+        False,
+        description="keep only placements that leave the robot a way to the target without "
+        "touching the obstacle (a joint-space roadmap, calnet_core.api.roadmap; for arms, whose links "
+        "can be cut off from the target by an obstacle near the base)",
+    )
+    sees_target: bool = Field(
+        False,
+        description="add the target's position relative to the robot to the "
+        "obstacle's state (its module then knows whether the obstacle lies before or past the target)",
+    )
+    sees_nearest: bool = Field(
+        False,
+        description="add the obstacle's position relative to the nearest point of the "
+        "robot's surface and the gap to it (an arm's links, not only its end effector)",
+    )
+    presence: float = Field(
+        1.0,
+        ge=0,
+        le=1,
+        description="fraction of episodes the obstacle is there; in the others "
+        "it is put aside (off the plane, as when no place is found): a training aid, with solid = false",
+    )
+    solid: bool = Field(
+        True,
+        description="False: a phantom, observed but not there (no contact, no penalty, no "
+        "violation): a training aid, so that the module trained after it meets another module's pushes",
+    )
+    proximity_penalty: float = Field(
+        0.0,
+        ge=0,
+        le=100,
+        description="training aid: penalty per step while any "
+        "part of the robot is within proximity_margin of the surface, rising linearly "
+        "to this at contact (0: off)",
+    )
     proximity_margin: float = Field(0.1, gt=0, le=5, description="distance from the surface where the proximity penalty starts (m)")
-    margin: float = Field(0.0, ge=0, le=5, description="training aid: any part of the robot within this of the "
-                          "surface counts as touching for the collision penalty and terminate_on_collision, a "
-                          "safety margin (m; the violation stays actual contact)")
+    margin: float = Field(
+        0.0,
+        ge=0,
+        le=5,
+        description="training aid: any part of the robot within this of the "
+        "surface counts as touching for the collision penalty and terminate_on_collision, a "
+        "safety margin (m; the violation stays actual contact)",
+    )
     placement: Literal["between", "way", "uniform", "fixed"] = Field(
-        "between", description="'between': on the way from the start to the target, with jitter; 'way': on the "
+        "between",
+        description="'between': on the way from the start to the target, with jitter; 'way': on the "
         "way from the robot's home to the target, the same at every random level (never moved aside: a start "
-        "may fall in it); 'uniform': anywhere in the workspace; 'fixed': at `position`")
+        "may fall in it); 'uniform': anywhere in the workspace; 'fixed': at `position`",
+    )
     position: Position | None = Field(None, description="the position for placement='fixed'")
     between_range: tuple[Fraction, Fraction] = Field((0.3, 0.7), description="fraction of the way from start to target")
     jitter: float = Field(0.1, ge=0, le=5, description="sideways jitter for 'between' placement (m)")
@@ -76,8 +105,14 @@ class Obstacle(Attribute):
         spec = mujoco.MjSpec()
         body = spec.worldbody.add_body(name="obstacle", mocap=True)
         solid = self.params.solid
-        body.add_geom(name="ball", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.params.radius, 0, 0],
-                      rgba=[0.85, 0.25, 0.2, 1.0 if solid else 0.25], contype=int(solid), conaffinity=int(solid))
+        body.add_geom(
+            name="ball",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[self.params.radius, 0, 0],
+            rgba=[0.85, 0.25, 0.2, 1.0 if solid else 0.25],
+            contype=int(solid),
+            conaffinity=int(solid),
+        )
         return spec
 
     def connect(self, spec: mujoco.MjSpec) -> None:
@@ -120,12 +155,14 @@ class Obstacle(Attribute):
             points = sim.plane(points)
             # clear of the whole robot as it starts (not only its end effector: an arm's links
             # would start inside the obstacle), and of the target
-            ok = ((self.robot.surface_distance(ids[todo], points) > p.radius + p.clearance)
-                  & (np.linalg.norm(points - goal[todo], axis=1) > keep_out - self.robot.ee_radius))
+            ok = (self.robot.surface_distance(ids[todo], points) > p.radius + p.clearance) & (
+                np.linalg.norm(points - goal[todo], axis=1) > keep_out - self.robot.ee_radius
+            )
             if p.solvable and ok.any():
                 fine = np.flatnonzero(ok)
-                ok[fine] = self.robot.roadmap().reachable(self.robot.qpos[ids[todo[fine]]], goal[todo[fine]],
-                                                          self.robot.ee_radius + SOLVABLE_TOUCH, points[fine], p.radius)
+                ok[fine] = self.robot.roadmap().reachable(
+                    self.robot.qpos[ids[todo[fine]]], goal[todo[fine]], self.robot.ee_radius + SOLVABLE_TOUCH, points[fine], p.radius
+                )
             placed[todo[ok]] = points[ok]
             todo = todo[~ok]
             if not len(todo):
@@ -147,10 +184,7 @@ class Obstacle(Attribute):
         rewards = {"collision": -p.collision_penalty * near}
         if p.proximity_penalty > 0:
             rewards["proximity"] = -p.proximity_penalty * np.clip(1.0 - gap / p.proximity_margin, 0.0, 1.0)
-        return AttributeStep(
-            rewards=rewards,
-            terminated=near if self.params.terminate_on_collision else None,
-            violation=touching)
+        return AttributeStep(rewards=rewards, terminated=near if self.params.terminate_on_collision else None, violation=touching)
 
     def present(self, sim: Sim) -> np.ndarray:
         """Put aside (no place found, or absent by ``presence``), the obstacle is not in the episode."""

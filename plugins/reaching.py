@@ -33,8 +33,9 @@ class Reaching(Attribute):
     def mjcf(self) -> mujoco.MjSpec:
         spec = mujoco.MjSpec()
         body = spec.worldbody.add_body(name="target", mocap=True)
-        geom = body.add_geom(name="target", type=mujoco.mjtGeom.mjGEOM_SPHERE,
-                             size=[self.params.target_radius, 0, 0], rgba=[0.2, 0.8, 0.3, 0.8])
+        geom = body.add_geom(
+            name="target", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.params.target_radius, 0, 0], rgba=[0.2, 0.8, 0.3, 0.8]
+        )
         geom.contype = 0  # a goal, not an obstacle
         geom.conaffinity = 0
         return spec
@@ -75,7 +76,9 @@ class Reaching(Attribute):
         return AttributeStep(
             rewards={"success": self.params.success_reward * reached, "shaping": shaping},
             terminated=reached if self.params.terminate_on_success else None,
-            success=reached, info={"distance": distance})
+            success=reached,
+            info={"distance": distance},
+        )
 
     def observe(self, sim: Sim) -> np.ndarray:
         d = self.robot.dim

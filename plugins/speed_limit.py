@@ -23,17 +23,22 @@ class SpeedLimitParams(AttributeParams):
     randomize_phase: bool = True
     penalty: float = Field(0.1, ge=0, description="penalty for each step over the limit")
     excess_penalty: float = Field(1.0, ge=0, description="penalty per m/s over the limit, each step")
-    margin: float = Field(0.0, ge=0, le=100, description="the penalties start this far (m/s) below the limit, a "
-                          "safety margin learnt in training; a violation is still a speed over the limit itself")
+    margin: float = Field(
+        0.0,
+        ge=0,
+        le=100,
+        description="the penalties start this far (m/s) below the limit, a "
+        "safety margin learnt in training; a violation is still a speed over the limit itself",
+    )
 
     @model_validator(mode="after")
     def _positive(self) -> SpeedLimitParams:
         if self.amplitude >= self.base:
-            raise ValueError(f"amplitude must be below base so the limit stays positive, found "
-                             f"{self.amplitude} >= {self.base}")
+            raise ValueError(f"amplitude must be below base so the limit stays positive, found {self.amplitude} >= {self.base}")
         if self.margin >= self.base - self.amplitude:
-            raise ValueError(f"margin must be below the lowest limit (base - amplitude = "
-                             f"{self.base - self.amplitude:g}), found {self.margin}")
+            raise ValueError(
+                f"margin must be below the lowest limit (base - amplitude = {self.base - self.amplitude:g}), found {self.margin}"
+            )
         return self
 
 
@@ -71,7 +76,9 @@ class SpeedLimit(Attribute):
         penalized = np.maximum(speed - (limit - p.margin), 0.0)  # = excess without a margin
         return AttributeStep(
             rewards={"over_limit": -(p.penalty * (penalized > 0) + p.excess_penalty * penalized)},
-            violation=excess > 0, info={"excess": excess})
+            violation=excess > 0,
+            info={"excess": excess},
+        )
 
     def observe(self, sim: Sim) -> np.ndarray:
         limit, rate = self.limit(sim)

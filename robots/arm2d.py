@@ -33,22 +33,39 @@ class Arm2D(Robot):
         spec = mujoco.MjSpec()
         spec.compiler.degree = False  # joint ranges below are in radians
         base = spec.worldbody.add_body(name="base", pos=[0, 0, self.plane_z])
-        pillar = base.add_geom(name="pillar", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.05, 0.03, 0],
-                               rgba=[0.3, 0.3, 0.35, 1])
+        pillar = base.add_geom(name="pillar", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[0.05, 0.03, 0], rgba=[0.3, 0.3, 0.35, 1])
         pillar.contype = 0
         pillar.conaffinity = 0
         parent = base
         ranges = ([-math.pi, math.pi], [-2.7, 2.7])
         for i, (joint, length, rng) in enumerate(zip(self.joints, LINKS, ranges, strict=True)):
             body = parent.add_body(name=f"link{i + 1}", pos=[0, 0, 0] if i == 0 else [LINKS[i - 1], 0, 0])
-            body.add_joint(name=joint, type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1], damping=0.2,
-                           range=rng, limited=mujoco.mjtLimited.mjLIMITED_TRUE, armature=0.01)
-            body.add_geom(name=f"link{i + 1}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                          fromto=[0, 0, 0, length, 0, 0], size=[0.025, 0, 0], mass=0.5,
-                          rgba=[0.35, 0.55, 0.85, 1])
+            body.add_joint(
+                name=joint,
+                type=mujoco.mjtJoint.mjJNT_HINGE,
+                axis=[0, 0, 1],
+                damping=0.2,
+                range=rng,
+                limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+                armature=0.01,
+            )
+            body.add_geom(
+                name=f"link{i + 1}",
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                fromto=[0, 0, 0, length, 0, 0],
+                size=[0.025, 0, 0],
+                mass=0.5,
+                rgba=[0.35, 0.55, 0.85, 1],
+            )
             parent = body
-        parent.add_geom(name="fingertip", type=mujoco.mjtGeom.mjGEOM_SPHERE, pos=[LINKS[-1], 0, 0],
-                        size=[self.ee_radius, 0, 0], mass=0.05, rgba=[0.95, 0.4, 0.7, 1])
+        parent.add_geom(
+            name="fingertip",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            pos=[LINKS[-1], 0, 0],
+            size=[self.ee_radius, 0, 0],
+            mass=0.05,
+            rgba=[0.95, 0.4, 0.7, 1],
+        )
         parent.add_site(name="ee", pos=[LINKS[-1], 0, 0])
         return spec  # actuators and state sensors: Robot.build adds them
 

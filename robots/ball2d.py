@@ -32,10 +32,15 @@ class Ball2D(Robot):
         spec.compiler.degree = False  # joint ranges below are in radians
         base = spec.worldbody.add_body(name="base", pos=[0, 0, self.plane_z])
         for joint, axis in zip(self.joints, ([1, 0, 0], [0, 1, 0]), strict=True):
-            base.add_joint(name=joint, type=mujoco.mjtJoint.mjJNT_SLIDE, axis=axis, damping=2.0,
-                           range=[-HALF_EXTENT, HALF_EXTENT], limited=mujoco.mjtLimited.mjLIMITED_TRUE)
-        base.add_geom(name="ball", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.ee_radius, 0, 0],
-                      mass=1.0, rgba=[0.95, 0.4, 0.7, 1])
+            base.add_joint(
+                name=joint,
+                type=mujoco.mjtJoint.mjJNT_SLIDE,
+                axis=axis,
+                damping=2.0,
+                range=[-HALF_EXTENT, HALF_EXTENT],
+                limited=mujoco.mjtLimited.mjLIMITED_TRUE,
+            )
+        base.add_geom(name="ball", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[self.ee_radius, 0, 0], mass=1.0, rgba=[0.95, 0.4, 0.7, 1])
         base.add_site(name="ee")
         return spec  # actuators and state sensors: Robot.build adds them
 

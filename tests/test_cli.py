@@ -24,20 +24,25 @@ def test_plugins_json_lists_robots_and_attributes():
 
 def test_show_renders_and_writes_the_task(tmp_path):
     image, task = tmp_path / "task.png", tmp_path / "task.toml"
-    result = runner.invoke(app, ["show", "reaching", "obstacle", "obstacle", "--robot", "arm2d",
-                                 "--image", str(image), "--save-task", str(task), "--steps", "5"])
+    result = runner.invoke(
+        app,
+        ["show", "reaching", "obstacle", "obstacle", "--robot", "arm2d", "--image", str(image), "--save-task", str(task), "--steps", "5"],
+    )
     assert result.exit_code == 0, result.output
     assert image.stat().st_size > 1000 and "obstacle_1" in task.read_text()
     again = runner.invoke(app, ["show", "--task", str(task), "--steps", "2"])
     assert again.exit_code == 0 and "obstacle_1" in again.stdout
 
 
-@pytest.mark.parametrize("args, message", [
-    (["show", "reaching", "obstcle"], "Did you mean 'obstacle'?"),
-    (["show", "--robot", "ball3d"], "Did you mean 'ball2d'?"),
-    (["show", "obstacle"], "must be a base attribute"),
-    (["show", "--task", "/no/such/task.toml"], "cannot read task file"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["show", "reaching", "obstcle"], "Did you mean 'obstacle'?"),
+        (["show", "--robot", "ball3d"], "Did you mean 'ball2d'?"),
+        (["show", "obstacle"], "must be a base attribute"),
+        (["show", "--task", "/no/such/task.toml"], "cannot read task file"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(args, message):
     proc = subprocess.run([sys.executable, "-m", "calnet_cli.main", *args], capture_output=True, text=True)
     assert proc.returncode == 2
@@ -61,16 +66,23 @@ def test_outputs_are_never_overwritten_without_force(tmp_path):
     assert task.read_text() == "keep me"
     assert runner.invoke(app, ["show", "--save-task", str(task), "--steps", "1", "--force"]).exit_code == 0
     assert "ball2d" in task.read_text()
-    _fails(["assemble", "examples/modules/ball2d_base.safetensors", "--out", str(tmp_path), "--force"],
-           "is a directory; expected a cascade file path")
+    _fails(
+        ["assemble", "examples/modules/ball2d_base.safetensors", "--out", str(tmp_path), "--force"],
+        "is a directory; expected a cascade file path",
+    )
     assert [p.name for p in tmp_path.iterdir()] == ["task.toml"]  # no .partial left behind
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--random-level", "nan"], "finite"), (["--random-level", "2"], "less than or equal to 1"),
-    (["--num-envs", "0"], "'--num-envs'"), (["--num-envs", "100000000"], "'--num-envs'"),
-    (["--episodes", "-3"], "'--episodes'"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--random-level", "nan"], "finite"),
+        (["--random-level", "2"], "less than or equal to 1"),
+        (["--num-envs", "0"], "'--num-envs'"),
+        (["--num-envs", "100000000"], "'--num-envs'"),
+        (["--episodes", "-3"], "'--episodes'"),
+    ],
+)
 def test_eval_options_are_checked_not_clamped(args, message):
     _fails(["eval", "examples/modules/ball2d_base.safetensors", *args], message)
 
@@ -81,8 +93,23 @@ def test_show_refuses_a_negative_step_count():
 
 def test_force_starts_a_run_folder_clean_and_never_deletes_foreign_files(tmp_path):
     run = tmp_path / "run"
-    args = ["train", "base", "--out", str(run), "--steps", "2048", "-q", "-s", "ppo.num_envs=16",
-            "-s", "ppo.minibatch_size=256", "-s", "checkpoint_every=1", "-s", "curriculum.enabled=false"]
+    args = [
+        "train",
+        "base",
+        "--out",
+        str(run),
+        "--steps",
+        "2048",
+        "-q",
+        "-s",
+        "ppo.num_envs=16",
+        "-s",
+        "ppo.minibatch_size=256",
+        "-s",
+        "checkpoint_every=1",
+        "-s",
+        "curriculum.enabled=false",
+    ]
     assert runner.invoke(app, args).exit_code == 0
     old = sorted(p.name for p in (run / "checkpoints").glob("iter_*"))
     assert old == ["iter_00001.safetensors", "iter_00002.safetensors"]

@@ -44,8 +44,7 @@ def test_gate_sparsity_closes_the_gate_when_nothing_pays_for_it():
     optimizer = torch.optim.Adam([*policy.parameters(), *value.parameters()], lr=cfg.learning_rate)
     with torch.no_grad():
         before = float(policy.gate_value(rollout.policy_in).mean())
-    stats = ppo_update(policy, value, optimizer, rollout, zeros, zeros, cfg, torch.Generator().manual_seed(0),
-                       gate_sparsity=1.0)
+    stats = ppo_update(policy, value, optimizer, rollout, zeros, zeros, cfg, torch.Generator().manual_seed(0), gate_sparsity=1.0)
     with torch.no_grad():
         after = float(policy.gate_value(rollout.policy_in).mean())
     assert 0.0 < stats["gate"] < 1.0
@@ -130,6 +129,7 @@ def test_a_module_sets_task_params_reach_every_instance_of_the_attribute():
 
 def test_braking_is_the_part_of_the_output_against_the_previous_action():
     from calnet_core.learn.collector import braking
+
     prev = torch.tensor([[1.0, 0.0], [1.0, 0.0], [1.0, 0.0], [0.0, 0.0], [0.6, 0.8]])
     out = torch.tensor([[-0.3, 0.0], [0.0, 0.5], [0.4, -0.2], [-1.0, 1.0], [-0.6, -0.8]])
     torch.testing.assert_close(braking(out, prev), torch.tensor([0.3, 0.0, 0.0, 0.0, 1.0]))
@@ -139,18 +139,39 @@ def test_penalty_options_are_validated_and_the_schedule_is_followed():
     from calnet_core.learn.config import defaults_for
     from calnet_core.learn.train import train_attribute, train_base
     from calnet_core.util.errors import ConfigError
+
     with pytest.raises(ConfigError, match="penalty_on"):
         TrainConfig.load(None, ["compensate.penalty_on=everything"])
     with pytest.raises(ConfigError, match="prev_noise_corr"):
         TrainConfig.load(None, ["compensate.prev_noise_corr=1.0"])
-    tiny = ["total_steps=512", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=1",
-            "curriculum.hold_iterations=0", "min_steps=512"]
+    tiny = [
+        "total_steps=512",
+        "ppo.num_envs=8",
+        "ppo.rollout_steps=16",
+        "ppo.minibatch_size=64",
+        "ppo.epochs=1",
+        "curriculum.hold_iterations=0",
+        "min_steps=512",
+    ]
     base = train_base(TrainConfig.load(None, tiny, defaults_for("base")), progress=False)
     from calnet_core.cascade.chain import Cascade
-    cfg = TrainConfig.load(None, [*tiny, 'attribute={name="obstacle"}', "compensate.action_penalty=0.0",
-                                  "compensate.action_penalty_end=0.4", "compensate.penalty_on=weighted",
-                                  "compensate.prev_noise=0.2", "compensate.prev_noise_prob=1.0", "net.gate=true",
-                                  "compensate.gate_sparsity=0.1", "compensate.brake_penalty=0.5"], defaults_for("attribute"))
+
+    cfg = TrainConfig.load(
+        None,
+        [
+            *tiny,
+            'attribute={name="obstacle"}',
+            "compensate.action_penalty=0.0",
+            "compensate.action_penalty_end=0.4",
+            "compensate.penalty_on=weighted",
+            "compensate.prev_noise=0.2",
+            "compensate.prev_noise_prob=1.0",
+            "net.gate=true",
+            "compensate.gate_sparsity=0.1",
+            "compensate.brake_penalty=0.5",
+        ],
+        defaults_for("attribute"),
+    )
     result = train_attribute(cfg, Cascade.of_base(base.module), progress=False)
     penalties = [row["action_penalty"] for row in result.metrics]
     assert penalties == pytest.approx([0.4 * k / 4 for k in range(4)])
@@ -161,8 +182,11 @@ def test_penalty_options_are_validated_and_the_schedule_is_followed():
 def test_task_params_parse_toml_values_and_refuse_what_is_not_attribute_key_value():
     from calnet_core.apps.composition import parse_task_params
     from calnet_core.util.errors import ConfigError
+
     assert parse_task_params(["obstacle.sees_target=true", "obstacle.between_range=[0.2, 0.8]", "door.period=3"]) == {
-        "obstacle": {"sees_target": True, "between_range": [0.2, 0.8]}, "door": {"period": 3}}
+        "obstacle": {"sees_target": True, "between_range": [0.2, 0.8]},
+        "door": {"period": 3},
+    }
     for bad in ("obstacle.sees_target", "sees_target=true", "obstacle.=1"):
         with pytest.raises(ConfigError, match="expected ATTRIBUTE.KEY=VALUE"):
             parse_task_params([bad])
@@ -189,11 +213,13 @@ def test_the_three_obstacle_reference_trains_on_the_matrix_s_task_with_the_modul
     obstacle module's training reward (shaped reaching, a collision ending the episode; the module's
     collision cost of 10 since is not in the reference, which was trained at the default 1)."""
     from calnet_core.tasks.task import TaskSpec
+
     ref = TaskSpec.load(Path(__file__).parents[1] / "examples" / "tasks" / "ball2d_three_obstacles_shaped.toml")
     three = composition_task(("obstacle",) * 3)
     assert [(a.id, a.name) for a in ref.attributes] == [(a.id, a.name) for a in three.attributes]
-    assert [tuple(a.params["between_range"]) for a in ref.attributes[1:]] == \
-           [tuple(a.params["between_range"]) for a in three.attributes[1:]]
+    assert [tuple(a.params["between_range"]) for a in ref.attributes[1:]] == [
+        tuple(a.params["between_range"]) for a in three.attributes[1:]
+    ]
     assert all(a.params["terminate_on_collision"] is True for a in ref.attributes[1:])
     assert ref.attributes[0].params == {"shaping": 2.0}
     shipped = PolicyModule.load(Path(__file__).parents[1] / "examples" / "modules" / "ball2d_obstacle.safetensors")
@@ -202,23 +228,38 @@ def test_the_three_obstacle_reference_trains_on_the_matrix_s_task_with_the_modul
     # the same task at the shipped module's own collision cost
     same_care = TaskSpec.load(Path(__file__).parents[1] / "examples" / "tasks" / "ball2d_three_obstacles_penalty30.toml")
     assert [(a.id, a.name) for a in same_care.attributes] == [(a.id, a.name) for a in ref.attributes]
-    assert [{k: v for k, v in a.params.items() if k != "collision_penalty"} for a in same_care.attributes] == \
-           [a.params for a in ref.attributes]
+    assert [{k: v for k, v in a.params.items() if k != "collision_penalty"} for a in same_care.attributes] == [
+        a.params for a in ref.attributes
+    ]
     assert {a.params["collision_penalty"] for a in same_care.attributes[1:]} == {trained_on["obstacle"]["collision_penalty"]}
 
 
 def _report(clean: float, violations: dict[str, float]) -> EvalReport:
     r = lambda x: Rate(rate=x, low=x, high=x, count=int(100 * x))  # noqa: E731
     m = Mean(mean=0.0, low=0.0, high=0.0)
-    return EvalReport(clean_success=r(clean), success=r(1.0), task={}, episodes=100, deterministic=True,
-                      random_level=1.0, seed=0, episode_return=m, episode_length=m, violations={},
-                      violations_by_attribute={k: r(v) for k, v in violations.items()}, labels={}, instances={})
+    return EvalReport(
+        clean_success=r(clean),
+        success=r(1.0),
+        task={},
+        episodes=100,
+        deterministic=True,
+        random_level=1.0,
+        seed=0,
+        episode_return=m,
+        episode_length=m,
+        violations={},
+        violations_by_attribute={k: r(v) for k, v in violations.items()},
+        labels={},
+        instances={},
+    )
 
 
 def test_targets_need_clean_success_and_each_violation_near_its_module_alone():
     alone = _report(0.9, {"obstacle": 0.03})
-    cells = [Cell(names=("obstacle",), cascade=alone, base_alone=alone),
-             Cell(names=("door",), cascade=_report(0.9, {"door": 0.08}), base_alone=alone)]
+    cells = [
+        Cell(names=("obstacle",), cascade=alone, base_alone=alone),
+        Cell(names=("door",), cascade=_report(0.9, {"door": 0.08}), base_alone=alone),
+    ]
     rates = alone_rates(cells)
     assert rates == {"obstacle": 0.03, "door": 0.08}
     ok = Cell(names=("obstacle", "door"), cascade=_report(0.86, {"obstacle": 0.07, "door": 0.1}), base_alone=alone)
@@ -235,8 +276,16 @@ def tiny_set():
     from calnet_core.cascade.chain import Cascade
     from calnet_core.learn.config import defaults_for
     from calnet_core.learn.train import train_attribute, train_base
-    tiny = ["total_steps=256", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=1",
-            "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=128"]
+
+    tiny = [
+        "total_steps=256",
+        "ppo.num_envs=8",
+        "ppo.rollout_steps=16",
+        "ppo.minibatch_size=64",
+        "ppo.epochs=1",
+        "curriculum.hold_iterations=0",
+        "compensate.weight_ramp_steps=128",
+    ]
     base = train_base(TrainConfig.load(None, tiny, defaults_for("base")), progress=False).module
     out = {"base": base}
     for name in ("obstacle", "speed_limit"):
@@ -249,6 +298,7 @@ def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragili
     from calnet_core.cascade.assemble import assemble
     from calnet_core.cascade.chain import load_cascade
     from calnet_core.cascade.ordering import activity, fragility
+
     base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
     assert obstacle.meta.activity == pytest.approx(activity(obstacle, base)) and obstacle.meta.activity > 0
     assert obstacle.meta.fragility == pytest.approx(fragility(obstacle, base))  # recorded as measured
@@ -270,6 +320,7 @@ def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragili
 def test_auto_order_tries_the_orders_of_modules_whose_fragilities_it_cannot_tell_apart(tiny_set):
     from calnet_core.cascade import ordering
     from calnet_core.cascade.assemble import assemble
+
     assert ordering.tied_groups([3, 1, 2, 4], {3: 0.0, 1: 0.05, 2: 0.3, 4: 0.39}) == [[3, 1], [2, 4]]
     assert ordering.tied_groups([1, 2, 3], {1: 0.0, 2: 0.08, 3: 0.16}) == [[1, 2, 3]]  # a run, not pairs
     base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
@@ -289,10 +340,13 @@ def test_fragility_of_the_shipped_modules_puts_the_speed_limit_last():
 
     from calnet_core.cascade.ordering import fragility
     from calnet_core.policy.module import PolicyModule
+
     modules = Path(__file__).parent.parent / "examples" / "modules"
     base = PolicyModule.load(modules / "ball2d_base.safetensors")
-    frag = {a: fragility(PolicyModule.load(modules / f"ball2d_{a}.safetensors"), base, episodes=50)
-            for a in ("obstacle", "speed_limit", "force_disturbance")}
+    frag = {
+        a: fragility(PolicyModule.load(modules / f"ball2d_{a}.safetensors"), base, episodes=50)
+        for a in ("obstacle", "speed_limit", "force_disturbance")
+    }
     assert frag["force_disturbance"] == 0.0  # no violations to break
     assert frag["speed_limit"] > frag["obstacle"] + 0.2
 
@@ -301,6 +355,7 @@ def test_search_order_tries_every_order_and_keeps_the_best(tiny_set):
     from calnet_core.cascade import ordering
     from calnet_core.cascade.assemble import assemble
     from calnet_core.util.errors import IncompatibleError
+
     base, obstacle, speed = tiny_set["base"], tiny_set["obstacle"], tiny_set["speed_limit"]
     task = composition_task(("obstacle", "speed_limit"))
     given = assemble(base, [obstacle, speed], task)
@@ -321,10 +376,10 @@ def test_a_cascade_skips_the_module_of_an_obstacle_that_is_not_in_the_episode():
     from calnet_core.cascade.assemble import assemble
     from calnet_core.cascade.chain import Cascade
     from calnet_core.tasks.task import AttributeSpec, TaskSpec
+
     root = "examples/modules/ball2d_"
     base, obstacle = PolicyModule.load(root + "base.safetensors"), PolicyModule.load(root + "obstacle.safetensors")
-    task = TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"),
-                                                AttributeSpec(name="obstacle", params={"presence": 0.5})])
+    task = TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"presence": 0.5})])
     cascade = assemble(base, [obstacle], task)
     env = BatchEnv(task, num_envs=64, seed=0)
     obs, _ = env.reset(seed=0)
@@ -346,22 +401,24 @@ def test_calnet_assemble_says_how_auto_ordered_the_shipped_obstacle_and_door(tmp
 
     from calnet_cli.main import app
     from calnet_core.cascade.chain import load_cascade
+
     modules = str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{}.safetensors")
     out = tmp_path / "c.safetensors"
-    r = CliRunner().invoke(app, ["assemble", modules.format("base"), modules.format("door"), modules.format("obstacle"),
-                                 "--order", "auto", "--out", str(out)])
+    r = CliRunner().invoke(
+        app, ["assemble", modules.format("base"), modules.format("door"), modules.format("obstacle"), "--order", "auto", "--out", str(out)]
+    )
     assert r.exit_code == 0, r.output
     text = " ".join(r.output.split())
     assert "fragility: door 0.16, obstacle 0.14" in text and "too close to tell apart" in text
     order = load_cascade(out).order
-    assert order["tied"] == [["obstacle", "door"]] and set(order["clean_success"]) == {"obstacle > door",
-                                                                                        "door > obstacle"}
+    assert order["tied"] == [["obstacle", "door"]] and set(order["clean_success"]) == {"obstacle > door", "door > obstacle"}
     chosen = " > ".join(b.instance for b in load_cascade(out).bindings[1:])
     assert order["clean_success"][chosen] == max(order["clean_success"].values())
 
 
 def _three_obstacles_cascade(instances):
     from calnet_core.cascade.assemble import assemble
+
     root = Path(__file__).parent.parent / "examples" / "modules"
     base, obstacle = (PolicyModule.load(root / f"ball2d_{n}.safetensors") for n in ("base", "obstacle"))
     names = ("obstacle",) * 3
@@ -370,6 +427,7 @@ def _three_obstacles_cascade(instances):
 
 def _obs(cascade, seed=0):
     from calnet_core import BatchEnv
+
     env = BatchEnv(cascade.task, num_envs=32, seed=seed)
     obs, _ = env.reset(seed=seed)
     return obs
@@ -396,6 +454,7 @@ def test_instances_of_one_module_share_the_action_before_them_and_their_correcti
 
 def test_with_a_shared_input_the_order_of_one_module_s_instances_does_not_matter():
     from calnet_core.cascade.chain import Cascade
+
     for instances in ("shared", "series"):
         c = _three_obstacles_cascade(instances)
         obs = _obs(c, seed=3)
@@ -409,10 +468,18 @@ def test_a_run_ends_where_another_module_comes_and_upto_ends_a_run_early():
     correction; ``upto`` (the action of the first bindings) clips where it stops."""
     from calnet_core.cascade.assemble import assemble
     from calnet_core.tasks.task import AttributeSpec, TaskSpec
+
     root = Path(__file__).parent.parent / "examples" / "modules"
     base, obstacle, door = (PolicyModule.load(root / f"ball2d_{n}.safetensors") for n in ("base", "obstacle", "door"))
-    task = TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle"),
-                                                AttributeSpec(name="door"), AttributeSpec(name="obstacle")])
+    task = TaskSpec(
+        robot="ball2d",
+        attributes=[
+            AttributeSpec(name="reaching"),
+            AttributeSpec(name="obstacle"),
+            AttributeSpec(name="door"),
+            AttributeSpec(name="obstacle"),
+        ],
+    )
     shared, series = (assemble(base, [obstacle, door], task, instances=i) for i in ("shared", "series"))
     assert [shared.modules[b.module].meta.attribute for b in shared.bindings[1:]] == ["obstacle", "door", "obstacle"]
     obs = _obs(shared)
@@ -429,6 +496,7 @@ def test_the_cascade_file_records_how_instances_are_fed_and_older_files_read_as_
     from calnet_core.cascade.chain import load_cascade
     from calnet_core.policy.module import read_file, write_file
     from calnet_core.util.errors import IncompatibleError, ModuleFileError
+
     for instances in ("shared", "series"):
         path = _three_obstacles_cascade(instances).save(tmp_path / f"{instances}.safetensors")
         assert load_cascade(path).instances == instances
@@ -449,9 +517,15 @@ def test_calnet_assemble_records_how_instances_are_fed_and_refuses_another_word(
 
     from calnet_cli.main import app
     from calnet_core.cascade.chain import load_cascade
+
     root = Path(__file__).parent.parent / "examples"
-    args = ["assemble", str(root / "modules" / "ball2d_base.safetensors"), str(root / "modules" / "ball2d_obstacle.safetensors"),
-            "--task", str(root / "tasks" / "ball2d_two_obstacles.toml")]
+    args = [
+        "assemble",
+        str(root / "modules" / "ball2d_base.safetensors"),
+        str(root / "modules" / "ball2d_obstacle.safetensors"),
+        "--task",
+        str(root / "tasks" / "ball2d_two_obstacles.toml"),
+    ]
     for extra, want in (([], "shared"), (["--instances", "series"], "series")):
         out = tmp_path / f"{want}.safetensors"
         r = CliRunner().invoke(app, [*args, "--out", str(out), *extra])

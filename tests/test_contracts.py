@@ -18,6 +18,7 @@ def _plugin(*classes):
         def calnet_register_attributes(self, register):
             for cls in classes:
                 register(cls)
+
     return Plugin()
 
 
@@ -83,13 +84,16 @@ class Crashes(Attribute):
         raise ZeroDivisionError("division by zero")
 
 
-@pytest.mark.parametrize("cls, when, message", [
-    (WrongWidth, "reset", r"observe must return an array of shape \(3, 1\) as its state_fields\(\) declare, found \(3, 5\)"),
-    (UndeclaredTerm, "step", r"reward terms \['other'\] that reward_terms does not declare"),
-    (HiddenViolation, "step", "has_violation is False but after_step returned a violation"),
-    (WrongShape, "step", r"rewards\['r'\] must have shape \(3,\), found \(4,\)"),
-    (Crashes, "step", "after_step raised ZeroDivisionError: division by zero"),
-])
+@pytest.mark.parametrize(
+    "cls, when, message",
+    [
+        (WrongWidth, "reset", r"observe must return an array of shape \(3, 1\) as its state_fields\(\) declare, found \(3, 5\)"),
+        (UndeclaredTerm, "step", r"reward terms \['other'\] that reward_terms does not declare"),
+        (HiddenViolation, "step", "has_violation is False but after_step returned a violation"),
+        (WrongShape, "step", r"rewards\['r'\] must have shape \(3,\), found \(4,\)"),
+        (Crashes, "step", "after_step raised ZeroDivisionError: division by zero"),
+    ],
+)
 def test_run_time_contracts_name_the_instance_and_the_plugin(cls, when, message):
     registry = load_registry(extra_plugins=[(cls.name, _plugin(cls))])
     env = _env(cls.name, registry)
@@ -111,11 +115,13 @@ NoDocs.__doc__ = None
 
 def test_calnet_plugins_lists_a_plugin_without_description_or_docstring(monkeypatch):
     from calnet_cli.main import app
+
     registry = load_registry(extra_plugins=[("no_docs", _plugin(NoDocs))])
     monkeypatch.setattr("calnet_core.tasks.registry._REGISTRY", registry)
     result = CliRunner().invoke(app, ["plugins", "--json"])
     assert result.exit_code == 0, result.output
     import json
+
     rows = {p["name"]: p for p in json.loads(result.stdout)["plugins"]}
     assert rows["no_docs"]["description"] == "" and {"reaching", "ball2d"} <= set(rows)
 
@@ -138,6 +144,7 @@ def test_unknown_attribute_errors_name_the_plugins_that_failed_to_load():
 @pytest.mark.parametrize("reserved", ["all", "obs"])
 def test_reserved_instance_ids_are_refused_in_tasks(reserved):
     from calnet_core.util.errors import TaskFileError
+
     with pytest.raises(TaskFileError, match=f"attribute id '{reserved}' is reserved"):
         TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching", "id": reserved}]})
 
@@ -150,6 +157,7 @@ def test_module_scope_is_explicit_and_old_files_still_load(tmp_path):
 
     from calnet_core.cascade.chain import FlatPolicy, load_policy
     from calnet_core.policy.module import PolicyModule, read_file
+
     tensors, meta = read_file("examples/modules/ball2d_base.safetensors")
     assert PolicyModule.load("examples/modules/ball2d_base.safetensors").meta.scope == "instance"
     old = {k: v for k, v in meta.items() if k != "scope"}
@@ -173,6 +181,7 @@ def _versioned(api):
 def test_a_plugin_for_another_major_api_version_is_refused_and_a_newer_minor_warns():
     from calnet_core import PLUGIN_API
     from calnet_core.tasks.registry import PluginAPIWarning
+
     assert PLUGIN_API.split(".")[0] == "1"
     registry = load_registry(extra_plugins=[("future", _versioned("2.0"))])
     (broken,) = [b for b in registry.broken if b.plugin == "future"]
@@ -188,6 +197,7 @@ def test_a_plugin_for_another_major_api_version_is_refused_and_a_newer_minor_war
 def test_the_built_in_plugins_state_the_api_they_are_written_for():
     import importlib
     import importlib.metadata as md
+
     for ep in md.entry_points(group="calnet"):
         if ep.dist is not None and ep.dist.name == "calnet":
             assert importlib.import_module(ep.value).CALNET_PLUGIN_API == "1.0", ep.value
@@ -199,6 +209,7 @@ def test_gymnasium_ids_come_from_the_registry_for_any_robot():
     from calnet_core import Robot, RobotParams
     from calnet_core.adapters.gym_env import register_envs, robot_id
     from calnet_robots.ball2d import Ball2D
+
     assert [robot_id(n) for n in ("ball2d", "arm3d", "my_arm", "x")] == ["Ball2D", "Arm3D", "MyArm", "X"]
 
     class Puck(Ball2D):
@@ -208,6 +219,7 @@ def test_gymnasium_ids_come_from_the_registry_for_any_robot():
         @hookimpl
         def calnet_register_robots(self, register):
             register(Puck)
+
     registry = load_registry(extra_plugins=[("puck", Plugin())])
     assert issubclass(registry.robot("puck_2d"), Robot) and RobotParams
     register_envs(list(registry.robots))
@@ -216,8 +228,12 @@ def test_gymnasium_ids_come_from_the_registry_for_any_robot():
 
 
 def test_two_force_disturbances_add_their_forces():
-    spec = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
-        {"name": "reaching"}, {"name": "force_disturbance"}, {"name": "force_disturbance", "params": {"period": 1.7}}]})
+    spec = TaskSpec.from_dict(
+        {
+            "robot": "ball2d",
+            "attributes": [{"name": "reaching"}, {"name": "force_disturbance"}, {"name": "force_disturbance", "params": {"period": 1.7}}],
+        }
+    )
     env = BatchEnv(spec, num_envs=4, seed=0)
     env.reset()
     for _ in range(5):
@@ -230,6 +246,7 @@ def test_two_force_disturbances_add_their_forces():
 
 class Counter(Attribute):
     """Counts before_step calls per environment; the env must call it once per step."""
+
     name = "counter"
 
     def bind(self, sim):
@@ -243,8 +260,7 @@ def test_before_step_runs_once_per_step_even_when_environments_reset():
     plugin = _plugin(Counter)
     type(plugin).CALNET_PLUGIN_API = "1.0"  # written for the API where before_step runs once per step
     registry = load_registry(extra_plugins=[("counter", plugin)])
-    spec = TaskSpec.from_dict({"robot": "ball2d", "max_episode_steps": 3,
-                               "attributes": [{"name": "reaching"}, {"name": "counter"}]})
+    spec = TaskSpec.from_dict({"robot": "ball2d", "max_episode_steps": 3, "attributes": [{"name": "reaching"}, {"name": "counter"}]})
     env = BatchEnv(spec, num_envs=4, seed=0, registry=registry)
     env.reset()
     for _ in range(10):  # every third step resets every environment
@@ -253,8 +269,13 @@ def test_before_step_runs_once_per_step_even_when_environments_reset():
 
 
 def test_mocap_and_contact_helpers():
-    spec = TaskSpec.from_dict({"robot": "ball2d", "random_level": 0.0, "attributes": [
-        {"name": "reaching"}, {"name": "obstacle", "params": {"placement": "fixed", "position": [0.0, 0.0, 0.0]}}]})
+    spec = TaskSpec.from_dict(
+        {
+            "robot": "ball2d",
+            "random_level": 0.0,
+            "attributes": [{"name": "reaching"}, {"name": "obstacle", "params": {"placement": "fixed", "position": [0.0, 0.0, 0.0]}}],
+        }
+    )
     env = BatchEnv(spec, num_envs=2, seed=0)
     env.reset()
     obstacle = env.attributes[1]
@@ -270,6 +291,7 @@ def test_mocap_and_contact_helpers():
 
 class OldStyle(Attribute):
     """Written before API 1.0: relies on before_step running at reset."""
+
     name = "old_style"
 
     def before_step(self, sim):
@@ -278,10 +300,12 @@ class OldStyle(Attribute):
 
 def test_a_plugin_relying_on_changed_semantics_loads_with_a_warning():
     from calnet_core.tasks.registry import PluginAPIWarning
+
     with pytest.warns(PluginAPIWarning, match="before_step is no longer called at reset"):
         registry = load_registry(extra_plugins=[("old", _plugin(OldStyle))])
     assert "old_style" in registry.attributes  # deprecated, not broken
     import warnings
+
     with warnings.catch_warnings():
         warnings.simplefilter("error", PluginAPIWarning)
         load_registry(extra_plugins=[("new", _versioned("1.0"))])  # a plugin that states its API: no warning
@@ -308,6 +332,7 @@ def test_a_robot_needs_no_actuator_or_sensor_code_and_is_checked_for_base_and_ee
         @hookimpl
         def calnet_register_robots(self, register):
             register(NoSite)
+
     registry = load_registry(extra_plugins=[("no_site", Plugin())])
     spec = TaskSpec.from_dict({"robot": "no_site", "attributes": [{"name": "reaching"}]})
     with pytest.raises(IncompatibleError, match="robot 'no_site': mjcf\\(\\) must define a site 'ee'"):

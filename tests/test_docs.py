@@ -18,8 +18,23 @@ from calnet_core.tasks.registry import load_registry
 
 ROOT = Path(__file__).parents[1]
 GUIDE = ROOT / "docs" / "plugins.md"
-SMALL = ["-q", "-s", "total_steps=4096", "-s", "min_steps=4096", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32",
-         "-s", "ppo.minibatch_size=256", "-s", "compensate.weight_ramp_steps=1024", "-s", "checkpoint_every=0"]
+SMALL = [
+    "-q",
+    "-s",
+    "total_steps=4096",
+    "-s",
+    "min_steps=4096",
+    "-s",
+    "ppo.num_envs=16",
+    "-s",
+    "ppo.rollout_steps=32",
+    "-s",
+    "ppo.minibatch_size=256",
+    "-s",
+    "compensate.weight_ramp_steps=1024",
+    "-s",
+    "checkpoint_every=0",
+]
 
 
 def blocks(lang):
@@ -76,6 +91,7 @@ def test_the_wall_stands_across_the_way_turned_and_is_hit(registry):
         hits += info["violation"]["wall"].sum()
     assert hits > 0
     from calnet_core.util.errors import IncompatibleError
+
     spatial = TaskSpec.from_dict({**tomllib.loads(task_toml), "robot": "arm3d"})
     with pytest.raises(IncompatibleError, match="wall needs a planar robot"):
         BatchEnv(spatial, num_envs=1, registry=registry)

@@ -19,8 +19,7 @@ from calnet_core.util.errors import InvalidParamsError
 @pytest.mark.parametrize("task", list(TASKS))
 @pytest.mark.parametrize("robot", ROBOTS)
 def test_every_combination_passes_check_env(robot, task, control):
-    env = CalnetEnv(robot=robot, attributes=TASKS[task], control=control, render_mode="rgb_array",
-                    width=64, height=64)
+    env = CalnetEnv(robot=robot, attributes=TASKS[task], control=control, render_mode="rgb_array", width=64, height=64)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*infinity.*")  # as Gymnasium's own MuJoCo envs
         check_env(env, skip_render_check=False)
@@ -51,12 +50,20 @@ def test_registered_ids_make_envs_and_vector_envs():
 
 def _collision_task(robot):
     """Obstacles at the home position, so that contacts certainly happen."""
-    return TaskSpec(robot=robot, random_level=0.0, max_episode_steps=30, attributes=[
-        AttributeSpec(name="reaching", params={"shaping": 1.0}),
-        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.0, 0.0, 0.0),
-                                                  "proximity_penalty": 0.5}),  # moved below
-        AttributeSpec(name="door"), AttributeSpec(name="speed_limit", params={"base": 0.05, "amplitude": 0.0}),
-        AttributeSpec(name="force_disturbance")])
+    return TaskSpec(
+        robot=robot,
+        random_level=0.0,
+        max_episode_steps=30,
+        attributes=[
+            AttributeSpec(name="reaching", params={"shaping": 1.0}),
+            AttributeSpec(
+                name="obstacle", params={"placement": "fixed", "position": (0.0, 0.0, 0.0), "proximity_penalty": 0.5}
+            ),  # moved below
+            AttributeSpec(name="door"),
+            AttributeSpec(name="speed_limit", params={"base": 0.05, "amplitude": 0.0}),
+            AttributeSpec(name="force_disturbance"),
+        ],
+    )
 
 
 @pytest.mark.parametrize("robot", ROBOTS)
@@ -77,14 +84,26 @@ def test_reward_is_the_sum_of_its_terms_for_every_attribute(robot):
     # every term that can be non-zero was, so the check above is not vacuous
     assert seen["obstacle/collision"] and seen["obstacle/proximity"] and seen["speed_limit/over_limit"]
     assert seen["reaching/shaping"]
-    assert set(env.reward_term_names) == {"reaching/success", "reaching/shaping", "obstacle/collision",
-                                          "obstacle/proximity", "door/hit", "speed_limit/over_limit"}
+    assert set(env.reward_term_names) == {
+        "reaching/success",
+        "reaching/shaping",
+        "obstacle/collision",
+        "obstacle/proximity",
+        "door/hit",
+        "speed_limit/over_limit",
+    }
 
 
 def test_obstacle_is_rigid_and_collisions_are_flagged():
-    spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching"),
-        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (-0.3, -0.6, 0.0), "radius": 0.1})])
+    spec = TaskSpec(
+        robot="ball2d",
+        control="force",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching"),
+            AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (-0.3, -0.6, 0.0), "radius": 0.1}),
+        ],
+    )
     env = BatchEnv(spec, num_envs=2, seed=0)
     env.reset()
     hits = 0
@@ -96,10 +115,18 @@ def test_obstacle_is_rigid_and_collisions_are_flagged():
 
 
 def test_a_phantom_obstacle_is_observed_but_not_there():
-    spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching"),
-        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (-0.3, -0.6, 0.0), "radius": 0.1,
-                                               "solid": False, "terminate_on_collision": True})])
+    spec = TaskSpec(
+        robot="ball2d",
+        control="force",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching"),
+            AttributeSpec(
+                name="obstacle",
+                params={"placement": "fixed", "position": (-0.3, -0.6, 0.0), "radius": 0.1, "solid": False, "terminate_on_collision": True},
+            ),
+        ],
+    )
     env = BatchEnv(spec, num_envs=2, seed=0)
     obs, _ = env.reset()
     assert np.allclose(obs["obstacle"][:, 8:10], [-0.3, -0.6])  # its state is the solid one's
@@ -114,8 +141,7 @@ def test_a_phantom_obstacle_is_observed_but_not_there():
 def test_an_obstacle_never_starts_on_the_arm(robot):
     """Placed on the end effector's way, the obstacle keeps clear of every link at the start, not
     only of the end effector (40% of arm2d's episodes started with a link inside it)."""
-    spec = TaskSpec(robot=robot, control="position", attributes=[AttributeSpec(name="reaching"),
-                                                                 AttributeSpec(name="obstacle")])
+    spec = TaskSpec(robot=robot, control="position", attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle")])
     env = BatchEnv(spec, num_envs=200, seed=3)
     env.reset(seed=3)
     _, _, _, _, info = env.step(np.zeros((200, env.robot.nu)))  # hold still: any contact was there from the start
@@ -124,19 +150,26 @@ def test_an_obstacle_never_starts_on_the_arm(robot):
 
 def test_obstacle_presence_puts_it_aside_in_that_fraction_of_episodes():
     def aside(presence):
-        spec = TaskSpec(robot="ball2d", control="position", attributes=[
-            AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"presence": presence})])
+        spec = TaskSpec(
+            robot="ball2d",
+            control="position",
+            attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"presence": presence})],
+        )
         env = BatchEnv(spec, num_envs=400, seed=0)
         obs, _ = env.reset(seed=0)
         return np.all(np.isclose(obs["obstacle"][:, 8:10], obs["reaching"][:, 8:10]), axis=1).mean()  # at the goal, off the plane
+
     never, half, always = aside(1.0), aside(0.5), aside(0.0)
     assert always == 1.0 and never < 0.1
     assert 0.4 < half < 0.6 + never
 
 
 def test_an_obstacle_that_sees_the_target_observes_it_relative_to_the_robot():
-    spec = TaskSpec(robot="ball2d", control="position", attributes=[
-        AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"sees_target": True})])
+    spec = TaskSpec(
+        robot="ball2d",
+        control="position",
+        attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"sees_target": True})],
+    )
     env = BatchEnv(spec, num_envs=3, seed=0)
     obs, _ = env.reset(seed=0)
     for _ in range(3):
@@ -148,10 +181,24 @@ def test_an_obstacle_that_sees_the_target_observes_it_relative_to_the_robot():
 def test_the_proximity_penalty_watches_every_link_of_an_arm():
     # arm2d at home: the upper arm points along -y from the base; the obstacle sits 0.025 m beside
     # it, far from the end effector
-    spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching"),
-        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.2, -0.25, 0.0), "radius": 0.15,
-                                               "proximity_penalty": 1.0, "proximity_margin": 0.1})])
+    spec = TaskSpec(
+        robot="arm2d",
+        control="position",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching"),
+            AttributeSpec(
+                name="obstacle",
+                params={
+                    "placement": "fixed",
+                    "position": (0.2, -0.25, 0.0),
+                    "radius": 0.15,
+                    "proximity_penalty": 1.0,
+                    "proximity_margin": 0.1,
+                },
+            ),
+        ],
+    )
     env = BatchEnv(spec, num_envs=2, seed=0)
     env.reset(seed=0)
     assert np.linalg.norm(env.robot.ee_pos[:, :2] - [0.2, -0.25], axis=1).min() > 0.3
@@ -164,13 +211,28 @@ def test_the_obstacle_margin_penalizes_and_ends_a_near_miss_but_is_no_violation(
     # the same arm2d as above, its upper arm 0.025 m from the obstacle: inside a margin of 0.05,
     # outside one of 0.02
     def first_step(margin):
-        spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
-            AttributeSpec(name="reaching"),
-            AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.2, -0.25, 0.0), "radius": 0.15,
-                                                   "margin": margin, "terminate_on_collision": True})])
+        spec = TaskSpec(
+            robot="arm2d",
+            control="position",
+            random_level=0.0,
+            attributes=[
+                AttributeSpec(name="reaching"),
+                AttributeSpec(
+                    name="obstacle",
+                    params={
+                        "placement": "fixed",
+                        "position": (0.2, -0.25, 0.0),
+                        "radius": 0.15,
+                        "margin": margin,
+                        "terminate_on_collision": True,
+                    },
+                ),
+            ],
+        )
         env = BatchEnv(spec, num_envs=2, seed=0)
         env.reset(seed=0)
         return env.step(np.zeros((2, 2)))
+
     _, _, terminated, _, info = first_step(0.05)
     assert terminated.all() and not info["violation"]["obstacle"].any()
     np.testing.assert_array_equal(info["reward_terms"]["obstacle/collision"], -1.0)
@@ -188,8 +250,12 @@ def _arm2d_feasible(q0, goal, centre, radius=0.15, touch=0.085, cells=121):
         ab, ap = b - a, centre - a
         t = np.clip((ap * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0, 1)
         return np.linalg.norm(a + t[..., None] * ab - centre, axis=-1)
-    free = (seg(np.zeros_like(elbow), elbow) > radius + 0.025) & (seg(elbow, ee) > radius + 0.025) \
+
+    free = (
+        (seg(np.zeros_like(elbow), elbow) > radius + 0.025)
+        & (seg(elbow, ee) > radius + 0.025)
         & (np.linalg.norm(ee - centre, axis=-1) > radius + 0.035)
+    )
     target = free & (np.linalg.norm(ee - goal, axis=-1) < touch)
     i = (round((q0[0] + np.pi) / (2 * np.pi) * (cells - 1)), round((q0[1] + 2.7) / 5.4 * (cells - 1)))
     reach = np.zeros_like(free)
@@ -208,13 +274,18 @@ def _arm2d_feasible(q0, goal, centre, radius=0.15, touch=0.085, cells=121):
 
 def test_a_solvable_obstacle_leaves_the_arm_a_way_to_the_target():
     def feasible_fraction(solvable):
-        spec = TaskSpec(robot="arm2d", control="position", attributes=[
-            AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"solvable": solvable})])
+        spec = TaskSpec(
+            robot="arm2d",
+            control="position",
+            attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="obstacle", params={"solvable": solvable})],
+        )
         env = BatchEnv(spec, num_envs=60, seed=5)
         obs, _ = env.reset(seed=5)
         placed = [k for k in range(60) if not np.allclose(obs["obstacle"][k, 8:10], obs["reaching"][k, 8:10])]
-        return np.mean([_arm2d_feasible(obs["reaching"][k, 0:2], obs["reaching"][k, 8:10], obs["obstacle"][k, 8:10])
-                        for k in placed]), len(placed)
+        return np.mean([_arm2d_feasible(obs["reaching"][k, 0:2], obs["reaching"][k, 8:10], obs["obstacle"][k, 8:10]) for k in placed]), len(
+            placed
+        )
+
     unchecked, _ = feasible_fraction(False)
     checked, placed = feasible_fraction(True)
     assert unchecked < 0.85 and checked >= 0.95 and placed >= 30, (unchecked, checked, placed)
@@ -222,38 +293,56 @@ def test_a_solvable_obstacle_leaves_the_arm_a_way_to_the_target():
 
 def test_an_obstacle_that_sees_the_nearest_part_of_the_arm():
     # arm2d at home: the upper arm along -y from the base (radius 0.025); the obstacle 0.2 m beside it
-    spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching"),
-        AttributeSpec(name="obstacle", params={"placement": "fixed", "position": (0.2, -0.25, 0.0), "radius": 0.15,
-                                               "sees_nearest": True})])
+    spec = TaskSpec(
+        robot="arm2d",
+        control="position",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching"),
+            AttributeSpec(
+                name="obstacle", params={"placement": "fixed", "position": (0.2, -0.25, 0.0), "radius": 0.15, "sees_nearest": True}
+            ),
+        ],
+    )
     env = BatchEnv(spec, num_envs=2, seed=0)
     obs, _ = env.reset(seed=0)
     np.testing.assert_allclose(obs["obstacle"][:, 13:15], [[0.175, 0.0]] * 2, atol=1e-3)  # from the link's surface
-    np.testing.assert_allclose(obs["obstacle"][:, 15], 0.025, atol=1e-3)                 # the gap between surfaces
+    np.testing.assert_allclose(obs["obstacle"][:, 15], 0.025, atol=1e-3)  # the gap between surfaces
 
 
 def test_a_door_that_sees_the_nearest_part_of_the_arm():
     # arm2d at home: the upper arm along -y from the base (radius 0.025); the door's box (half
     # size 0.16) around a target at (0.25, -0.25), 0.09 m beside the arm's axis, the end effector
     # farther off at (0.37, -0.64)
-    spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching", params={"target": (0.25, -0.25, 0.0)}),
-        AttributeSpec(name="door", params={"sees_nearest": True})])
+    spec = TaskSpec(
+        robot="arm2d",
+        control="position",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching", params={"target": (0.25, -0.25, 0.0)}),
+            AttributeSpec(name="door", params={"sees_nearest": True}),
+        ],
+    )
     env = BatchEnv(spec, num_envs=2, seed=0)
     obs, _ = env.reset(seed=0)
     assert obs["door"].shape == (2, 17)
     np.testing.assert_allclose(obs["door"][:, 14:16], [[0.225, 0.0]] * 2, atol=1e-3)  # from the link's surface
-    np.testing.assert_allclose(obs["door"][:, 16], 0.065, atol=1e-3)                 # from there to the box
+    np.testing.assert_allclose(obs["door"][:, 16], 0.065, atol=1e-3)  # from there to the box
 
 
 @pytest.mark.parametrize("robot_wide", [False, True])
 def test_the_door_margin_can_watch_an_arms_links(robot_wide):
     # arm2d held at home; a box of half size 0.3 around (0.25, -0.25) holds part of the upper arm
     # but not the end effector (0.37, -0.64); open for the first 1.5 s, the margin from 0.1 s on
-    spec = TaskSpec(robot="arm2d", control="position", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching", params={"target": (0.25, -0.25, 0.0)}),
-        AttributeSpec(name="door", params={"half_size": 0.3, "randomize_phase": False, "margin": 1.4,
-                                           "margin_robot": robot_wide})])
+    spec = TaskSpec(
+        robot="arm2d",
+        control="position",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching", params={"target": (0.25, -0.25, 0.0)}),
+            AttributeSpec(name="door", params={"half_size": 0.3, "randomize_phase": False, "margin": 1.4, "margin_robot": robot_wide}),
+        ],
+    )
     env = BatchEnv(spec, num_envs=1, seed=0)
     env.reset(seed=0)
     for _ in range(5):
@@ -263,9 +352,15 @@ def test_the_door_margin_can_watch_an_arms_links(robot_wide):
 
 
 def test_door_blocks_the_target_until_it_opens():
-    spec = TaskSpec(robot="ball2d", random_level=0.0, max_episode_steps=400, attributes=[
-        AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
-        AttributeSpec(name="door", params={"randomize_phase": False, "period": 6.0, "open_duration": 1.0})])
+    spec = TaskSpec(
+        robot="ball2d",
+        random_level=0.0,
+        max_episode_steps=400,
+        attributes=[
+            AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
+            AttributeSpec(name="door", params={"randomize_phase": False, "period": 6.0, "open_duration": 1.0}),
+        ],
+    )
     env = BatchEnv(spec, num_envs=1, seed=0)
     obs, _ = env.reset()
     # phase 0: open for t < 1 s; push the ball toward the target from t = 1.2 s on
@@ -289,9 +384,14 @@ def test_door_blocks_the_target_until_it_opens():
 def test_a_door_never_starts_closed_on_the_robot(clear_start):
     # the target 0.1 m from the ball's start: the ball starts inside the door's box
     home = BatchEnv(TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching")]), num_envs=1).robot.home_ee()
-    spec = TaskSpec(robot="ball2d", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching", params={"target": tuple(home + np.array([0.1, 0.0, 0.0]))}),
-        AttributeSpec(name="door", params={"clear_start": clear_start})])
+    spec = TaskSpec(
+        robot="ball2d",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching", params={"target": tuple(home + np.array([0.1, 0.0, 0.0]))}),
+            AttributeSpec(name="door", params={"clear_start": clear_start}),
+        ],
+    )
     env = BatchEnv(spec, num_envs=64, seed=0)
     obs, _ = env.reset(seed=0)
     _, _, _, _, info = env.step(np.zeros((64, 2)))
@@ -306,10 +406,14 @@ def test_a_door_never_starts_closed_on_the_robot(clear_start):
 
 @pytest.mark.parametrize("margin", [0.0, 0.9])
 def test_door_margin_penalizes_being_inside_as_it_is_about_to_close(margin):
-    spec = TaskSpec(robot="ball2d", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
-        AttributeSpec(name="door", params={"randomize_phase": False, "period": 6.0, "open_duration": 1.0,
-                                           "margin": margin})])
+    spec = TaskSpec(
+        robot="ball2d",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching", params={"target": (-0.2, -0.6, 0.0)}),
+            AttributeSpec(name="door", params={"randomize_phase": False, "period": 6.0, "open_duration": 1.0, "margin": margin}),
+        ],
+    )
     env = BatchEnv(spec, num_envs=1, seed=0)
     env.autoreset = False
     env.reset()
@@ -325,13 +429,21 @@ def test_door_margin_penalizes_being_inside_as_it_is_about_to_close(margin):
             break
     assert terminated[0] and inside_steps > 0
     with pytest.raises(InvalidParamsError, match="margin must be shorter than open_duration"):
-        compose(TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"), AttributeSpec(
-            name="door", params={"open_duration": 1.0, "margin": 1.0})]))
+        compose(
+            TaskSpec(
+                robot="ball2d",
+                attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="door", params={"open_duration": 1.0, "margin": 1.0})],
+            )
+        )
 
 
 def test_speed_limit_flags_fast_motion():
-    spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching"), AttributeSpec(name="speed_limit", params={"base": 0.3, "amplitude": 0.1})])
+    spec = TaskSpec(
+        robot="ball2d",
+        control="force",
+        random_level=0.0,
+        attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="speed_limit", params={"base": 0.3, "amplitude": 0.1})],
+    )
     env = BatchEnv(spec, num_envs=2, seed=0)
     env.reset()
     _, _, _, _, info = env.step(np.zeros((2, 2)))
@@ -343,9 +455,15 @@ def test_speed_limit_flags_fast_motion():
 
 
 def test_speed_limit_margin_penalizes_below_the_limit_without_a_violation():
-    spec = TaskSpec(robot="ball2d", control="force", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching"),
-        AttributeSpec(name="speed_limit", params={"base": 0.5, "amplitude": 0.0, "margin": 0.3})])
+    spec = TaskSpec(
+        robot="ball2d",
+        control="force",
+        random_level=0.0,
+        attributes=[
+            AttributeSpec(name="reaching"),
+            AttributeSpec(name="speed_limit", params={"base": 0.5, "amplitude": 0.0, "margin": 0.3}),
+        ],
+    )
     env = BatchEnv(spec, num_envs=1, seed=0)
     env.reset()
     seen_inside_margin = False
@@ -358,21 +476,31 @@ def test_speed_limit_margin_penalizes_below_the_limit_without_a_violation():
         seen_inside_margin |= 0.2 < speed <= 0.5
     assert seen_inside_margin
     with pytest.raises(InvalidParamsError, match="margin must be below the lowest limit"):
-        compose(TaskSpec(robot="ball2d", attributes=[AttributeSpec(name="reaching"), AttributeSpec(
-            name="speed_limit", params={"base": 0.5, "amplitude": 0.2, "margin": 0.3})]))
+        compose(
+            TaskSpec(
+                robot="ball2d",
+                attributes=[
+                    AttributeSpec(name="reaching"),
+                    AttributeSpec(name="speed_limit", params={"base": 0.5, "amplitude": 0.2, "margin": 0.3}),
+                ],
+            )
+        )
 
 
 def test_force_disturbance_pushes_the_robot():
-    spec = TaskSpec(robot="arm2d", control="force", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching"), AttributeSpec(name="force_disturbance", params={"amplitude": 1.0})])
+    spec = TaskSpec(
+        robot="arm2d",
+        control="force",
+        random_level=0.0,
+        attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="force_disturbance", params={"amplitude": 1.0})],
+    )
     env = BatchEnv(spec, num_envs=4, seed=0)
     obs, _ = env.reset()
     q0 = env.robot.qpos.copy()
     for _ in range(10):
         obs, *_ = env.step(np.zeros((4, 2)))
     assert np.abs(env.robot.qfrc_applied).max() > 0
-    np.testing.assert_allclose(obs["force_disturbance"][:, -2:] * env.robot.force_gear,
-                               env.robot.qfrc_applied, rtol=1e-5)
+    np.testing.assert_allclose(obs["force_disturbance"][:, -2:] * env.robot.force_gear, env.robot.qfrc_applied, rtol=1e-5)
     assert np.abs(env.robot.qpos - q0).max() > 1e-3  # zero action, yet it moved
 
 
@@ -421,8 +549,7 @@ def test_autoreset_keeps_final_observation_and_truncates():
 
 
 def test_success_terminates_and_is_flagged():
-    spec = TaskSpec(robot="ball2d", random_level=0.0, attributes=[
-        AttributeSpec(name="reaching", params={"target": (-0.45, -0.6, 0.0)})])
+    spec = TaskSpec(robot="ball2d", random_level=0.0, attributes=[AttributeSpec(name="reaching", params={"target": (-0.45, -0.6, 0.0)})])
     env = BatchEnv(spec, num_envs=1, seed=0)
     env.reset()
     for _ in range(20):
@@ -460,8 +587,8 @@ def test_render_shows_the_task():
     image = env.render(0, 96, 96)
     assert image.shape == (96, 96, 3) and image.dtype == np.uint8
     r, g, b = (image[..., i].astype(int) for i in range(3))
-    assert ((g - r > 60) & (g - b > 60)).sum() > 5   # the green target
-    assert ((r - g > 80) & (r - b > 80)).sum() > 5   # the red obstacle
+    assert ((g - r > 60) & (g - b > 60)).sum() > 5  # the green target
+    assert ((r - g > 80) & (r - b > 80)).sum() > 5  # the red obstacle
     env.close()
 
 

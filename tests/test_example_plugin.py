@@ -22,23 +22,24 @@ def plugin_venv(tmp_path_factory):
     root = tmp_path_factory.mktemp("venv")
     venv.create(root, with_pip=True)
     python = root / "bin" / "python"
-    purelib = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                             capture_output=True, text=True, check=True).stdout.strip()
+    purelib = subprocess.run(
+        [python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"], capture_output=True, text=True, check=True
+    ).stdout.strip()
     parents = {sysconfig.get_paths()["purelib"], *site.getsitepackages()}
     # addsitedir, not a plain path line, so that the parent's own .pth files (an editable
     # install of calnet) are processed too
     lines = "".join(f"import site; site.addsitedir({p!r})\n" for p in sorted(parents))
     (Path(purelib) / "calnet_parent.pth").write_text(lines)
     # --no-deps: calnet itself comes through the .pth; the build backend is fetched as usual
-    subprocess.run([python, "-m", "pip", "install", "--quiet", "--no-deps", str(EXAMPLE)],
-                   check=True, env={**os.environ, "PIP_NO_INPUT": "1"})
+    subprocess.run(
+        [python, "-m", "pip", "install", "--quiet", "--no-deps", str(EXAMPLE)], check=True, env={**os.environ, "PIP_NO_INPUT": "1"}
+    )
     return python
 
 
 @pytest.mark.slow
 def test_installed_plugin_is_listed_and_composes(plugin_venv):
-    listing = subprocess.run([plugin_venv, "-m", "calnet_cli.main", "plugins", "--json"],
-                             capture_output=True, text=True, check=True)
+    listing = subprocess.run([plugin_venv, "-m", "calnet_cli.main", "plugins", "--json"], capture_output=True, text=True, check=True)
     data = json.loads(listing.stdout)
     (entry,) = [p for p in data["plugins"] if p["name"] == "keep_out"]
     assert entry["kind"] == "attribute" and entry["distribution"] == "calnet-keepout"
@@ -58,8 +59,9 @@ print("ok")
 """
     run = subprocess.run([plugin_venv, "-c", code], capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
-    refused = subprocess.run([plugin_venv, "-m", "calnet_cli.main", "show", "reaching", "keep_out",
-                              "--robot", "arm3d"], capture_output=True, text=True)
+    refused = subprocess.run(
+        [plugin_venv, "-m", "calnet_cli.main", "show", "reaching", "keep_out", "--robot", "arm3d"], capture_output=True, text=True
+    )
     assert refused.returncode == 2 and "needs a planar robot" in refused.stderr
 
 
@@ -69,9 +71,11 @@ def test_an_importable_but_uninstalled_plugin_is_not_discovered(tmp_path):
     (the test above)."""
     shutil.copytree(EXAMPLE / "calnet_keepout", tmp_path / "calnet_keepout")  # the code alone, no *.egg-info
     env = {**os.environ, "PYTHONPATH": str(tmp_path)}
-    importable = subprocess.run([sys.executable, "-c", "import calnet_keepout; print(calnet_keepout.KeepOut.name)"],
-                                capture_output=True, text=True, env=env)
+    importable = subprocess.run(
+        [sys.executable, "-c", "import calnet_keepout; print(calnet_keepout.KeepOut.name)"], capture_output=True, text=True, env=env
+    )
     assert importable.returncode == 0 and importable.stdout.strip() == "keep_out", importable.stderr
-    listing = subprocess.run([sys.executable, "-m", "calnet_cli.main", "plugins", "--json"],
-                             capture_output=True, text=True, check=True, env=env)
+    listing = subprocess.run(
+        [sys.executable, "-m", "calnet_cli.main", "plugins", "--json"], capture_output=True, text=True, check=True, env=env
+    )
     assert "keep_out" not in {p["name"] for p in json.loads(listing.stdout)["plugins"]}

@@ -26,12 +26,19 @@ def make_case(net: NetConfig, seed: int = 0, steps: int = 32, envs: int = 16, ob
     return policy, value, rollout, advantages, returns
 
 
-@pytest.mark.parametrize("case", [
-    {"net": {}, "ppo": {}},
-    {"net": {"gate": True, "out_init_scale": 1.0}, "ppo": {"clip_value": 0.2, "ent_coef": 0.01},
-     "gate_sparsity": 0.05, "output_l2": 0.1},
-    {"net": {"activation": "relu", "hidden": [32, 16, 8]}, "ppo": {"normalize_advantages": False, "clip_range": 0.05}},
-])
+@pytest.mark.parametrize(
+    "case",
+    [
+        {"net": {}, "ppo": {}},
+        {
+            "net": {"gate": True, "out_init_scale": 1.0},
+            "ppo": {"clip_value": 0.2, "ent_coef": 0.01},
+            "gate_sparsity": 0.05,
+            "output_l2": 0.1,
+        },
+        {"net": {"activation": "relu", "hidden": [32, 16, 8]}, "ppo": {"normalize_advantages": False, "clip_range": 0.05}},
+    ],
+)
 def test_lean_update_matches_the_reference(case):
     net = NetConfig(**case["net"])
     cfg = PPOConfig(num_envs=16, rollout_steps=32, minibatch_size=128, epochs=3, learning_rate=3e-3, **case["ppo"])
@@ -39,17 +46,19 @@ def test_lean_update_matches_the_reference(case):
     ref_policy, ref_value = copy.deepcopy(policy), copy.deepcopy(value)
     extra = {k: case[k] for k in ("gate_sparsity", "output_l2") if k in case}
 
-    ref_opt = torch.optim.Adam([*ref_policy.parameters(), *ref_value.parameters()], lr=cfg.learning_rate, eps=1e-5,
-                               fused=True)
-    ref_stats = ppo_update(ref_policy, ref_value, ref_opt, rollout, adv, ret, cfg, torch.Generator().manual_seed(1),
-                           **extra)
+    ref_opt = torch.optim.Adam([*ref_policy.parameters(), *ref_value.parameters()], lr=cfg.learning_rate, eps=1e-5, fused=True)
+    ref_stats = ppo_update(ref_policy, ref_value, ref_opt, rollout, adv, ret, cfg, torch.Generator().manual_seed(1), **extra)
     lean = LeanUpdater(policy, value, cfg.learning_rate)
     stats = lean.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(1), **extra)
 
     initial = make_case(net)
     start = [*initial[0].parameters(), *initial[1].parameters()]
-    for (name, p), (_, q), p0 in zip([*policy.named_parameters(), *value.named_parameters()],
-                                     [*ref_policy.named_parameters(), *ref_value.named_parameters()], start, strict=True):
+    for (name, p), (_, q), p0 in zip(
+        [*policy.named_parameters(), *value.named_parameters()],
+        [*ref_policy.named_parameters(), *ref_value.named_parameters()],
+        start,
+        strict=True,
+    ):
         assert not torch.equal(q, p0), f"{name} did not move: the comparison would prove nothing"
         torch.testing.assert_close(p, q, atol=2e-5, rtol=1e-4, msg=name)
     for key in ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"):
@@ -67,12 +76,12 @@ def test_lean_update_moves_the_parameters_and_keeps_them_views_of_one_buffer():
     cfg = PPOConfig(num_envs=16, rollout_steps=32, minibatch_size=128, epochs=2)
     lean.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(0))
     assert any(not torch.equal(b, p) for b, p in zip(before, policy.parameters(), strict=True))
-    torch.testing.assert_close(torch.cat([p.detach().reshape(-1) for p in [*policy.parameters(), *value.parameters()]]),
-                               lean.flat.detach())
+    torch.testing.assert_close(torch.cat([p.detach().reshape(-1) for p in [*policy.parameters(), *value.parameters()]]), lean.flat.detach())
 
 
 def test_lean_update_refuses_an_activation_it_does_not_know():
     from calnet_core.util.errors import ConfigError
+
     policy, value, *_ = make_case(NetConfig(activation="elu"))
     with pytest.raises(ConfigError, match="set ppo.update = 'reference'"):
         LeanUpdater(policy, value, 1e-3)
@@ -80,6 +89,7 @@ def test_lean_update_refuses_an_activation_it_does_not_know():
 
 def test_flat_adam_takes_torch_adams_steps_and_resumes_from_either_state():
     from calnet_core.learn.lean import FlatAdam
+
     torch.manual_seed(0)
     grads = [0.01 * torch.randn(500) for _ in range(60)]
     start = torch.randn(500)
@@ -112,8 +122,7 @@ def test_statistics_taken_at_the_end_equal_those_taken_at_each_step():
     out = {}
     for target_kl in (None, 1e9):
         policy, value, rollout, adv, ret = make_case(NetConfig(gate=True))
-        cfg = PPOConfig(num_envs=16, rollout_steps=32, minibatch_size=128, epochs=3, learning_rate=3e-3,
-                        target_kl=target_kl)
+        cfg = PPOConfig(num_envs=16, rollout_steps=32, minibatch_size=128, epochs=3, learning_rate=3e-3, target_kl=target_kl)
         lean = LeanUpdater(policy, value, cfg.learning_rate)
         stats = lean.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(1))
         out[target_kl] = stats, lean.flat.detach().clone()

@@ -20,11 +20,24 @@ from calnet_core.policy.module import PolicyModule
 from calnet_core.tasks.task import TaskSpec
 from calnet_core.util.errors import ConfigError, IncompatibleError, ModuleFileError
 
-TINY = ["total_steps=256", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=2",
-        "curriculum.hold_iterations=0", "compensate.weight_ramp_steps=128", "checkpoint_every=1"]
-TWO_OBSTACLES = {"robot": "ball2d", "attributes": [
-    {"name": "reaching"}, {"name": "obstacle", "params": {"between_range": [0.25, 0.45]}},
-    {"name": "obstacle", "params": {"between_range": [0.55, 0.75]}}]}
+TINY = [
+    "total_steps=256",
+    "ppo.num_envs=8",
+    "ppo.rollout_steps=16",
+    "ppo.minibatch_size=64",
+    "ppo.epochs=2",
+    "curriculum.hold_iterations=0",
+    "compensate.weight_ramp_steps=128",
+    "checkpoint_every=1",
+]
+TWO_OBSTACLES = {
+    "robot": "ball2d",
+    "attributes": [
+        {"name": "reaching"},
+        {"name": "obstacle", "params": {"between_range": [0.25, 0.45]}},
+        {"name": "obstacle", "params": {"between_range": [0.55, 0.75]}},
+    ],
+}
 runner = CliRunner()
 
 
@@ -39,8 +52,7 @@ def trained(tmp_path_factory):
     base = train_base(tiny("base"), root / "base", progress=False)
     base_file = root / "base" / "module.safetensors"
     before = safetensors.torch.load_file(base_file)
-    obstacle = train_attribute(tiny("attribute", 'attribute={name="obstacle"}'), base_file, root / "obstacle",
-                               progress=False)
+    obstacle = train_attribute(tiny("attribute", 'attribute={name="obstacle"}'), base_file, root / "obstacle", progress=False)
     return {"root": root, "base": base, "obstacle": obstacle, "base_file": base_file, "base_before": before}
 
 
@@ -49,7 +61,11 @@ def test_run_folder_has_config_metrics_checkpoints_and_module(trained):
     for name in ("config.toml", "metrics.jsonl", "metrics.csv", "module.safetensors", "cascade.safetensors"):
         assert (run / name).is_file(), name
     assert sorted(p.name for p in (run / "checkpoints").glob("*.safetensors")) == [
-        "iter_00001.safetensors", "iter_00002.safetensors", "state_00001.safetensors", "state_00002.safetensors"]
+        "iter_00001.safetensors",
+        "iter_00002.safetensors",
+        "state_00001.safetensors",
+        "state_00002.safetensors",
+    ]
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["iteration"] for r in rows] == [1, 2]
     for key in ("random_level", "weight", "episode_return" if rows[-1]["episodes"] else "episodes", "approx_kl"):
@@ -86,8 +102,9 @@ def test_cascade_action_is_the_clipped_weighted_sum(trained):
     cascade = trained["obstacle"].cascade
     base, comp = cascade.modules
     rng = np.random.default_rng(0)
-    obs = {k: rng.normal(size=(5, n)).astype(np.float32) * 3
-           for k, n in (("reaching", base.meta.obs_size), ("obstacle", comp.meta.obs_size))}
+    obs = {
+        k: rng.normal(size=(5, n)).astype(np.float32) * 3 for k, n in (("reaching", base.meta.obs_size), ("obstacle", comp.meta.obs_size))
+    }
     a0 = base.act(torch.as_tensor(obs["reaching"])).clamp(-1, 1)
     ac = comp.act(torch.as_tensor(obs["obstacle"]), a0)
     expected = (a0 + comp.meta.weight * ac).clamp(-1, 1)
@@ -101,8 +118,11 @@ def test_zero_shot_assembly_binds_one_module_twice_and_evaluates(trained, tmp_pa
     assert [b.module for b in cascade.bindings] == [0, 1, 1] and len(cascade.modules) == 2
     cascade.save(tmp_path / "two.safetensors")
     loaded = load_cascade(tmp_path / "two.safetensors")
-    obs = {"reaching": np.zeros((1, 12), np.float32), "obstacle_0": np.zeros((1, 13), np.float32),
-           "obstacle_1": np.ones((1, 13), np.float32)}
+    obs = {
+        "reaching": np.zeros((1, 12), np.float32),
+        "obstacle_0": np.zeros((1, 13), np.float32),
+        "obstacle_1": np.ones((1, 13), np.float32),
+    }
     np.testing.assert_array_equal(loaded(obs), cascade(obs))
     report = evaluate(loaded, episodes=12, num_envs=4)
     assert report.episodes == 12
@@ -127,11 +147,14 @@ def _with_meta(module, **changes):
     return copy
 
 
-@pytest.mark.parametrize(("changes", "message"), [
-    ({"robot": "arm2d"}, "expected robot 'ball2d' with position control, found 'arm2d'"),
-    ({"control": "force"}, "found 'ball2d' with force control"),
-    ({"attribute": "door"}, "no module was given for it"),
-])
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"robot": "arm2d"}, "expected robot 'ball2d' with position control, found 'arm2d'"),
+        ({"control": "force"}, "found 'ball2d' with force control"),
+        ({"attribute": "door"}, "no module was given for it"),
+    ],
+)
 def test_assembler_refuses_modules_that_do_not_fit(trained, changes, message):
     bad = _with_meta(trained["obstacle"].module, **changes)
     with pytest.raises(IncompatibleError, match=message.replace("(", r"\(").replace(")", r"\)")):
@@ -166,9 +189,13 @@ def test_bad_module_files_give_one_line_errors(trained, tmp_path):
     tensors["policy.log_std"] = torch.zeros(5)
     with safetensors.safe_open(str(trained["base_file"]), "pt") as f:
         safetensors.torch.save_file(tensors, str(edited), metadata=f.metadata())
-    for path, message in [(cut, "truncated"), (text, "expected a safetensors file"),
-                          (bare, "without calnet metadata"), (edited, "has shape \\[5\\], its metadata declares \\[2\\]"),
-                          (tmp_path / "missing.safetensors", "no such module file")]:
+    for path, message in [
+        (cut, "truncated"),
+        (text, "expected a safetensors file"),
+        (bare, "without calnet metadata"),
+        (edited, "has shape \\[5\\], its metadata declares \\[2\\]"),
+        (tmp_path / "missing.safetensors", "no such module file"),
+    ]:
         with pytest.raises(ModuleFileError, match=message):
             load_cascade(path)
     with pytest.raises(ModuleFileError, match="compensate module"):
@@ -183,8 +210,9 @@ def test_same_seed_same_weights_other_seed_other_weights():
 
 
 def test_state_only_compensate_network_has_no_action_input(trained):
-    result = train_attribute(tiny("attribute", 'attribute={name="obstacle"}', "compensate.sees_prev_action=false"),
-                             trained["base_file"], progress=False)
+    result = train_attribute(
+        tiny("attribute", 'attribute={name="obstacle"}', "compensate.sees_prev_action=false"), trained["base_file"], progress=False
+    )
     meta = result.module.meta
     assert not meta.sees_prev_action and meta.policy_input_size == meta.obs_size
     assert result.module.policy.mean[0].in_features == meta.obs_size
@@ -246,15 +274,38 @@ def test_cli_train_assemble_eval_end_to_end(tmp_path):
     sets = [x for s in TINY for x in ("--set", s)]
     r = runner.invoke(app, ["train", "base", "--out", str(tmp_path / "base"), "--quiet", *sets])
     assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["train", "attribute", "obstacle", "--on", str(tmp_path / "base" / "module.safetensors"),
-                            "--out", str(tmp_path / "obs"), "--quiet", "--param", "radius=0.12", *sets])
+    r = runner.invoke(
+        app,
+        [
+            "train",
+            "attribute",
+            "obstacle",
+            "--on",
+            str(tmp_path / "base" / "module.safetensors"),
+            "--out",
+            str(tmp_path / "obs"),
+            "--quiet",
+            "--param",
+            "radius=0.12",
+            *sets,
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert PolicyModule.load(tmp_path / "obs" / "module.safetensors").meta.attribute_params["radius"] == 0.12
     task = tmp_path / "two.toml"
     TaskSpec.from_dict(TWO_OBSTACLES).save(task)
-    r = runner.invoke(app, ["assemble", str(tmp_path / "base" / "module.safetensors"),
-                            str(tmp_path / "obs" / "module.safetensors"), "--task", str(task),
-                            "--out", str(tmp_path / "two.safetensors")])
+    r = runner.invoke(
+        app,
+        [
+            "assemble",
+            str(tmp_path / "base" / "module.safetensors"),
+            str(tmp_path / "obs" / "module.safetensors"),
+            "--task",
+            str(task),
+            "--out",
+            str(tmp_path / "two.safetensors"),
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "obstacle_1" in r.output
     r = runner.invoke(app, ["eval", str(tmp_path / "two.safetensors"), "--episodes", "8", "--num-envs", "4", "--json"])
@@ -271,12 +322,12 @@ def test_cli_trains_a_module_on_a_cascade_of_modules(tmp_path):
     module. The earlier module's recorded params hold a None (the obstacle's position), which TOML
     cannot write; the run's config.toml leaves it out and reads back as the same config."""
     cascade = tmp_path / "base_obstacle.safetensors"
-    r = runner.invoke(app, ["assemble", "examples/modules/ball2d_base.safetensors",
-                            "examples/modules/ball2d_obstacle.safetensors", "--out", str(cascade)])
+    r = runner.invoke(
+        app, ["assemble", "examples/modules/ball2d_base.safetensors", "examples/modules/ball2d_obstacle.safetensors", "--out", str(cascade)]
+    )
     assert r.exit_code == 0, r.output
     sets = [x for s in TINY for x in ("--set", s)]
-    r = runner.invoke(app, ["train", "attribute", "door", "--on", str(cascade), "--out", str(tmp_path / "door"),
-                            "--quiet", *sets])
+    r = runner.invoke(app, ["train", "attribute", "door", "--on", str(cascade), "--out", str(tmp_path / "door"), "--quiet", *sets])
     assert r.exit_code == 0, r.output
     trained = load_cascade(tmp_path / "door" / "cascade.safetensors")
     assert [b.instance for b in trained.bindings] == ["reaching", "obstacle", "door"]
@@ -301,8 +352,18 @@ def test_cli_bad_input_is_one_line_and_overwrites_nothing(trained, tmp_path):
     unknown.write_text('robot = "ball2d"\n[[attributes]]\nname = "reaching"\n[[attributes]]\nname = "obstacles"\n')
     cases = [
         (["eval", base, "--task", str(unknown)], "unknown attribute 'obstacles'"),
-        (["assemble", base, str(trained["root"] / "obstacle" / "module.safetensors"), "--task", str(arm),
-          "--out", str(tmp_path / "new.safetensors")], "expected robot 'arm2d'"),
+        (
+            [
+                "assemble",
+                base,
+                str(trained["root"] / "obstacle" / "module.safetensors"),
+                "--task",
+                str(arm),
+                "--out",
+                str(tmp_path / "new.safetensors"),
+            ],
+            "expected robot 'arm2d'",
+        ),
         (["assemble", base, "--out", str(out)], "exists"),
         (["eval", str(cut)], "truncated"),
         (["eval", base, "--task", str(arm)], "expected robot 'arm2d'"),
@@ -334,11 +395,13 @@ def test_a_cascade_of_modules_with_mismatched_bindings_is_refused(trained):
     with pytest.raises(IncompatibleError, match="position 1 of a cascade takes a compensate module"):
         from calnet_core.cascade.chain import validate
         from calnet_core.tasks.compose import compose
+
         validate(Cascade(c.task, c.modules, [Binding(0, "reaching"), Binding(0, "obstacle")]), compose(c.task))
 
 
 def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
     from calnet_core.learn.train import train_flat
+
     task = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle"}]})
     cfg = tiny("base", 'curriculum.init_mode="reverse"').model_copy(update={"task": task})
     result = train_flat(cfg, tmp_path, progress=False)
@@ -349,6 +412,7 @@ def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
     with pytest.raises(ModuleFileError, match="monolithic PPO policy"):
         load_cascade(tmp_path / "module.safetensors")
     from calnet_core.cascade.chain import load_policy
+
     report = evaluate(load_policy(tmp_path / "module.safetensors"), episodes=4, num_envs=2)
     assert report.episodes == 4 and "obstacle" in report.violations
     with pytest.raises(IncompatibleError, match="inputs do not match the task"):
@@ -361,8 +425,12 @@ def test_cli_train_ppo_needs_exactly_one_of_env_and_task():
 
 
 def test_attribute_training_on_an_explicit_task(trained):
-    sparse = TaskSpec.from_dict({"robot": "ball2d", "attributes": [
-        {"name": "reaching", "params": {"success_reward": 5.0}}, {"name": "obstacle", "params": {"radius": 0.1}}]})
+    sparse = TaskSpec.from_dict(
+        {
+            "robot": "ball2d",
+            "attributes": [{"name": "reaching", "params": {"success_reward": 5.0}}, {"name": "obstacle", "params": {"radius": 0.1}}],
+        }
+    )
     cfg = tiny("attribute", 'attribute={name="obstacle"}').model_copy(update={"task": sparse})
     result = train_attribute(cfg, trained["base_file"], progress=False)
     meta = result.module.meta
@@ -371,14 +439,16 @@ def test_attribute_training_on_an_explicit_task(trained):
     with pytest.raises(IncompatibleError, match="must start with the cascade's instances"):
         train_attribute(cfg.model_copy(update={"task": wrong}), trained["base_file"], progress=False)
     with pytest.raises(ConfigError, match="expected 'door'"):
-        train_attribute(tiny("attribute", 'attribute={name="door"}').model_copy(update={"task": sparse}),
-                        trained["base_file"], progress=False)
+        train_attribute(
+            tiny("attribute", 'attribute={name="door"}').model_copy(update={"task": sparse}), trained["base_file"], progress=False
+        )
 
 
 def test_shipped_modules_still_solve_their_tasks():
     """The modules in examples/modules (made by examples/reproduce_results.sh) against the
     environments as they are now: a change to the robots or attributes that breaks them shows here."""
     from pathlib import Path
+
     root = Path(__file__).parent.parent / "examples"
     base = PolicyModule.load(root / "modules" / "ball2d_base.safetensors")
     obstacle = PolicyModule.load(root / "modules" / "ball2d_obstacle.safetensors")
@@ -405,6 +475,7 @@ def test_each_shipped_attribute_module_solves_its_task(base_name, module_name):
     """Issue 11: every shipped module, on its own task (its base's plus its attribute), clean at
     least 80% over 60 episodes and far above the base alone where the attribute can be violated."""
     from pathlib import Path
+
     root = Path(__file__).parent.parent / "examples" / "modules"
     base, module = (PolicyModule.load(root / f"{n}.safetensors") for n in (base_name, module_name))
     assert (module.meta.robot, module.meta.control) == (base.meta.robot, base.meta.control)
@@ -416,9 +487,13 @@ def test_each_shipped_attribute_module_solves_its_task(base_name, module_name):
         assert with_module.clean_success.rate >= base_alone.clean_success.rate + 0.3
 
 
-BELOW_TARGET_MODULES = [("arm2d_base", "arm2d_obstacle"), ("arm2d_base", "arm2d_door"),
-                        ("arm2d_force_base", "arm2d_force_door"), ("arm3d_base", "arm3d_obstacle"),
-                        ("arm3d_force_base", "arm3d_force_obstacle")]
+BELOW_TARGET_MODULES = [
+    ("arm2d_base", "arm2d_obstacle"),
+    ("arm2d_base", "arm2d_door"),
+    ("arm2d_force_base", "arm2d_force_door"),
+    ("arm3d_base", "arm3d_obstacle"),
+    ("arm3d_force_base", "arm3d_force_obstacle"),
+]
 
 
 @pytest.mark.parametrize(("base_name", "module_name"), BELOW_TARGET_MODULES)
@@ -426,6 +501,7 @@ def test_each_below_target_module_still_beats_its_base(base_name, module_name):
     """Issue 11's cells that miss the target ship their best module (examples/modules/below_target):
     each on its own task at least 10 points of clean success above the base alone (60 episodes)."""
     from pathlib import Path
+
     root = Path(__file__).parent.parent / "examples" / "modules"
     base = PolicyModule.load(root / f"{base_name}.safetensors")
     module = PolicyModule.load(root / "below_target" / f"{module_name}.safetensors")
@@ -444,8 +520,12 @@ def test_shipped_modules_compose_across_attributes():
     from pathlib import Path
 
     from calnet_core.apps.composition import ModuleSet, composition_task
-    modules = ModuleSet.from_pattern("shipped", str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{attr}.safetensors"),
-                                     ("obstacle", "door", "speed_limit", "force_disturbance"))
+
+    modules = ModuleSet.from_pattern(
+        "shipped",
+        str(Path(__file__).parent.parent / "examples" / "modules" / "ball2d_{attr}.safetensors"),
+        ("obstacle", "door", "speed_limit", "force_disturbance"),
+    )
     names = ("obstacle", "speed_limit")
     mixed = evaluate(modules.cascade(names, composition_task(names)), episodes=100)
     assert mixed.clean_success.rate >= 0.8
@@ -464,8 +544,9 @@ def test_shipped_modules_compose_across_attributes():
 
 
 def test_finetune_a_cascade_on_another_task_rebinds_and_refits(trained, tmp_path):
-    two = assemble(trained["base"].module, [trained["obstacle"].module, _with_meta(trained["obstacle"].module)],
-                   TaskSpec.from_dict(TWO_OBSTACLES))
+    two = assemble(
+        trained["base"].module, [trained["obstacle"].module, _with_meta(trained["obstacle"].module)], TaskSpec.from_dict(TWO_OBSTACLES)
+    )
     two.save(tmp_path / "two.safetensors")
     result = finetune(tiny("finetune"), tmp_path / "two.safetensors", tmp_path / "run", progress=False)
     meta = result.module.meta
@@ -481,6 +562,7 @@ def test_a_curriculum_on_a_gymnasium_id_is_refused_not_ignored():
     with pytest.raises(ConfigError, match="expected curriculum.enabled = false"):
         train_gym(cfg, progress=False)
     from calnet_core.learn.sources import GymSource
+
     source = GymSource("InvertedPendulum-v5", 2)
     source.set_random_level(1.0)  # the terminal level is every Gymnasium env's own
     with pytest.raises(ConfigError, match="a curriculum needs a calnet task"):
@@ -490,27 +572,31 @@ def test_a_curriculum_on_a_gymnasium_id_is_refused_not_ignored():
 
 def test_overlapped_collection_is_deterministic_and_keeps_the_collectors_normalizer():
     def run():
-        cfg = TrainConfig.load(None, [*TINY, "total_steps=512", "ppo.overlap=true", "checkpoint_every=0"],
-                               defaults_for("base"))
+        cfg = TrainConfig.load(None, [*TINY, "total_steps=512", "ppo.overlap=true", "checkpoint_every=0"], defaults_for("base"))
         return train_base(cfg, progress=False)
+
     a, b = run(), run()
     for name, tensor in a.module.tensors().items():
         assert torch.equal(tensor, b.module.tensors()[name]), name
     assert float(a.module.obs_norm.count) == pytest.approx(512, abs=1e-3)  # every collected step, synced back
     assert [r["iteration"] for r in a.metrics] == [1, 2, 3, 4] and a.module.meta.steps == 512
-    sync = train_base(TrainConfig.load(None, [*TINY, "total_steps=512", "checkpoint_every=0"], defaults_for("base")),
-                      progress=False)
+    sync = train_base(TrainConfig.load(None, [*TINY, "total_steps=512", "checkpoint_every=0"], defaults_for("base")), progress=False)
     assert not torch.equal(sync.module.policy.mean[0].weight, a.module.policy.mean[0].weight)  # its own noise, one update behind
 
 
 def test_overlapped_checkpoints_and_evaluations_hold_the_normalizer_of_the_rollout_learned_from(tmp_path):
     """While the learner checkpoints or evaluates, the collector is already stepping the next
     rollout; what is saved and evaluated must not depend on how far it has got."""
+
     def run(name):
-        cfg = TrainConfig.load(None, [*TINY, "total_steps=1024", "ppo.overlap=true", "checkpoint_every=2",
-                                      "eval.every=256", "eval.episodes=4"], defaults_for("base"))
+        cfg = TrainConfig.load(
+            None,
+            [*TINY, "total_steps=1024", "ppo.overlap=true", "checkpoint_every=2", "eval.every=256", "eval.episodes=4"],
+            defaults_for("base"),
+        )
         result = train_base(cfg, tmp_path / name, progress=False)
         return result, sorted((tmp_path / name / "checkpoints").glob("iter_*.safetensors"))
+
     (a, a_files), (b, _) = run("a"), run("b")
     assert len(a_files) == 4
     for path in a_files:
@@ -525,8 +611,19 @@ def test_overlapped_checkpoints_and_evaluations_hold_the_normalizer_of_the_rollo
 
 
 def test_ppo_with_scaled_rewards_learns_reaching():
-    cfg = TrainConfig.load(None, ["curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=16",
-                                  "ppo.rollout_steps=32", "ppo.minibatch_size=256", "total_steps=49152",
-                                  "ppo.lr_schedule='constant'", "ppo.normalize_rewards=true"], defaults_for("base"))
+    cfg = TrainConfig.load(
+        None,
+        [
+            "curriculum.enabled=false",
+            "checkpoint_every=0",
+            "ppo.num_envs=16",
+            "ppo.rollout_steps=32",
+            "ppo.minibatch_size=256",
+            "total_steps=49152",
+            "ppo.lr_schedule='constant'",
+            "ppo.normalize_rewards=true",
+        ],
+        defaults_for("base"),
+    )
     late = [row["success_rate"] for row in train_base(cfg, progress=False).metrics[-10:] if "success_rate" in row]
     assert late and sum(late) / len(late) >= 0.8, late

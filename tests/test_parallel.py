@@ -20,8 +20,11 @@ from calnet_core.util.errors import ConfigError
 
 
 def small_config(*sets: str) -> TrainConfig:
-    cfg = TrainConfig.load(None, ["curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=16",
-                                  "ppo.rollout_steps=32", "ppo.minibatch_size=256", *sets], defaults_for("base"))
+    cfg = TrainConfig.load(
+        None,
+        ["curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=16", "ppo.rollout_steps=32", "ppo.minibatch_size=256", *sets],
+        defaults_for("base"),
+    )
     return cfg.model_copy(update={"task": default_base_task("ball2d")})
 
 
@@ -46,8 +49,10 @@ def test_two_workers_split_by_networks_learn_reaching_and_a_seed_fixes_the_resul
     first, again = train_base(cfg, progress=False), train_base(cfg, progress=False)
     a, b = tensors(first), tensors(again)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    short = [tensors(train_base(small_config("total_steps=4096", "workers=2", f"worker_split='{split}'"), progress=False))
-             for split in ("data", "networks")]
+    short = [
+        tensors(train_base(small_config("total_steps=4096", "workers=2", f"worker_split='{split}'"), progress=False))
+        for split in ("data", "networks")
+    ]
     assert not all(torch.equal(short[0][k], short[1][k]) for k in a)  # a different split is a different run
     late = [row["success_rate"] for row in first.metrics[-10:] if "success_rate" in row]
     assert late and sum(late) / len(late) >= 0.8, late
@@ -57,6 +62,7 @@ def test_two_workers_split_by_networks_learn_reaching_and_a_seed_fixes_the_resul
 def test_the_start_method_does_not_change_a_training(monkeypatch):
     """Workers from the forkserver (calnet imported once) train what spawned ones do, bit for bit."""
     import calnet_core.learn.group as parallel
+
     cfg = small_config("total_steps=4096", "workers=2")
     forked = tensors(train_base(cfg, progress=False))
     assert parallel.context().get_start_method() == "forkserver"  # Linux has one
@@ -106,10 +112,13 @@ def test_averaged_gradients_of_two_halves_are_the_update_on_the_whole_minibatch(
     assert torch.allclose(results[0], reference, atol=1e-6), (results[0] - reference).abs().max()
 
 
-@pytest.mark.parametrize("ppo", [
-    {},
-    {"clip_value": 0.2, "target_kl": 0.002, "ent_coef": 0.01},
-])
+@pytest.mark.parametrize(
+    "ppo",
+    [
+        {},
+        {"clip_value": 0.2, "target_kl": 0.002, "ent_coef": 0.01},
+    ],
+)
 def test_split_by_networks_is_the_one_process_update_on_the_whole_batch(ppo):
     """Two ranks (threads on one shared buffer), each with its half of the environments, swap
     their rollouts, and rank 0 updates the policy (gate included), rank 1 the value network: both
@@ -179,6 +188,7 @@ def _on_two_ranks(rank) -> None:
 
 def _copies(policy: GaussianPolicy, value: ValueNet) -> tuple[GaussianPolicy, ValueNet]:
     import copy
+
     return copy.deepcopy(policy), copy.deepcopy(value)
 
 
@@ -198,14 +208,19 @@ def test_a_worker_that_ends_stops_the_others_with_an_error_not_a_hang():
     assert time.perf_counter() - start < 10
 
 
-@pytest.mark.parametrize(("sets", "message"), [
-    (["workers=3"], "ppo.num_envs must be a multiple of workers = 3, found 16"),
-    (["workers=2", "ppo.minibatch_size=255"], "ppo.minibatch_size must be a multiple of workers = 2, found 255"),
-    (["workers=2", "ppo.overlap=true"], "workers > 1 and ppo.overlap = true do not go together"),
-    (["workers=2", "ppo.update='reference'"], "workers > 1 expects ppo.update = 'lean', found 'reference'"),
-    (["workers=4", "worker_split='networks'"], "worker_split = 'networks' splits the update between the policy and "
-                                               "the value network: expected workers = 2, found 4"),
-])
+@pytest.mark.parametrize(
+    ("sets", "message"),
+    [
+        (["workers=3"], "ppo.num_envs must be a multiple of workers = 3, found 16"),
+        (["workers=2", "ppo.minibatch_size=255"], "ppo.minibatch_size must be a multiple of workers = 2, found 255"),
+        (["workers=2", "ppo.overlap=true"], "workers > 1 and ppo.overlap = true do not go together"),
+        (["workers=2", "ppo.update='reference'"], "workers > 1 expects ppo.update = 'lean', found 'reference'"),
+        (
+            ["workers=4", "worker_split='networks'"],
+            "worker_split = 'networks' splits the update between the policy and the value network: expected workers = 2, found 4",
+        ),
+    ],
+)
 def test_a_config_with_workers_that_cannot_split_is_refused(sets, message):
     with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
         small_config(*sets)
@@ -235,6 +250,7 @@ def test_the_pipeline_returns_every_ranks_previous_post_in_rank_order():
 
 def test_the_full_demo_trains_in_two_workers_and_the_quick_one_in_one():
     from calnet_core.apps.demo import BUDGETS, _config
+
     for kind in ("base", "attribute"):
         full = _config(kind, BUDGETS["full"][kind if kind == "base" else "obstacle"], 0, quick=False)
         quick = _config(kind, 16_384, 0, quick=True)
@@ -248,6 +264,7 @@ def test_the_cli_takes_workers_and_refuses_a_count_that_does_not_divide_the_envs
     from typer.testing import CliRunner
 
     from calnet_cli.main import app
+
     r = CliRunner().invoke(app, ["train", "base", "--steps", "1024", "--workers", "3", "-q", "--out", str(tmp_path / "r")])
     assert r.exit_code != 0 and "Traceback" not in r.output
     assert "ppo.num_envs must be a multiple of workers = 3, found 64" in r.output
@@ -262,11 +279,36 @@ def test_ctrl_c_stops_both_workers_at_the_same_iteration_with_an_interrupted_mod
     import sys
 
     from calnet_core.policy.module import read_file
+
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "calnet_cli.main", "train", "base", "--steps", "2000000",
-                             "--workers", "2", "-q", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32",
-                             "-s", "ppo.minibatch_size=256", "-s", "checkpoint_every=2", "--out", str(run)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "calnet_cli.main",
+            "train",
+            "base",
+            "--steps",
+            "2000000",
+            "--workers",
+            "2",
+            "-q",
+            "-s",
+            "ppo.num_envs=16",
+            "-s",
+            "ppo.rollout_steps=32",
+            "-s",
+            "ppo.minibatch_size=256",
+            "-s",
+            "checkpoint_every=2",
+            "--out",
+            str(run),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     start = time.monotonic()
     while not (run / "checkpoints" / "iter_00004.safetensors").exists():
         assert proc.poll() is None, proc.communicate()
@@ -280,4 +322,3 @@ def test_ctrl_c_stops_both_workers_at_the_same_iteration_with_an_interrupted_mod
     assert meta["status"] == "interrupted" and 4 <= meta["iterations"] < 1000
     assert len((run / "metrics.jsonl").read_text().splitlines()) == meta["iterations"]
     assert json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])["iteration"] == meta["iterations"]
-

@@ -26,8 +26,7 @@ def reference_gae(rewards, values, dones, last, gamma, lam):
 
 
 def test_gae_by_hand_one_step():
-    adv, ret = compute_gae(torch.tensor([[1.0]]), torch.tensor([[0.5]]), torch.tensor([[0.0]]),
-                           torch.tensor([2.0]), gamma=0.9, lam=0.8)
+    adv, ret = compute_gae(torch.tensor([[1.0]]), torch.tensor([[0.5]]), torch.tensor([[0.0]]), torch.tensor([2.0]), gamma=0.9, lam=0.8)
     assert adv.item() == pytest.approx(1.0 + 0.9 * 2.0 - 0.5)
     assert ret.item() == pytest.approx(1.0 + 0.9 * 2.0)
 
@@ -35,6 +34,7 @@ def test_gae_by_hand_one_step():
 def test_gae_in_float32_is_a_loop_of_torch_ops_bit_for_bit():
     """compute_gae's vectorised deltas and numpy recursion give what a loop of per-step torch ops
     gives (the implementation of earlier releases), so trainings did not move."""
+
     def torch_loop(rewards, values, dones, last, gamma, lam):
         advantages, running = torch.zeros_like(rewards), torch.zeros_like(last)
         for t in reversed(range(rewards.shape[0])):
@@ -43,6 +43,7 @@ def test_gae_in_float32_is_a_loop_of_torch_ops_bit_for_bit():
             running = rewards[t] + gamma * next_value * keep - values[t] + gamma * lam * keep * running
             advantages[t] = running
         return advantages
+
     g = torch.Generator().manual_seed(0)
     for steps, envs in ((64, 32), (8, 512), (200, 3)):
         rewards, values, last = torch.randn(steps, envs, generator=g), torch.randn(steps, envs, generator=g), torch.randn(envs, generator=g)
@@ -57,8 +58,7 @@ def test_gae_stops_at_episode_ends_and_matches_the_reference():
     rewards, values = rng.normal(size=(7, 3)), rng.normal(size=(7, 3))
     dones = (rng.uniform(size=(7, 3)) < 0.3).astype(float)
     last = rng.normal(size=3)
-    adv, ret = compute_gae(*(torch.tensor(x, dtype=torch.float64) for x in (rewards, values, dones, last)),
-                           gamma=0.99, lam=0.95)
+    adv, ret = compute_gae(*(torch.tensor(x, dtype=torch.float64) for x in (rewards, values, dones, last)), gamma=0.99, lam=0.95)
     np.testing.assert_allclose(adv.numpy(), reference_gae(rewards, values, dones, last, 0.99, 0.95), rtol=1e-10)
     np.testing.assert_allclose(ret.numpy(), adv.numpy() + values)
     # an episode end at the last step ignores the bootstrap value
@@ -95,21 +95,20 @@ def test_learning_rate_schedule():
 
 def test_curriculum_raises_by_lambda_and_clears_the_queue():
     cur = Curriculum(CurriculumConfig(initial_level=0.1, rate=0.5, threshold=5.0, min_episodes=4, hold_iterations=2))
-    assert not cur.update([9.0, 9.0])           # too few episodes to judge
+    assert not cur.update([9.0, 9.0])  # too few episodes to judge
     assert cur.level == pytest.approx(0.1)
-    assert cur.update([9.0, 9.0])               # 4 episodes averaging 9 > 5
-    assert cur.level == pytest.approx(0.15)     # times lambda = 1.5
+    assert cur.update([9.0, 9.0])  # 4 episodes averaging 9 > 5
+    assert cur.level == pytest.approx(0.15)  # times lambda = 1.5
     assert len(cur.queue) == 0
     assert not cur.update([1.0, 1.0, 1.0, 1.0])  # average 1 < 5: the level stays
     assert cur.level == pytest.approx(0.15)
-    assert not cur.update([9.0] * 4)             # queue: four 1s and four 9s average exactly 5, not above
+    assert not cur.update([9.0] * 4)  # queue: four 1s and four 9s average exactly 5, not above
     assert cur.update([9.0])
     assert cur.level == pytest.approx(0.225)
 
 
 def test_curriculum_caps_at_terminal_and_holds():
-    cur = Curriculum(CurriculumConfig(initial_level=0.8, rate=0.5, terminal_level=1.0, threshold=0.0,
-                                      min_episodes=1, hold_iterations=2))
+    cur = Curriculum(CurriculumConfig(initial_level=0.8, rate=0.5, terminal_level=1.0, threshold=0.0, min_episodes=1, hold_iterations=2))
     assert cur.update([1.0])
     assert cur.level == 1.0 and cur.at_terminal and not cur.finished
     cur.update([1.0])
@@ -120,17 +119,19 @@ def test_curriculum_caps_at_terminal_and_holds():
 
 def test_curriculum_queue_keeps_only_the_latest_episodes():
     cur = Curriculum(CurriculumConfig(initial_level=0.1, threshold=5.0, min_episodes=4, queue_size=4))
-    cur.update([-100.0] * 10)                    # a bad start ...
-    assert cur.update([9.0] * 4)                 # ... is forgotten once 4 newer episodes are in
+    cur.update([-100.0] * 10)  # a bad start ...
+    assert cur.update([9.0] * 4)  # ... is forgotten once 4 newer episodes are in
 
 
 def test_clean_success_counts_an_episode_that_reached_with_no_violation():
     episodes = Episodes(3)
     # env 0 reaches cleanly, env 1 reaches after touching the door, env 2 violates and does not reach
-    episodes.add(np.zeros(3), np.zeros(3, dtype=bool), {"success": np.zeros(3, dtype=bool),
-                                                         "violation": {"door": np.array([False, True, True])}})
-    episodes.add(np.zeros(3), np.ones(3, dtype=bool), {"success": np.array([True, True, False]),
-                                                        "violation": {"door": np.zeros(3, dtype=bool)}})
+    episodes.add(
+        np.zeros(3), np.zeros(3, dtype=bool), {"success": np.zeros(3, dtype=bool), "violation": {"door": np.array([False, True, True])}}
+    )
+    episodes.add(
+        np.zeros(3), np.ones(3, dtype=bool), {"success": np.array([True, True, False]), "violation": {"door": np.zeros(3, dtype=bool)}}
+    )
     done = episodes.take()
     assert [e["success"] for e in done] == [True, True, False] and [e["clean"] for e in done] == [True, False, False]
     cur = Curriculum(CurriculumConfig(initial_level=0.5, metric="clean", threshold=0.5, min_episodes=3))
@@ -149,8 +150,7 @@ def test_the_numpy_normalization_is_the_torch_one_bit_for_bit():
     # of values); a tensor that needs gradients takes the torch path
     rng = np.random.default_rng(0)
     norm = RunningNorm(12)
-    norm.var.copy_(torch.tensor([0.5072684, 2.042826, 0.509612, 2.1286418, 0.78193, *rng.uniform(0, 4, 6), 0.0],
-                                dtype=torch.float64))
+    norm.var.copy_(torch.tensor([0.5072684, 2.042826, 0.509612, 2.1286418, 0.78193, *rng.uniform(0, 4, 6), 0.0], dtype=torch.float64))
     norm.mean.copy_(torch.from_numpy(rng.normal(0, 3, 12)))
     x = rng.normal(0, 3, (256, 12)).astype(np.float32)
     z = (torch.from_numpy(x) - norm.mean.float()) / torch.sqrt(norm.var.float() + norm.eps)
@@ -233,8 +233,16 @@ def test_ppo_update_moves_the_mean_toward_advantaged_actions():
         before = policy(obs.reshape(-1, 3)).mean().item()
     rollout = Rollout(obs, obs, actions, logp, torch.zeros(64, 4), torch.zeros(64, 4), torch.zeros(64, 4))
     advantages = actions[..., 0].clone()  # larger actions were better
-    stats = ppo_update(policy, value, torch.optim.Adam([*policy.parameters(), *value.parameters()], lr=1e-2),
-                       rollout, advantages, advantages, cfg, torch.Generator().manual_seed(0))
+    stats = ppo_update(
+        policy,
+        value,
+        torch.optim.Adam([*policy.parameters(), *value.parameters()], lr=1e-2),
+        rollout,
+        advantages,
+        advantages,
+        cfg,
+        torch.Generator().manual_seed(0),
+    )
     with torch.no_grad():
         after = policy(obs.reshape(-1, 3)).mean().item()
     assert after > before + 0.05
@@ -243,8 +251,16 @@ def test_ppo_update_moves_the_mean_toward_advantaged_actions():
     with torch.no_grad():
         logp = policy.log_prob(obs.reshape(-1, 3), actions.reshape(-1, 1))[0].reshape(64, 4)
     frozen = Rollout(obs, obs, actions, logp, torch.zeros(64, 4), torch.zeros(64, 4), torch.zeros(64, 4))
-    still = ppo_update(policy, value, torch.optim.SGD([*policy.parameters(), *value.parameters()], lr=0.0),
-                       frozen, advantages, advantages, cfg, torch.Generator().manual_seed(0))
+    still = ppo_update(
+        policy,
+        value,
+        torch.optim.SGD([*policy.parameters(), *value.parameters()], lr=0.0),
+        frozen,
+        advantages,
+        advantages,
+        cfg,
+        torch.Generator().manual_seed(0),
+    )
     assert still["approx_kl"] == pytest.approx(0.0, abs=1e-7) and still["clip_fraction"] == 0.0
 
 
@@ -314,6 +330,7 @@ def _returns_seen(rewards: np.ndarray, ends: np.ndarray, gamma: float) -> np.nda
 
 def test_reward_scaling_divides_by_the_std_of_the_discounted_returns_and_clips():
     from calnet_core.learn.collector import RewardScaler
+
     rng = np.random.default_rng(0)
     rewards, ends = rng.normal(3.0, 2.0, size=(60, 8)), rng.random((60, 8)) < 0.1
     scaler = RewardScaler(8, 0.9, clip=10.0)
@@ -332,6 +349,7 @@ def test_reward_scaling_is_sb3_vecnormalize_step_for_step():
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 
     from calnet_core.learn.collector import RewardScaler
+
     rng = np.random.default_rng(1)
     scaler, rms, ret = RewardScaler(4, 0.99, clip=10.0), RunningMeanStd(shape=()), np.zeros(4)
     for _ in range(100):
@@ -346,6 +364,7 @@ def test_reward_scaling_is_sb3_vecnormalize_step_for_step():
 def test_reward_scaling_with_workers_is_refused():
     from calnet_core.learn.config import TrainConfig, defaults_for
     from calnet_core.util.errors import ConfigError
+
     with pytest.raises(ConfigError, match="workers > 1 and ppo.normalize_rewards = true do not go together"):
         TrainConfig.load(None, ["workers=2", "ppo.normalize_rewards=true"], defaults_for("base"))
 

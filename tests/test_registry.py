@@ -88,13 +88,16 @@ class RegistersNoDefaults:
         register(NoDefaults)
 
 
-@pytest.mark.parametrize("plugin, message", [
-    (Raises(), "RuntimeError: boom"),
-    (RegistersJunk(), "expected a subclass of calnet_core.Robot"),
-    (ReturnsInstead(), "must return None"),
-    (Misspelled(), "calnet_register_atributes"),
-    (RegistersNoDefaults(), "every field of Params needs a default"),
-])
+@pytest.mark.parametrize(
+    "plugin, message",
+    [
+        (Raises(), "RuntimeError: boom"),
+        (RegistersJunk(), "expected a subclass of calnet_core.Robot"),
+        (ReturnsInstead(), "must return None"),
+        (Misspelled(), "calnet_register_atributes"),
+        (RegistersNoDefaults(), "every field of Params needs a default"),
+    ],
+)
 def test_broken_plugin_is_recorded_and_the_rest_load(plugin, message):
     reg = load_registry(extra_plugins=[("bad", plugin), ("wind", GoodPlugin())])
     assert [b.plugin for b in reg.broken] == ["bad"]
@@ -146,14 +149,17 @@ def test_autoload_env_var_keeps_builtins(monkeypatch):
 
 
 def test_no_plugin_manager_at_import_time():
-    code = ("import calnet_core, calnet_core.tasks.registry as r, gymnasium as gym; "
-            "assert r._REGISTRY is None; assert 'calnet/Ball2D-Reaching-v0' in gym.registry; "
-            "import sys; assert 'calnet_plugins.obstacle' not in sys.modules")
+    code = (
+        "import calnet_core, calnet_core.tasks.registry as r, gymnasium as gym; "
+        "assert r._REGISTRY is None; assert 'calnet/Ball2D-Reaching-v0' in gym.registry; "
+        "import sys; assert 'calnet_plugins.obstacle' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_every_hook_is_documented_and_tested():
     from pathlib import Path
+
     hooks = [n for n in dir(hookspecs) if n.startswith("calnet_")]
     assert hooks == ["calnet_register_attributes", "calnet_register_robots"]
     guide = (Path(__file__).parents[1] / "docs" / "plugins.md").read_text()

@@ -15,21 +15,34 @@ from typer.testing import CliRunner
 from calnet_cli.main import app
 from calnet_core.policy.module import read_file
 
-SMALL = ["-q", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32", "-s", "ppo.minibatch_size=256",
-         "-s", "checkpoint_every=2"]
+SMALL = ["-q", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32", "-s", "ppo.minibatch_size=256", "-s", "checkpoint_every=2"]
 # the level rises every few iterations, so that the curriculum's state is part of what is resumed
 RISING = ["-s", "curriculum.threshold=-1000", "-s", "curriculum.min_episodes=8", "-s", "curriculum.queue_size=8"]
 # with rewards scaled, so that the scaler's running returns are part of what is resumed too
 BASE = ["train", "base", "--steps", "16384", *SMALL, *RISING, "-s", "ppo.normalize_rewards=true"]
-ATTRIBUTE = ["train", "attribute", "obstacle", "--on", "examples/modules/ball2d_base.safetensors", "--steps", "8192",
-             *SMALL, "-s", "compensate.prev_noise=0.3", "-s", "compensate.prev_noise_prob=0.5",
-             "-s", "compensate.weight_ramp_steps=4096"]
+ATTRIBUTE = [
+    "train",
+    "attribute",
+    "obstacle",
+    "--on",
+    "examples/modules/ball2d_base.safetensors",
+    "--steps",
+    "8192",
+    *SMALL,
+    "-s",
+    "compensate.prev_noise=0.3",
+    "-s",
+    "compensate.prev_noise_prob=0.5",
+    "-s",
+    "compensate.weight_ramp_steps=4096",
+]
 VOLATILE = {"time", "fps", "rollout_seconds", "update_seconds"}
 
 
 def _calnet(args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "calnet_cli.main", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "calnet_cli.main", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw
+    )
 
 
 def _wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120.0) -> None:
@@ -44,11 +57,17 @@ def _same_run(a: Path, b: Path) -> None:
     ta, ma = read_file(a / "module.safetensors")
     tb, mb = read_file(b / "module.safetensors")
     assert ta.keys() == tb.keys() and all(torch.equal(ta[k], tb[k]) for k in ta)
-    assert (ma["steps"], ma["iterations"], ma["random_level"], ma["weight"]) == \
-        (mb["steps"], mb["iterations"], mb["random_level"], mb["weight"])
+    assert (ma["steps"], ma["iterations"], ma["random_level"], ma["weight"]) == (
+        mb["steps"],
+        mb["iterations"],
+        mb["random_level"],
+        mb["weight"],
+    )
     assert mb["status"] == "complete"
-    rows = [[{k: v for k, v in json.loads(line).items() if k not in VOLATILE}
-             for line in (d / "metrics.jsonl").read_text().splitlines()] for d in (a, b)]
+    rows = [
+        [{k: v for k, v in json.loads(line).items() if k not in VOLATILE} for line in (d / "metrics.jsonl").read_text().splitlines()]
+        for d in (a, b)
+    ]
     assert rows[0] == rows[1]
 
 
@@ -95,9 +114,28 @@ def test_ctrl_c_writes_an_interrupted_module_and_a_checkpoint_then_resumes(unint
 
 def test_resume_needs_a_checkpoint(tmp_path):
     run = tmp_path / "run"
-    result = CliRunner().invoke(app, ["train", "base", "--out", str(run), "--steps", "512", "-q", "-s",
-                                      "ppo.num_envs=16", "-s", "ppo.minibatch_size=256", "-s", "ppo.rollout_steps=32",
-                                      "-s", "checkpoint_every=0", "-s", "curriculum.enabled=false"])
+    result = CliRunner().invoke(
+        app,
+        [
+            "train",
+            "base",
+            "--out",
+            str(run),
+            "--steps",
+            "512",
+            "-q",
+            "-s",
+            "ppo.num_envs=16",
+            "-s",
+            "ppo.minibatch_size=256",
+            "-s",
+            "ppo.rollout_steps=32",
+            "-s",
+            "checkpoint_every=0",
+            "-s",
+            "curriculum.enabled=false",
+        ],
+    )
     assert result.exit_code == 0, result.output
     result = CliRunner().invoke(app, ["train", "--resume", str(run)])
     assert result.exit_code == 2 and "no checkpoint to resume from" in result.output

@@ -26,10 +26,17 @@ def _task(**kw):
     return {"robot": "ball2d", "attributes": [{"name": "reaching"}], **kw}
 
 
-@pytest.mark.parametrize("field,value,expected", [
-    ("control_dt", math.inf, "finite"), ("control_dt", math.nan, "finite"), ("timestep", 1e-300, "greater than"),
-    ("max_episode_steps", 10**15, "less than"), ("random_level", 2.0, "less than"), ("random_level", math.nan, "finite"),
-])
+@pytest.mark.parametrize(
+    "field,value,expected",
+    [
+        ("control_dt", math.inf, "finite"),
+        ("control_dt", math.nan, "finite"),
+        ("timestep", 1e-300, "greater than"),
+        ("max_episode_steps", 10**15, "less than"),
+        ("random_level", 2.0, "less than"),
+        ("random_level", math.nan, "finite"),
+    ],
+)
 def test_task_fields_must_be_finite_and_in_range(field, value, expected):
     with pytest.raises(TaskFileError, match=f"{field}: .*{expected}"):
         TaskSpec.from_dict(_task(**{field: value}))
@@ -40,27 +47,37 @@ def test_too_many_substeps_is_refused():
         TaskSpec.from_dict(_task(control_dt=1.0, timestep=1e-5))
 
 
-@pytest.mark.parametrize("params,expected", [
-    ({"radius": math.inf}, "radius: Input should be a finite number"),
-    ({"radius": 1e30}, "radius: Input should be less than or equal to 5"),
-    ({"between_range": [0.7, 0.3]}, r"low <= high, found \(0.7, 0.3\)"),
-    ({"between_range": [-1.0, 0.3]}, "between_range.0"),
-    ({"placement": "fixed"}, "needs a position"),
-    ({"position": [0.0, math.nan, 0.0], "placement": "fixed"}, "position.1"),
-])
+@pytest.mark.parametrize(
+    "params,expected",
+    [
+        ({"radius": math.inf}, "radius: Input should be a finite number"),
+        ({"radius": 1e30}, "radius: Input should be less than or equal to 5"),
+        ({"between_range": [0.7, 0.3]}, r"low <= high, found \(0.7, 0.3\)"),
+        ({"between_range": [-1.0, 0.3]}, "between_range.0"),
+        ({"placement": "fixed"}, "needs a position"),
+        ({"position": [0.0, math.nan, 0.0], "placement": "fixed"}, "position.1"),
+    ],
+)
 def test_attribute_params_are_checked(params, expected):
-    spec = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"},
-                                                                 {"name": "obstacle", "params": params}]})
+    spec = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle", "params": params}]})
     with pytest.raises(InvalidParamsError, match=expected) as info:
         compose(spec)
     assert "\n" not in str(info.value)
 
 
-@pytest.mark.parametrize("override,expected", [
-    ("ppo.learning_rate=nan", "finite"), ("ppo.learning_rate=inf", "finite"), ("ppo.num_envs=100000000", "less than"),
-    ("curriculum.threshold=nan", "finite"), ("net.hidden=[1000000000, 64]", "less than"), ("net.hidden=[-4]", "greater"),
-    ("seed=-1", "greater"), ("compensate.weight_init=nan", "finite"),
-])
+@pytest.mark.parametrize(
+    "override,expected",
+    [
+        ("ppo.learning_rate=nan", "finite"),
+        ("ppo.learning_rate=inf", "finite"),
+        ("ppo.num_envs=100000000", "less than"),
+        ("curriculum.threshold=nan", "finite"),
+        ("net.hidden=[1000000000, 64]", "less than"),
+        ("net.hidden=[-4]", "greater"),
+        ("seed=-1", "greater"),
+        ("compensate.weight_init=nan", "finite"),
+    ],
+)
 def test_training_config_fields_must_be_finite_and_in_range(override, expected):
     with pytest.raises(ConfigError, match=expected):
         TrainConfig.load(None, [override])
@@ -84,11 +101,13 @@ def test_a_module_weight_must_be_finite_and_in_range(tmp_path, weight):
         PolicyModule.load(path)
 
 
-@pytest.mark.parametrize("hidden,expected", [([6000, 6000], "less than or equal to 4096"),
-                                             ([128, 128], "has shape"), ([-3, 64], "greater than 0")])
+@pytest.mark.parametrize(
+    "hidden,expected", [([6000, 6000], "less than or equal to 4096"), ([128, 128], "has shape"), ([-3, 64], "greater than 0")]
+)
 def test_declared_sizes_are_checked_before_anything_is_built(tmp_path, hidden, expected):
     def edit(meta):
         meta["net"]["hidden"] = hidden
+
     with pytest.raises(ModuleFileError, match=expected):
         PolicyModule.load(_edited(tmp_path, edit))
 
@@ -100,6 +119,7 @@ def test_a_file_declaring_huge_sizes_allocates_nothing(tmp_path, monkeypatch):
 
     def edit(meta):
         meta["net"]["hidden"] = [4096, 4096]
+
     path = _edited(tmp_path, edit)
     real = []
     original = torch.nn.init.orthogonal_
@@ -108,6 +128,7 @@ def test_a_file_declaring_huge_sizes_allocates_nothing(tmp_path, monkeypatch):
         if not tensor.is_meta:
             real.append(tuple(tensor.shape))
         return original(tensor, *args, **kwargs)
+
     monkeypatch.setattr(torch.nn.init, "orthogonal_", spy)
     with pytest.raises(ModuleFileError, match="has shape"):
         PolicyModule.load(path)
@@ -120,6 +141,7 @@ def test_a_file_declaring_huge_sizes_allocates_nothing(tmp_path, monkeypatch):
 def test_non_finite_tensors_are_refused(tmp_path, value):
     def edit(tensors):
         tensors["policy.log_std"][0] = value
+
     with pytest.raises(ModuleFileError, match="policy.log_std.*NaN or infinite"):
         PolicyModule.load(_edited(tmp_path, edit_tensors=edit))
 
@@ -127,6 +149,7 @@ def test_non_finite_tensors_are_refused(tmp_path, value):
 def test_non_finite_numbers_in_module_metadata_are_refused(tmp_path):
     def edit(meta):
         meta["task"]["control_dt"] = math.inf
+
     with pytest.raises(ModuleFileError, match="task must hold finite numbers"):
         PolicyModule.load(_edited(tmp_path, edit))
 
@@ -134,6 +157,7 @@ def test_non_finite_numbers_in_module_metadata_are_refused(tmp_path):
 def test_module_metadata_with_a_huge_episode_length_is_refused_when_evaluated(tmp_path):
     def edit(meta):
         meta["task"]["max_episode_steps"] = 10**15
+
     module = PolicyModule.load(_edited(tmp_path, edit, source=BASE))
     with pytest.raises(CalnetError, match="max_episode_steps"):
         Cascade.of_base(module)

@@ -24,6 +24,7 @@ def test_sb3_ppo_learns_ball2d_reaching_through_the_batched_env():
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.logger import Logger
+
     torch.set_num_threads(1)
     task = TaskSpec.from_dict({**default_base_task().to_dict(), "random_level": 0.5})
     venv = CalnetVecEnv(task, num_envs=32, seed=0)
@@ -37,8 +38,8 @@ def test_sb3_ppo_learns_ball2d_reaching_through_the_batched_env():
 
 def test_sb3_adapter_follows_the_vecenv_contract():
     from stable_baselines3.common.vec_env import VecMonitor
-    task = TaskSpec.from_dict({"robot": "ball2d", "max_episode_steps": 5,
-                               "attributes": [{"name": "reaching"}, {"name": "obstacle"}]})
+
+    task = TaskSpec.from_dict({"robot": "ball2d", "max_episode_steps": 5, "attributes": [{"name": "reaching"}, {"name": "obstacle"}]})
     venv = CalnetVecEnv(task, num_envs=4, seed=0)
     assert venv.observation_space.shape == (12 + 13,) and venv.action_space.shape == (2,)
     first = venv.reset()

@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from calnet_cli.main import app
 from calnet_core.apps.sweep import SweepConfig, plan
 
-TINY = '''
+TINY = """
 name = "tiny"
 robots = ["ball2d"]
 attributes = ["obstacle", "door"]
@@ -26,7 +26,7 @@ set = ["total_steps=1024", "min_steps=1024", "ppo.num_envs=16", "ppo.rollout_ste
 
 [attribute.door]
 set = ["ppo.learning_rate=-1"]   # an invalid config: this run fails, the others go on
-'''
+"""
 
 
 def _sweep(tmp_path, text=TINY):
@@ -36,11 +36,16 @@ def _sweep(tmp_path, text=TINY):
 
 
 def test_a_sweep_plans_bases_before_the_attributes_that_need_them(tmp_path):
-    sweep = SweepConfig.load(_sweep(tmp_path, TINY.replace('seeds = [0]', 'seeds = [0, 1]')))
+    sweep = SweepConfig.load(_sweep(tmp_path, TINY.replace("seeds = [0]", "seeds = [0, 1]")))
     keys = [r.key for r in plan(sweep, tmp_path)]
-    assert keys == ["ball2d-position-base-s0-default", "ball2d-position-obstacle-s0-default",
-                    "ball2d-position-door-s0-default", "ball2d-position-base-s1-default",
-                    "ball2d-position-obstacle-s1-default", "ball2d-position-door-s1-default"]
+    assert keys == [
+        "ball2d-position-base-s0-default",
+        "ball2d-position-obstacle-s0-default",
+        "ball2d-position-door-s0-default",
+        "ball2d-position-base-s1-default",
+        "ball2d-position-obstacle-s1-default",
+        "ball2d-position-door-s1-default",
+    ]
 
 
 def _rows(out):
@@ -71,7 +76,8 @@ def test_an_edited_config_file_is_trained_again_and_so_are_the_attributes_on_its
     base_toml = tmp_path / "base.toml"
     base_toml.write_text("total_steps = 1024\n")
     text = TINY.replace('attributes = ["obstacle", "door"]', 'attributes = ["obstacle"]').replace(
-        '[base]\n', '[base]\nconfig = "base.toml"\n')
+        "[base]\n", '[base]\nconfig = "base.toml"\n'
+    )
     out = tmp_path / "out"
     first = CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path, text)), "--out", str(out)])
     assert first.exit_code == 0, first.output
@@ -86,8 +92,9 @@ def test_an_edited_config_file_is_trained_again_and_so_are_the_attributes_on_its
 
 
 def test_an_attribute_whose_base_failed_is_skipped(tmp_path):
-    text = TINY.replace('"curriculum.enabled=false", "checkpoint_every=0"]',
-                        '"curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=0"]')
+    text = TINY.replace(
+        '"curriculum.enabled=false", "checkpoint_every=0"]', '"curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=0"]'
+    )
     out = tmp_path / "out"
     CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path, text)), "--out", str(out)])
     rows = _rows(out)
@@ -109,17 +116,23 @@ def test_a_sweep_on_ray_gives_the_same_table(tmp_path):
     a, b = _rows(local), _rows(remote)
     assert a.keys() == b.keys()
     for key in a:  # a seed fixes a run wherever it runs
-        assert (a[key]["status"], a[key].get("clean_success"), a[key].get("steps")) == \
-            (b[key]["status"], b[key].get("clean_success"), b[key].get("steps")), key
+        assert (a[key]["status"], a[key].get("clean_success"), a[key].get("steps")) == (
+            b[key]["status"],
+            b[key].get("clean_success"),
+            b[key].get("steps"),
+        ), key
 
 
 def test_a_variant_can_evaluate_on_its_own_attribute_parameters(tmp_path):
-    text = TINY.replace('attributes = ["obstacle", "door"]', 'attributes = ["obstacle"]') + '''
+    text = (
+        TINY.replace('attributes = ["obstacle", "door"]', 'attributes = ["obstacle"]')
+        + """
 [[variants]]
 name = "far"
 attribute_set = ['attribute.params.between_range=[0.6, 0.8]']
 eval_params = { between_range = [0.6, 0.8] }
-'''
+"""
+    )
     sweep = SweepConfig.load(_sweep(tmp_path, text))
     (base, obstacle) = plan(sweep, tmp_path)
     assert obstacle.eval_params == {"between_range": [0.6, 0.8]} and obstacle.key.endswith("-far")
@@ -130,8 +143,10 @@ eval_params = { between_range = [0.6, 0.8] }
 
 def test_a_run_with_workers_declares_a_cpu_for_each_to_ray(tmp_path):
     from calnet_core.apps.sweep import run_cpus
-    text = TINY.replace('"curriculum.enabled=false", "checkpoint_every=0"]',
-                        '"curriculum.enabled=false", "checkpoint_every=0", "workers=2"]', 1)
+
+    text = TINY.replace(
+        '"curriculum.enabled=false", "checkpoint_every=0"]', '"curriculum.enabled=false", "checkpoint_every=0", "workers=2"]', 1
+    )
     runs = {r.key: r for r in plan(SweepConfig.load(_sweep(tmp_path, text)), tmp_path)}
     assert run_cpus(runs["ball2d-position-base-s0-default"], 1.0) == 2.0
     assert run_cpus(runs["ball2d-position-obstacle-s0-default"], 1.0) == 1.0

@@ -21,9 +21,16 @@ from calnet_core.tasks.task import AttributeSpec, TaskSpec
 
 @pytest.mark.parametrize("suffix", [".toml", ".json"])
 def test_round_trip(tmp_path, suffix):
-    spec = TaskSpec(robot="arm2d", control="force", max_episode_steps=123, attributes=[
-        AttributeSpec(name="reaching", params={"shaping": 0.5}),
-        AttributeSpec(name="obstacle", params={"radius": 0.1}), AttributeSpec(name="obstacle")])
+    spec = TaskSpec(
+        robot="arm2d",
+        control="force",
+        max_episode_steps=123,
+        attributes=[
+            AttributeSpec(name="reaching", params={"shaping": 0.5}),
+            AttributeSpec(name="obstacle", params={"radius": 0.1}),
+            AttributeSpec(name="obstacle"),
+        ],
+    )
     path = tmp_path / f"task{suffix}"
     spec.save(path)
     assert TaskSpec.load(path) == spec
@@ -36,14 +43,17 @@ def test_instances_get_their_own_prefix():
     assert {"obstacle_0/obstacle", "obstacle_1/obstacle", "reaching/target", "robot/base"} <= names
 
 
-@pytest.mark.parametrize("text, message", [
-    ("robot = ", "is not valid TOML"),
-    ('robot = "ball2d"\nattributes = []', "attributes: List should have at least 1 item"),
-    ('robot = "ball2d"\ncontrol = "torque"\nattributes = [{name = "reaching"}]', "control: Input should be 'position' or 'force'"),
-    ('robot = "ball2d"\nattributes = [{name = "reaching", id = "a"}, {name = "obstacle", id = "a"}]', "ids must be unique"),
-    ('robot = "ball2d"\ncontrol_dt = 0.01\ntimestep = 0.003\nattributes = [{name = "reaching"}]', "whole multiple"),
-    ('robot = "ball2d"\nspeed = 3\nattributes = [{name = "reaching"}]', "speed: Extra inputs are not permitted"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("robot = ", "is not valid TOML"),
+        ('robot = "ball2d"\nattributes = []', "attributes: List should have at least 1 item"),
+        ('robot = "ball2d"\ncontrol = "torque"\nattributes = [{name = "reaching"}]', "control: Input should be 'position' or 'force'"),
+        ('robot = "ball2d"\nattributes = [{name = "reaching", id = "a"}, {name = "obstacle", id = "a"}]', "ids must be unique"),
+        ('robot = "ball2d"\ncontrol_dt = 0.01\ntimestep = 0.003\nattributes = [{name = "reaching"}]', "whole multiple"),
+        ('robot = "ball2d"\nspeed = 3\nattributes = [{name = "reaching"}]', "speed: Extra inputs are not permitted"),
+    ],
+)
 def test_malformed_task_files(tmp_path, text, message):
     path = tmp_path / "bad.toml"
     path.write_text(text)
@@ -67,13 +77,14 @@ def test_composition_errors(registry):
         compose(simple_task("ball2d", "obstacle"), registry)
     with pytest.raises(IncompatibleError, match="one base attribute"):
         compose(simple_task("ball2d", "reaching", "reaching"), registry)
-    bad = TaskSpec(robot="ball2d", attributes=[
-        AttributeSpec(name="reaching"), AttributeSpec(name="door", params={"period": 1.0, "open_duration": 2.0})])
+    bad = TaskSpec(
+        robot="ball2d",
+        attributes=[AttributeSpec(name="reaching"), AttributeSpec(name="door", params={"period": 1.0, "open_duration": 2.0})],
+    )
     with pytest.raises(InvalidParamsError, match="attribute 'door' \\(door\\).*open_duration must be shorter"):
         compose(bad, registry)
     with pytest.raises(InvalidParamsError, match="robot 'ball2d': position_step"):
-        compose(TaskSpec(robot="ball2d", robot_params={"position_step": -1},
-                         attributes=[AttributeSpec(name="reaching")]), registry)
+        compose(TaskSpec(robot="ball2d", robot_params={"position_step": -1}, attributes=[AttributeSpec(name="reaching")]), registry)
 
 
 def test_attribute_that_does_not_fit_the_robot_says_so():
@@ -105,6 +116,7 @@ def test_json_written_is_plain_data(tmp_path):
 
 def test_example_task_files_compose():
     from pathlib import Path
+
     for path in sorted((Path(__file__).parents[1] / "examples" / "tasks").glob("*.toml")):
         task = compose(TaskSpec.load(path))
         assert task.model.nbody > 1, path

@@ -9,8 +9,7 @@ from calnet_core.learn.config import TrainConfig, defaults_for
 from calnet_core.learn.tensorboard import EventWriter, crc32c, read_scalars
 from calnet_core.learn.train import train_base
 
-TINY = ["total_steps=512", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=1",
-        "checkpoint_every=0"]
+TINY = ["total_steps=512", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=1", "checkpoint_every=0"]
 
 
 def test_crc32c_matches_the_standard_check_value():
@@ -63,6 +62,7 @@ def test_tensorboard_reads_the_file(tmp_path):
 
 def test_force_removes_the_event_file_with_the_run(tmp_path):
     from calnet_core.util.files import prepare_folder
+
     cfg = TrainConfig.load(None, [*TINY, "tensorboard=true"], defaults_for("base"))
     train_base(cfg, tmp_path / "run", progress=False)
     assert list((tmp_path / "run").glob("events.out.tfevents.*"))

@@ -30,8 +30,12 @@ TASK_IDS: dict[str, tuple[str, ...]] = {
 }
 
 
-def to_task(task: TaskSpec | dict | str | Path | None = None, robot: str | None = None,
-            attributes: list[str] | tuple[str, ...] | None = None, **overrides: Any) -> TaskSpec:
+def to_task(
+    task: TaskSpec | dict | str | Path | None = None,
+    robot: str | None = None,
+    attributes: list[str] | tuple[str, ...] | None = None,
+    **overrides: Any,
+) -> TaskSpec:
     """A TaskSpec from a spec, a dict, a TOML/JSON path, or a robot and attribute names."""
     if isinstance(task, TaskSpec):
         data = task.to_dict()
@@ -40,8 +44,7 @@ def to_task(task: TaskSpec | dict | str | Path | None = None, robot: str | None 
     elif isinstance(task, (str, Path)):
         data = TaskSpec.load(task).to_dict()
     elif robot is not None:
-        data = {"robot": robot, "attributes": [AttributeSpec(name=a).model_dump(exclude_none=True)
-                                               for a in (attributes or ("reaching",))]}
+        data = {"robot": robot, "attributes": [AttributeSpec(name=a).model_dump(exclude_none=True) for a in (attributes or ("reaching",))]}
     else:
         raise ValueError("give a task (spec, dict or file) or a robot and its attributes")
     data.update(overrides)
@@ -65,9 +68,16 @@ class CalnetEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 25}
 
-    def __init__(self, task: TaskSpec | dict | str | Path | None = None, robot: str | None = None,
-                 attributes: list[str] | tuple[str, ...] | None = None, render_mode: str | None = None,
-                 width: int = 480, height: int = 480, **overrides: Any):
+    def __init__(
+        self,
+        task: TaskSpec | dict | str | Path | None = None,
+        robot: str | None = None,
+        attributes: list[str] | tuple[str, ...] | None = None,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+        **overrides: Any,
+    ):
         self.task_spec = to_task(task, robot, attributes, **overrides)
         self.core = BatchEnv(self.task_spec, num_envs=1, autoreset=False)
         self.observation_space = self.core.observation_space
@@ -87,8 +97,7 @@ class CalnetEnv(gym.Env):
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.core.step(as_actions(action, (self.core.robot.nu,))[None, :])
-        return ({k: v[0] for k, v in obs.items()}, float(reward[0]), bool(terminated[0]),
-                bool(truncated[0]), _flat_info(info, 0))
+        return ({k: v[0] for k, v in obs.items()}, float(reward[0]), bool(terminated[0]), bool(truncated[0]), _flat_info(info, 0))
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -108,9 +117,16 @@ class CalnetVectorEnv(gym.vector.VectorEnv):
 
     metadata = {"render_modes": ["rgb_array"], "autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, task: TaskSpec | dict | str | Path | None = None, num_envs: int = 1,
-                 robot: str | None = None, attributes: list[str] | tuple[str, ...] | None = None,
-                 render_mode: str | None = None, nthread: int = 0, **overrides: Any):
+    def __init__(
+        self,
+        task: TaskSpec | dict | str | Path | None = None,
+        num_envs: int = 1,
+        robot: str | None = None,
+        attributes: list[str] | tuple[str, ...] | None = None,
+        render_mode: str | None = None,
+        nthread: int = 0,
+        **overrides: Any,
+    ):
         self.task_spec = to_task(task, robot, attributes, **overrides)
         self.core = BatchEnv(self.task_spec, num_envs=num_envs, nthread=nthread, autoreset=True)
         self.num_envs = num_envs
@@ -169,12 +185,15 @@ def register_envs(robots: tuple[str, ...] | list[str] | None = None) -> None:
         for task_id, attributes in TASK_IDS.items():
             env_id = f"calnet/{robot_id(robot)}-{task_id}-v0"
             if env_id not in gym.registry:
-                gym.register(env_id, entry_point=CalnetEnv, vector_entry_point=CalnetVectorEnv,
-                             kwargs={"robot": robot, "attributes": list(attributes)},
-                             disable_env_checker=True)
+                gym.register(
+                    env_id,
+                    entry_point=CalnetEnv,
+                    vector_entry_point=CalnetVectorEnv,
+                    kwargs={"robot": robot, "attributes": list(attributes)},
+                    disable_env_checker=True,
+                )
     if "calnet/Task-v0" not in gym.registry:
-        gym.register("calnet/Task-v0", entry_point=CalnetEnv, vector_entry_point=CalnetVectorEnv,
-                     disable_env_checker=True)
+        gym.register("calnet/Task-v0", entry_point=CalnetEnv, vector_entry_point=CalnetVectorEnv, disable_env_checker=True)
 
 
 # Gymnasium ids for every installed robot, third-party ones too, once the plugins load

@@ -41,8 +41,9 @@ from calnet_core.tasks.task import TaskSpec
 class CalnetVecEnv(VecEnv):
     """A calnet task as an SB3 vectorized environment (flat observations, actions in [-1, 1])."""
 
-    def __init__(self, task: TaskSpec | ComposedTask, num_envs: int = 64, seed: int | None = None,
-                 nthread: int = 1, registry: Registry | None = None):
+    def __init__(
+        self, task: TaskSpec | ComposedTask, num_envs: int = 64, seed: int | None = None, nthread: int = 1, registry: Registry | None = None
+    ):
         self.env = BatchEnv(task, num_envs, seed=seed, nthread=nthread, registry=registry)
         self.ids = self.env.ids
         size = sum(space.shape[0] for space in self.env.observation_spaces.values())

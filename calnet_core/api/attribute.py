@@ -136,8 +136,10 @@ class Attribute:
     def _mocap_id(self, sim: Sim, body: str) -> int:
         mocap_id = int(sim.model.body(self.name_of(body)).mocapid[0])
         if mocap_id < 0:
-            raise IncompatibleError(f"attribute {self.instance!r}: body {body!r} is not a mocap body; expected "
-                                    "spec.worldbody.add_body(name=..., mocap=True) in mjcf()")
+            raise IncompatibleError(
+                f"attribute {self.instance!r}: body {body!r} is not a mocap body; expected "
+                "spec.worldbody.add_body(name=..., mocap=True) in mjcf()"
+            )
         return mocap_id
 
     def body_pose(self, sim: Sim, body: str) -> tuple[np.ndarray, np.ndarray]:
@@ -164,8 +166,11 @@ class Attribute:
     def contact_sensor(self, spec: mujoco.MjSpec, local_name: str, geom: str) -> None:
         """Add a sensor that reports whether any robot geom touches this attribute's ``geom``."""
         spec.add_sensor(
-            name=self.name_of(local_name), type=mujoco.mjtSensor.mjSENS_CONTACT,
-            objtype=mujoco.mjtObj.mjOBJ_XBODY, objname=self.robot.prefix + "base",
-            reftype=mujoco.mjtObj.mjOBJ_GEOM, refname=self.name_of(geom),
+            name=self.name_of(local_name),
+            type=mujoco.mjtSensor.mjSENS_CONTACT,
+            objtype=mujoco.mjtObj.mjOBJ_XBODY,
+            objname=self.robot.prefix + "base",
+            reftype=mujoco.mjtObj.mjOBJ_GEOM,
+            refname=self.name_of(geom),
             intprm=[1, 1, 1],  # data=found, reduce=mindist, one slot
         )

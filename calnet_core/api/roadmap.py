@@ -34,13 +34,12 @@ def segment_offsets(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[n
 
 def segment_gaps(points: np.ndarray, a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> np.ndarray:
     """Distance from points (E, 3) to the surfaces of capsules a-b (S, G, 3) of radius (G,): (E, S)."""
-    _, _, offset = segment_offsets(points[:, None, None, :], a[None], b[None])   # (E, S, G, 3)
+    _, _, offset = segment_offsets(points[:, None, None, :], a[None], b[None])  # (E, S, G, 3)
     return (np.linalg.norm(offset, axis=-1) - radius).min(axis=-1)
 
 
 class JointSpaceRoadmap:
-    def __init__(self, robot: Robot, model: mujoco.MjModel, size: int | None = None, neighbours: int = 10,
-                 seed: int = 0):
+    def __init__(self, robot: Robot, model: mujoco.MjModel, size: int | None = None, neighbours: int = 10, seed: int = 0):
         # 4,096 samples for two joints (a grid search of arm2d agrees on 98% of episodes); a third
         # joint needs 16,384 (with 4,096, arm3d's answers disagreed with 16,384's on 17% of episodes)
         size = size if size is not None else 4096 * 4 ** max(0, len(robot.joints) - 2)
@@ -66,9 +65,9 @@ class JointSpaceRoadmap:
         n = len(q)
         near = np.empty((n, k), dtype=np.int64)
         for lo in range(0, n, CHUNK):
-            d = np.linalg.norm(q[lo:lo + CHUNK, None, :] - q[None, :, :], axis=-1)
+            d = np.linalg.norm(q[lo : lo + CHUNK, None, :] - q[None, :, :], axis=-1)
             d[np.arange(len(d)), np.arange(lo, lo + len(d))] = np.inf
-            near[lo:lo + CHUNK] = np.argpartition(d, k, axis=1)[:, :k]
+            near[lo : lo + CHUNK] = np.argpartition(d, k, axis=1)[:, :k]
         src = np.repeat(np.arange(n), k)
         edges = np.unique(np.concatenate([np.stack([src, near.ravel()], 1), np.stack([near.ravel(), src], 1)]), axis=0)
         degree = np.bincount(edges[:, 0], minlength=n)
@@ -77,24 +76,23 @@ class JointSpaceRoadmap:
         out[edges[:, 0], slot] = edges[:, 1]
         return out
 
-    def reachable(self, start_qpos: np.ndarray, goal: np.ndarray, touch: float, centres: np.ndarray,
-                  radius: float) -> np.ndarray:
+    def reachable(self, start_qpos: np.ndarray, goal: np.ndarray, touch: float, centres: np.ndarray, radius: float) -> np.ndarray:
         """(E,) bool: can the robot go from ``start_qpos`` (E, nq) to touch ``goal`` (E, 3)
         (end effector within ``touch``) without touching a ball of ``radius`` at ``centres`` (E, 3)?
         A breadth-first search from the start's nearest sample, through free samples only."""
-        free = segment_gaps(centres, self.a, self.b, self.radius) > radius           # (E, S)
+        free = segment_gaps(centres, self.a, self.b, self.radius) > radius  # (E, S)
         start = np.linalg.norm(self.configs[None] - start_qpos[:, None], axis=-1).argmin(axis=1)
         # samples touching the target; where the sampling is too sparse for any (a 3-D arm), the
         # TARGET_SAMPLES nearest, within three times the touch distance
         d = np.linalg.norm(self.ee[None] - goal[:, None], axis=-1)
-        near = np.partition(d, TARGET_SAMPLES, axis=1)[:, TARGET_SAMPLES - 1:TARGET_SAMPLES]
+        near = np.partition(d, TARGET_SAMPLES, axis=1)[:, TARGET_SAMPLES - 1 : TARGET_SAMPLES]
         target = free & (d < np.clip(near, touch, 3 * touch))
         out = np.zeros(len(centres), dtype=bool)
         for e in range(len(centres)):
             if not free[e, start[e]] or not target[e].any():
                 continue
             visited = np.zeros(len(self.configs), dtype=bool)
-            frontier = start[e:e + 1]
+            frontier = start[e : e + 1]
             visited[frontier] = True
             while len(frontier) and not target[e, frontier].any():
                 step = np.unique(self.neighbours[frontier])

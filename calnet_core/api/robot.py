@@ -91,12 +91,15 @@ class Robot(ABC):
         """``mjcf()``, checked, with one actuator per joint for the control mode and the end
         effector's sensors (unless the robot added its own); the composer attaches it with ``prefix``."""
         spec = self.mjcf()
-        missing = ([] if spec.body("base") is not None else ["a body 'base'"]) + \
-                  ([] if spec.site("ee") is not None else ["a site 'ee'"]) + \
-                  [f"a joint {j!r}" for j in self.joints if spec.joint(j) is None]
+        missing = (
+            ([] if spec.body("base") is not None else ["a body 'base'"])
+            + ([] if spec.site("ee") is not None else ["a site 'ee'"])
+            + [f"a joint {j!r}" for j in self.joints if spec.joint(j) is None]
+        )
         if missing:
-            raise IncompatibleError(f"robot {self.name!r}: mjcf() must define {', '.join(missing)}; "
-                                    f"found bodies {[b.name for b in spec.bodies]}")
+            raise IncompatibleError(
+                f"robot {self.name!r}: mjcf() must define {', '.join(missing)}; found bodies {[b.name for b in spec.bodies]}"
+            )
         if not list(spec.actuators):
             self.add_actuators(spec)
         if spec.sensor("ee_pos") is None:
@@ -129,17 +132,14 @@ class Robot(ABC):
                 act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
 
     def add_state_sensors(self, spec: mujoco.MjSpec) -> None:
-        spec.add_sensor(name="ee_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
-                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ee")
-        spec.add_sensor(name="ee_vel", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL,
-                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ee")
+        spec.add_sensor(name="ee_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ee")
+        spec.add_sensor(name="ee_vel", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="ee")
 
     # --- state ----------------------------------------------------------------------------
     def state_fields(self) -> list[StateField]:
         """The agent state every attribute's observation starts with."""
         n = len(self.joints)
-        return [StateField("qpos", n), StateField("qvel", n),
-                StateField("ee_pos", self.dim), StateField("ee_vel", self.dim)]
+        return [StateField("qpos", n), StateField("qvel", n), StateField("ee_pos", self.dim), StateField("ee_vel", self.dim)]
 
     def bind(self, sim: Sim) -> None:
         """Called once after compiling: keep live views of the batch's arrays."""
@@ -147,7 +147,8 @@ class Robot(ABC):
         if model.nq != len(self.joints) or model.nu != len(self.joints):
             raise RuntimeError(
                 f"robot {self.name}: expected nq = nu = {len(self.joints)}, found nq={model.nq}, "
-                f"nu={model.nu}; attributes may add only jointless (mocap) bodies")
+                f"nu={model.nu}; attributes may add only jointless (mocap) bodies"
+            )
         self._sim = sim
         b = sim.batch
         self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
@@ -165,8 +166,7 @@ class Robot(ABC):
     def _bind_geoms(self, sim: Sim) -> None:
         model = sim.model
         own = [b for b in range(model.nbody) if model.body(b).name.startswith(self.prefix)]
-        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in own
-                 and (model.geom_contype[g] or model.geom_conaffinity[g])]
+        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in own and (model.geom_contype[g] or model.geom_conaffinity[g])]
         kind = model.geom_type[geoms]
         capsule = np.isin(kind, [mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER])
         exact = capsule | (kind == mujoco.mjtGeom.mjGEOM_SPHERE)
@@ -210,8 +210,8 @@ class Robot(ABC):
     def _geom_offsets(self, ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, ...]:
         """Each geom's axis segment a + t (b - a) nearest each point, and the offset from it."""
         g = self._geom_ids
-        centre = self._geom_xpos[ids][:, g]                               # (k, G, 3)
-        axis = self._geom_xmat[ids][:, g][..., [2, 5, 8]]                 # local z in the world
+        centre = self._geom_xpos[ids][:, g]  # (k, G, 3)
+        axis = self._geom_xmat[ids][:, g][..., [2, 5, 8]]  # local z in the world
         half = self._geom_half[None, :, None] * axis
         a = centre - half
         ab, t, offset = segment_offsets(points[:, None, :], a, centre + half)
@@ -229,11 +229,11 @@ class Robot(ABC):
     @property
     def ee_in_plane(self) -> np.ndarray:
         """(n, dim) end-effector positions in the task's coordinates: x, y for a planar robot, x, y, z otherwise."""
-        return self._ee_pos[:, :self.dim]
+        return self._ee_pos[:, : self.dim]
 
     @property
     def ee_vel_in_plane(self) -> np.ndarray:
-        return self._ee_vel[:, :self.dim]
+        return self._ee_vel[:, : self.dim]
 
     def agent_state(self) -> np.ndarray:
         d = self.dim
@@ -260,8 +260,7 @@ class Robot(ABC):
         lo, hi = self.jnt_range[:, 0], self.jnt_range[:, 1]
         return rng.uniform(lo, hi, size=(n, len(self.joints)))
 
-    def _reachable_table(self, model: mujoco.MjModel, rng: np.random.Generator,
-                         size: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    def _reachable_table(self, model: mujoco.MjModel, rng: np.random.Generator, size: int = 4096) -> tuple[np.ndarray, np.ndarray]:
         """Joint configurations and the end-effector position of each, by forward kinematics.
 
         Initial states within a radius of a point are drawn from this table, which serves any
@@ -284,8 +283,7 @@ class Robot(ABC):
         """n reachable end-effector positions, (n, 3): where attributes may place objects."""
         return self._config_ee[rng.integers(0, len(self._config_ee), size=n)].copy()
 
-    def initial_qpos(self, rng: np.random.Generator, level: float, centers: np.ndarray,
-                     min_distance: float = 0.0) -> np.ndarray:
+    def initial_qpos(self, rng: np.random.Generator, level: float, centers: np.ndarray, min_distance: float = 0.0) -> np.ndarray:
         """One configuration per center whose end effector lies within level * reach_radius of it,
         and farther than ``min_distance`` (the reverse curriculum keeps clear of the target).
 

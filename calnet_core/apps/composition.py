@@ -55,8 +55,7 @@ def composition_task(names: Iterable[str], robot: str = "ball2d", control: str =
         if n == "obstacle" and "door" in names:
             params["clearance"] = CLEARANCE_WITH_DOOR
         attributes.append({"name": n, "params": params})
-    return TaskSpec.from_dict({"robot": robot, "control": control, "attributes": attributes},
-                              where="composition task")
+    return TaskSpec.from_dict({"robot": robot, "control": control, "attributes": attributes}, where="composition task")
 
 
 def composition_tasks(attributes: Iterable[str] = ATTRIBUTES) -> list[tuple[str, ...]]:
@@ -88,8 +87,14 @@ def parse_task_params(items: Iterable[str]) -> dict[str, dict[str, Any]]:
 class ModuleSet:
     """A base module and one compensate module per attribute, loaded from files."""
 
-    def __init__(self, name: str, base: PolicyModule, modules: dict[str, PolicyModule],
-                 task_params: dict[str, dict[str, Any]] | None = None, instances: str = "shared"):
+    def __init__(
+        self,
+        name: str,
+        base: PolicyModule,
+        modules: dict[str, PolicyModule],
+        task_params: dict[str, dict[str, Any]] | None = None,
+        instances: str = "shared",
+    ):
         self.name, self.base, self.modules = name, base, modules
         self.task_params = task_params or {}  # attribute -> params set on each of its instances in every task
         self.instances = instances  # how the cascades feed a run of one module's instances (calnet_core.cascade.chain)
@@ -99,8 +104,7 @@ class ModuleSet:
         """``pattern`` names each file with ``{attr}``: ``runs/v1/{attr}/module.safetensors``;
         ``{attr}`` is ``base`` for the base module."""
         base = PolicyModule.load(pattern.format(attr="base"))
-        return cls(name, base, {a: PolicyModule.load(pattern.format(attr=a)) for a in attributes
-                                if Path(pattern.format(attr=a)).is_file()})
+        return cls(name, base, {a: PolicyModule.load(pattern.format(attr=a)) for a in attributes if Path(pattern.format(attr=a)).is_file()})
 
     def task(self, names: Iterable[str]) -> TaskSpec:
         """The composition task of ``names`` for this set's robot and control mode, with the set's
@@ -114,12 +118,10 @@ class ModuleSet:
             a["params"] = {**a.get("params", {}), **self.task_params.get(a["name"], {})}
         return TaskSpec.from_dict(data, where=f"module set {self.name!r}'s task")
 
-    def cascade(self, names: tuple[str, ...], task: TaskSpec, registry: Registry | None = None,
-                order: str = "given") -> Cascade:
+    def cascade(self, names: tuple[str, ...], task: TaskSpec, registry: Registry | None = None, order: str = "given") -> Cascade:
         """One module per distinct attribute, in the order of ``names`` (or as ``order`` picks);
         repeats reuse it, fed as the set's ``instances`` says."""
-        return assemble(self.base, [self.modules[n] for n in dict.fromkeys(names)], task, registry, order=order,
-                        instances=self.instances)
+        return assemble(self.base, [self.modules[n] for n in dict.fromkeys(names)], task, registry, order=order, instances=self.instances)
 
 
 class Cell(BaseModel):
@@ -135,9 +137,15 @@ class Cell(BaseModel):
         return " > ".join(self.names)
 
 
-def evaluate_set(modules: ModuleSet, tasks: list[tuple[str, ...]], episodes: int = 400, seed: int = 1000,
-                 registry: Registry | None = None, order: str = "given",
-                 on_cell: Callable[[Cell], None] | None = None) -> list[Cell]:
+def evaluate_set(
+    modules: ModuleSet,
+    tasks: list[tuple[str, ...]],
+    episodes: int = 400,
+    seed: int = 1000,
+    registry: Registry | None = None,
+    order: str = "given",
+    on_cell: Callable[[Cell], None] | None = None,
+) -> list[Cell]:
     """Evaluate every task of ``tasks`` that the set has modules for (deterministic actions,
     random level 1, the same seed for the cascade and the base alone). ``order`` is the
     assembler's: 'given' keeps the task's order, 'auto' and 'search' pick one."""
@@ -153,14 +161,17 @@ def evaluate_set(modules: ModuleSet, tasks: list[tuple[str, ...]], episodes: int
     return cells
 
 
-def _cell(modules: ModuleSet, names: tuple[str, ...], task: TaskSpec, cascade: Cascade, episodes: int, seed: int,
-          registry: Registry | None) -> Cell:
+def _cell(
+    modules: ModuleSet, names: tuple[str, ...], task: TaskSpec, cascade: Cascade, episodes: int, seed: int, registry: Registry | None
+) -> Cell:
     """``cascade`` and the base alone on ``task``, the same episodes."""
     stages = tuple(a.name for b in cascade.bindings[1:] for a in task.attributes if a.id == b.instance)
-    return Cell(names=names, stages=stages,
-                cascade=evaluate(cascade, episodes=episodes, seed=seed, registry=registry),
-                base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=seed,
-                                    registry=registry))
+    return Cell(
+        names=names,
+        stages=stages,
+        cascade=evaluate(cascade, episodes=episodes, seed=seed, registry=registry),
+        base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=seed, registry=registry),
+    )
 
 
 def alone_rates(cells: list[Cell]) -> dict[str, float]:
@@ -177,26 +188,31 @@ def meets_targets(cell: Cell, alone: dict[str, float], clean: float = 0.85, slac
     rate at most its module-alone rate + 5 points."""
     if cell.cascade.clean_success.rate < clean:
         return False
-    return all(rate.rate <= alone.get(name, 1.0) + slack
-               for name, rate in cell.cascade.violations_by_attribute.items())
+    return all(rate.rate <= alone.get(name, 1.0) + slack for name, rate in cell.cascade.violations_by_attribute.items())
 
 
-def finetune_cell(modules: ModuleSet, names: tuple[str, ...], steps: int, order: str = "given", seed: int = 0,
-                  episodes: int = 400, eval_seed: int = 1000, registry: Registry | None = None,
-                  work_dir: str | Path | None = None) -> tuple[Cell, int]:
+def finetune_cell(
+    modules: ModuleSet,
+    names: tuple[str, ...],
+    steps: int,
+    order: str = "given",
+    seed: int = 0,
+    episodes: int = 400,
+    eval_seed: int = 1000,
+    registry: Registry | None = None,
+    work_dir: str | Path | None = None,
+) -> tuple[Cell, int]:
     """The paper's fallback when zero-shot is not enough: assemble the cascade for ``names``,
     fine-tune its last module on that task for ``steps`` environment steps (the earlier ones
     frozen, ``calnet train finetune``), and evaluate it as ``evaluate_set`` does. Returns the
     cell and the steps spent."""
-
 
     task = modules.task(names)
     cascade = modules.cascade(names, task, registry, order)
     with tempfile.TemporaryDirectory() as tmp:
         where = Path(work_dir or tmp)
         cascade.save(where / "cascade.safetensors")
-        config = TrainConfig.load(None, [f"total_steps={steps}", f"seed={seed}", "checkpoint_every=0"],
-                                  defaults_for("finetune"))
+        config = TrainConfig.load(None, [f"total_steps={steps}", f"seed={seed}", "checkpoint_every=0"], defaults_for("finetune"))
         result = finetune(config, where / "cascade.safetensors", where / "run", progress=False, registry=registry)
     assert result.cascade is not None
     return _cell(modules, names, task, result.cascade, episodes, eval_seed, registry), result.module.meta.steps

@@ -35,15 +35,16 @@ def smooth(values: list[float], window: int) -> np.ndarray:
     x = np.asarray(values, dtype=float)
     out = np.full_like(x, np.nan)
     for i in range(len(x)):
-        seg = x[max(0, i - window + 1): i + 1]
+        seg = x[max(0, i - window + 1) : i + 1]
         seg = seg[~np.isnan(seg)]
         if len(seg):
             out[i] = seg.mean()
     return out
 
 
-def plot_runs(run_dirs: list[str | Path], out: str | Path, labels: list[str] | None = None,
-              window: int = 5, x_axis: str = "iteration") -> Path:
+def plot_runs(
+    run_dirs: list[str | Path], out: str | Path, labels: list[str] | None = None, window: int = 5, x_axis: str = "iteration"
+) -> Path:
     """One figure: episode return, success rate and random level of each run against ``x_axis``."""
     import matplotlib
 

@@ -53,8 +53,10 @@ class Variant(BaseModel):
     name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
     set: list[str] = Field(default_factory=list, description="overrides applied to every run of this variant")
     attribute_set: list[str] = Field(default_factory=list, description="overrides for its attribute runs only")
-    eval_params: dict[str, Any] = Field(default_factory=dict, description="attribute parameters of the evaluation "
-                                        "task (default: the attribute's defaults, whatever it trained on)")
+    eval_params: dict[str, Any] = Field(
+        default_factory=dict,
+        description="attribute parameters of the evaluation task (default: the attribute's defaults, whatever it trained on)",
+    )
 
 
 class SweepConfig(BaseModel):
@@ -98,8 +100,9 @@ class Run(BaseModel):
     variant: str
     attribute: str | None = None
     config: str | None = None
-    config_sha256: str | None = Field(None, description="the config file's content when planned: an edited "
-                                      "file is a new spec, never reused")
+    config_sha256: str | None = Field(
+        None, description="the config file's content when planned: an edited file is a new spec, never reused"
+    )
     overrides: list[str] = Field(default_factory=list)
     episodes: int
     eval_seed: int
@@ -117,6 +120,7 @@ class Run(BaseModel):
 
 def plan(sweep: SweepConfig, root: Path) -> list[Run]:
     """Every run of the sweep, bases before the attributes that need them."""
+
     def ref(r: ConfigRef) -> tuple[dict[str, str | None], list[str]]:
         if not r.config:
             return {"config": None}, list(r.set)
@@ -130,14 +134,27 @@ def plan(sweep: SweepConfig, root: Path) -> list[Run]:
             for seed in sweep.seeds:
                 for variant in sweep.variants:
                     config, sets = ref(sweep.base)
-                    common = {"robot": robot, "control": control, "seed": seed, "variant": variant.name,
-                              "episodes": sweep.episodes, "eval_seed": sweep.eval_seed}
+                    common = {
+                        "robot": robot,
+                        "control": control,
+                        "seed": seed,
+                        "variant": variant.name,
+                        "episodes": sweep.episodes,
+                        "eval_seed": sweep.eval_seed,
+                    }
                     runs.append(Run(kind="base", **config, overrides=[*sets, *variant.set], **common))
                     for name in sweep.attributes:
                         a_config, a_sets = ref(sweep.attribute.get(name, sweep.attribute.get("default", ConfigRef())))
-                        runs.append(Run(kind="attribute", attribute=name, **a_config,
-                                        overrides=[*a_sets, *variant.set, *variant.attribute_set],
-                                        eval_params=variant.eval_params, **common))
+                        runs.append(
+                            Run(
+                                kind="attribute",
+                                attribute=name,
+                                **a_config,
+                                overrides=[*a_sets, *variant.set, *variant.attribute_set],
+                                eval_params=variant.eval_params,
+                                **common,
+                            )
+                        )
     return runs
 
 
@@ -164,9 +181,11 @@ def execute(run_data: dict[str, Any], out: str, base_row: dict[str, Any] | None 
     """Train and evaluate one run (a Ray task, or a local call); never raises: a failure is a row."""
     run = Run.model_validate(run_data)
     out_dir = Path(out)
-    row: dict[str, Any] = {"run": run.key, **run.model_dump(exclude={"overrides", "config", "episodes", "eval_seed",
-                                                                      "eval_params"}),
-                           "spec": run.model_dump(mode="json")}
+    row: dict[str, Any] = {
+        "run": run.key,
+        **run.model_dump(exclude={"overrides", "config", "episodes", "eval_seed", "eval_params"}),
+        "spec": run.model_dump(mode="json"),
+    }
     if run.kind == "attribute" and base_row is not None:
         row["base_spec"] = base_row.get("spec")
     done = finished(out_dir, run, base_row)
@@ -179,15 +198,17 @@ def execute(run_data: dict[str, Any], out: str, base_row: dict[str, Any] | None 
         row.update(_train_and_evaluate(run, out_dir / run.key, base_row))
         row["status"] = DONE
     except Exception as exc:  # the sweep goes on; the row says what went wrong
-        row.update(status=FAILED, error=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
-                   traceback=traceback.format_exc(limit=3))
+        row.update(
+            status=FAILED,
+            error=f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+            traceback=traceback.format_exc(limit=3),
+        )
     row["seconds"] = round(time.perf_counter() - start, 1)
     atomic_write_text(_result_path(out_dir, run), json.dumps(row, indent=2, allow_nan=False) + "\n")
     return row
 
 
 def _train_and_evaluate(run: Run, run_dir: Path, base_row: dict[str, Any] | None) -> dict[str, Any]:
-
 
     torch.set_num_threads(1)
     prepare_folder(run_dir, force=True)  # a run that did not finish starts again
@@ -199,8 +220,13 @@ def _train_and_evaluate(run: Run, run_dir: Path, base_row: dict[str, Any] | None
             task = config.task.model_copy(update={"robot": run.robot, "control": run.control})
         result = train_base(config.model_copy(update={"task": task}), run_dir, progress=False)
         report = evaluate(Cascade.of_base(result.module), episodes=run.episodes, seed=run.eval_seed)
-        return {"steps": result.module.meta.steps, "clean_success": report.clean_success.rate,
-                "success": report.success.rate, "violation": None, "module": str(run_dir / "module.safetensors")}
+        return {
+            "steps": result.module.meta.steps,
+            "clean_success": report.clean_success.rate,
+            "success": report.success.rate,
+            "violation": None,
+            "module": str(run_dir / "module.safetensors"),
+        }
     assert base_row is not None and run.attribute is not None
     config = TrainConfig.load(run.config, sets, {**defaults_for("attribute"), "attribute": {"name": run.attribute}})
     params = dict(config.attribute.params) if config.attribute is not None and config.attribute.name == run.attribute else {}
@@ -217,14 +243,21 @@ def _train_and_evaluate(run: Run, run_dir: Path, base_row: dict[str, Any] | None
     alone = evaluate(load_cascade(base_row["module"]), task, episodes=run.episodes, seed=run.eval_seed)
     violation = report.violations_by_attribute.get(run.attribute)
     base_violation = alone.violations_by_attribute.get(run.attribute)
-    return {"steps": result.module.meta.steps, "clean_success": report.clean_success.rate, "success": report.success.rate,
-            "violation": violation.rate if violation else None, "base_alone_clean_success": alone.clean_success.rate,
-            "base_alone_violation": base_violation.rate if base_violation else None,
-            "module": str(run_dir / "module.safetensors"), "cascade": str(run_dir / "cascade.safetensors")}
+    return {
+        "steps": result.module.meta.steps,
+        "clean_success": report.clean_success.rate,
+        "success": report.success.rate,
+        "violation": violation.rate if violation else None,
+        "base_alone_clean_success": alone.clean_success.rate,
+        "base_alone_violation": base_violation.rate if base_violation else None,
+        "module": str(run_dir / "module.safetensors"),
+        "cascade": str(run_dir / "cascade.safetensors"),
+    }
 
 
-def run_sweep(sweep: SweepConfig, out: str | Path, root: str | Path = ".", ray_address: str | None = None,
-              use_ray: bool = False, log: Any = None) -> list[dict[str, Any]]:
+def run_sweep(
+    sweep: SweepConfig, out: str | Path, root: str | Path = ".", ray_address: str | None = None, use_ray: bool = False, log: Any = None
+) -> list[dict[str, Any]]:
     """Run every run of ``sweep`` (skipping those already done) and write the results table."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -294,8 +327,24 @@ def _status(row: dict[str, Any]) -> str:
     return ("reused, " if row.get("reused") else "") + f"clean success {clean:.1%}" if clean is not None else "done"
 
 
-COLUMNS = ["run", "kind", "robot", "control", "attribute", "seed", "variant", "status", "steps", "seconds",
-           "clean_success", "success", "violation", "base_alone_clean_success", "base_alone_violation", "error"]
+COLUMNS = [
+    "run",
+    "kind",
+    "robot",
+    "control",
+    "attribute",
+    "seed",
+    "variant",
+    "status",
+    "steps",
+    "seconds",
+    "clean_success",
+    "success",
+    "violation",
+    "base_alone_clean_success",
+    "base_alone_violation",
+    "error",
+]
 
 
 def write_results(rows: list[dict[str, Any]], out: Path) -> None:
@@ -311,12 +360,19 @@ def write_results(rows: list[dict[str, Any]], out: Path) -> None:
 
 def results_markdown(rows: list[dict[str, Any]]) -> str:
     pct = lambda v: "-" if v is None else f"{v:.1%}"  # noqa: E731
-    lines = ["| run | status | steps | clean success | success | violation | base alone: clean / violation |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        "| run | status | steps | clean success | success | violation | base alone: clean / violation |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
     for r in rows:
         status = r["status"] if r["status"] == DONE else f"{r['status']}: {r.get('error') or ''}"
-        alone = "-" if r.get("kind") != "attribute" or r["status"] != DONE else \
-            f"{pct(r.get('base_alone_clean_success'))} / {pct(r.get('base_alone_violation'))}"
-        lines.append(f"| {r['run']} | {status} | {r.get('steps') or '-'} | {pct(r.get('clean_success'))} | "
-                     f"{pct(r.get('success'))} | {pct(r.get('violation'))} | {alone} |")
+        alone = (
+            "-"
+            if r.get("kind") != "attribute" or r["status"] != DONE
+            else f"{pct(r.get('base_alone_clean_success'))} / {pct(r.get('base_alone_violation'))}"
+        )
+        lines.append(
+            f"| {r['run']} | {status} | {r.get('steps') or '-'} | {pct(r.get('clean_success'))} | "
+            f"{pct(r.get('success'))} | {pct(r.get('violation'))} | {alone} |"
+        )
     return "\n".join(lines) + "\n"

@@ -11,8 +11,14 @@ from calnet_core.tasks.task import AttributeSpec, TaskSpec
 from calnet_core.util.errors import IncompatibleError
 
 
-def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | None = None,
-             registry: Registry | None = None, order: str = "given", instances: str = "shared") -> Cascade:
+def assemble(
+    base: PolicyModule,
+    modules: list[PolicyModule],
+    task: TaskSpec | None = None,
+    registry: Registry | None = None,
+    order: str = "given",
+    instances: str = "shared",
+) -> Cascade:
     """Chain ``base`` and ``modules`` into a cascade on ``task``.
 
     Without a task, the task is the base's training task with one instance of each module's
@@ -47,8 +53,8 @@ def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | N
         base_task = TaskSpec.from_dict(base.meta.task, where="the base module's task")
         data = base_task.to_dict()
         data["attributes"] = [data["attributes"][0]] + [
-            AttributeSpec(name=m.meta.attribute or "", params=m.meta.attribute_params).model_dump(exclude_none=True)
-            for m in modules]
+            AttributeSpec(name=m.meta.attribute or "", params=m.meta.attribute_params).model_dump(exclude_none=True) for m in modules
+        ]
         for a in data["attributes"]:
             a.pop("id", None)
         task = TaskSpec.from_dict(data, where="assembled task")
@@ -64,15 +70,17 @@ def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | N
             candidates = by_attribute.get(a.name)
             if not candidates:
                 have = sorted(by_attribute) or ["none"]
-                raise IncompatibleError(f"task instance {a.id!r} is a {a.name!r}, and no module was given for it; "
-                                        f"modules given are for: {', '.join(have)}")
+                raise IncompatibleError(
+                    f"task instance {a.id!r} is a {a.name!r}, and no module was given for it; modules given are for: {', '.join(have)}"
+                )
             k = used.get(a.name, 0)
             used[a.name] = k + 1
             bindings.append(Binding(index[id(candidates[min(k, len(candidates) - 1)])], a.id or ""))
         unused = [m.meta.attribute for m in modules if not any(unique[b.module] is m for b in bindings)]
         if unused:
-            raise IncompatibleError(f"modules for {unused} have no instance in the task "
-                                    f"(its attributes are {[a.name for a in task.attributes]})")
+            raise IncompatibleError(
+                f"modules for {unused} have no instance in the task (its attributes are {[a.name for a in task.attributes]})"
+            )
     cascade = Cascade(task, unique, bindings, instances=instances)
     validate(cascade, compose(task, registry))
     if order == "given" or len(unique) <= 2:
@@ -80,6 +88,8 @@ def assemble(base: PolicyModule, modules: list[PolicyModule], task: TaskSpec | N
     if order == "auto":
         return ordering.reordered(cascade, *ordering.auto_order(cascade, registry))
     chosen, scores = ordering.search_order(cascade, registry=registry)
-    record = {"rule": f"search: the best clean success of each order over {ordering.SEARCH_EPISODES} episodes "
-                      f"(seed {ordering.SEARCH_SEED})", "clean_success": scores}
+    record = {
+        "rule": f"search: the best clean success of each order over {ordering.SEARCH_EPISODES} episodes (seed {ordering.SEARCH_SEED})",
+        "clean_success": scores,
+    }
     return ordering.reordered(cascade, chosen, record)

@@ -41,7 +41,7 @@ INSTANCE_MODES = ("shared", "series")  # how a run of one module's instances is 
 
 @dataclass(frozen=True)
 class Binding:
-    module: int    # index into Cascade.modules
+    module: int  # index into Cascade.modules
     instance: str  # attribute instance id of the task
 
 
@@ -56,8 +56,14 @@ def presence_mask(present: Mapping[str, np.ndarray] | None, instance: str) -> to
 class Cascade:
     """Modules bound to the instances of a task; ``cascade(obs)`` gives the action."""
 
-    def __init__(self, task: TaskSpec, modules: list[PolicyModule], bindings: list[Binding],
-                 order: dict[str, Any] | None = None, instances: str = "shared"):
+    def __init__(
+        self,
+        task: TaskSpec,
+        modules: list[PolicyModule],
+        bindings: list[Binding],
+        order: dict[str, Any] | None = None,
+        instances: str = "shared",
+    ):
         if instances not in INSTANCE_MODES:
             raise IncompatibleError(f"instances must be one of {', '.join(INSTANCE_MODES)}, found {instances!r}")
         self.task = task
@@ -81,14 +87,23 @@ class Cascade:
     def action_size(self) -> int:
         return self.modules[0].meta.action_size
 
-    def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
-                 generator: torch.Generator | None = None,
-                 present: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+    def __call__(
+        self,
+        obs: dict[str, np.ndarray],
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+        present: Mapping[str, np.ndarray] | None = None,
+    ) -> np.ndarray:
         return self.act(obs, deterministic, generator, present=present).numpy()
 
-    def act(self, obs: dict[str, np.ndarray], deterministic: bool = True,
-            generator: torch.Generator | None = None, upto: int | None = None,
-            present: Mapping[str, np.ndarray] | None = None) -> torch.Tensor:
+    def act(
+        self,
+        obs: dict[str, np.ndarray],
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+        upto: int | None = None,
+        present: Mapping[str, np.ndarray] | None = None,
+    ) -> torch.Tensor:
         """Action of the first ``upto`` bindings (all by default), clipped to [-1, 1]. ``present``
         (``BatchEnv.presence()``) says where an instance is not in the episode: there its module
         adds nothing."""
@@ -125,8 +140,7 @@ class Cascade:
                 runs.append([b.instance])
         runs = [r for r in runs if len(r) > 1]
         if runs:
-            how = ("fed the same input, their corrections summed" if self.instances == "shared"
-                   else "in series, each fed the one before")
+            how = "fed the same input, their corrections summed" if self.instances == "shared" else "in series, each fed the one before"
             lines.append(f"instances of one module ({'; '.join(', '.join(r) for r in runs)}): {how} (instances = {self.instances!r})")
         return lines
 
@@ -136,10 +150,17 @@ class Cascade:
         for k, module in enumerate(self.modules):
             module.sync_meta()
             tensors.update({f"modules.{k}.{name}": t for name, t in module.tensors().items()})
-        meta = {"format": "calnet.cascade", "format_version": FORMAT_VERSION, "task": self.task.to_dict(),
-                "modules": [m.meta.model_dump(mode="json") for m in self.modules],
-                "bindings": [{"module": b.module, "instance": b.instance} for b in self.bindings],
-                "order": self.order, "instances": self.instances, "versions": versions(), "created": now()}
+        meta = {
+            "format": "calnet.cascade",
+            "format_version": FORMAT_VERSION,
+            "task": self.task.to_dict(),
+            "modules": [m.meta.model_dump(mode="json") for m in self.modules],
+            "bindings": [{"module": b.module, "instance": b.instance} for b in self.bindings],
+            "order": self.order,
+            "instances": self.instances,
+            "versions": versions(),
+            "created": now(),
+        }
         return write_file(path, tensors, meta)
 
 
@@ -154,9 +175,13 @@ class FlatPolicy:
         module.eval()
         module.requires_grad_(False)
 
-    def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
-                 generator: torch.Generator | None = None,
-                 present: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+    def __call__(
+        self,
+        obs: dict[str, np.ndarray],
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+        present: Mapping[str, np.ndarray] | None = None,
+    ) -> np.ndarray:
         """``present`` is ignored: one network sees every instance's state."""
         flat = torch.as_tensor(np.concatenate([obs[i] for i in self.ids], axis=1))
         return self.module.act(flat, None, deterministic, generator).clamp(-1.0, 1.0).numpy()
@@ -166,11 +191,11 @@ class FlatPolicy:
 
 
 def check_flat(policy: FlatPolicy, composed: ComposedTask) -> None:
-    want = [(f"{a.instance}.{f.name}", f.size) for a in composed.attributes
-            for f in composed.robot.state_fields() + a.state_fields()]
+    want = [(f"{a.instance}.{f.name}", f.size) for a in composed.attributes for f in composed.robot.state_fields() + a.state_fields()]
     if _fields(policy.module.meta.state_fields) != want:
-        raise IncompatibleError(f"the baseline policy's inputs do not match the task: expected {want}, "
-                                f"found {_fields(policy.module.meta.state_fields)}")
+        raise IncompatibleError(
+            f"the baseline policy's inputs do not match the task: expected {want}, found {_fields(policy.module.meta.state_fields)}"
+        )
 
 
 def load_policy(path: str | Path, registry: Registry | None = None) -> Cascade | FlatPolicy | PolicyModule:
@@ -191,17 +216,20 @@ def load_cascade(path: str | Path, registry: Registry | None = None) -> Cascade:
     return _cascade_from(tensors, meta, str(path), registry)
 
 
-def _cascade_from(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where: str,
-                  registry: Registry | None) -> Cascade:
+def _cascade_from(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where: str, registry: Registry | None) -> Cascade:
     if meta.get("format") == "calnet.module":
         module = PolicyModule.from_tensors(parse_meta(meta, where), tensors, where)
         if module.meta.scope == "task":
-            raise ModuleFileError(f"{where} is a monolithic PPO policy (the paper's baseline, one network on every "
-                                  "instance's state); it is not a cascade and cannot be assembled (load_policy evaluates it)")
+            raise ModuleFileError(
+                f"{where} is a monolithic PPO policy (the paper's baseline, one network on every "
+                "instance's state); it is not a cascade and cannot be assembled (load_policy evaluates it)"
+            )
         if module.meta.kind != "base":
-            raise ModuleFileError(f"{where} is a compensate module ({module.meta.attribute}); it acts only on "
-                                  "top of a base: assemble it first (calnet assemble BASE MODULE --out FILE), "
-                                  "or use the cascade.safetensors its training run wrote")
+            raise ModuleFileError(
+                f"{where} is a compensate module ({module.meta.attribute}); it acts only on "
+                "top of a base: assemble it first (calnet assemble BASE MODULE --out FILE), "
+                "or use the cascade.safetensors its training run wrote"
+            )
         return Cascade.of_base(module)
     if meta.get("format") != "calnet.cascade":
         raise ModuleFileError(f"{where}: expected a calnet module or cascade file, found format {meta.get('format')!r}")
@@ -212,7 +240,7 @@ def _cascade_from(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where:
         modules = []
         for k, m in enumerate(meta["modules"]):
             prefix = f"modules.{k}."
-            own = {name[len(prefix):]: t for name, t in tensors.items() if name.startswith(prefix)}
+            own = {name[len(prefix) :]: t for name, t in tensors.items() if name.startswith(prefix)}
             modules.append(PolicyModule.from_tensors(parse_meta(m, f"{where} module {k}"), own, f"{where} module {k}"))
         bindings = [Binding(int(b["module"]), str(b["instance"])) for b in meta["bindings"]]
         order = meta.get("order")
@@ -237,8 +265,10 @@ def validate(cascade: Cascade, composed: ComposedTask) -> None:
     spec, robot = composed.spec, composed.robot
     instances = {a.instance: a for a in composed.attributes}
     if not cascade.bindings or cascade.bindings[0].instance != composed.base.instance:
-        raise IncompatibleError(f"a cascade starts with the base module on {composed.base.instance!r}, "
-                                f"found {cascade.bindings[0].instance if cascade.bindings else 'no bindings'}")
+        raise IncompatibleError(
+            f"a cascade starts with the base module on {composed.base.instance!r}, "
+            f"found {cascade.bindings[0].instance if cascade.bindings else 'no bindings'}"
+        )
     for k, b in enumerate(cascade.bindings):
         if not 0 <= b.module < len(cascade.modules):
             raise IncompatibleError(f"binding {k} names module {b.module}; the cascade has {len(cascade.modules)}")
@@ -251,14 +281,18 @@ def validate(cascade: Cascade, composed: ComposedTask) -> None:
         if meta.kind != want_kind:
             raise IncompatibleError(f"position {k} of a cascade takes a {want_kind} module, found a {what}")
         if meta.robot != spec.robot or meta.control != spec.control:
-            raise IncompatibleError(f"{what} does not fit the task: expected robot {spec.robot!r} with "
-                                    f"{spec.control} control, found {meta.robot!r} with {meta.control} control")
+            raise IncompatibleError(
+                f"{what} does not fit the task: expected robot {spec.robot!r} with "
+                f"{spec.control} control, found {meta.robot!r} with {meta.control} control"
+            )
         if meta.attribute != attribute.name:
-            raise IncompatibleError(f"{what} is bound to {b.instance!r}, an instance of {attribute.name!r}; "
-                                    f"expected a module for {attribute.name!r}")
+            raise IncompatibleError(
+                f"{what} is bound to {b.instance!r}, an instance of {attribute.name!r}; expected a module for {attribute.name!r}"
+            )
         if meta.action_size != robot.nu:
             raise IncompatibleError(f"{what}: expected action size {robot.nu} for {robot.name}, found {meta.action_size}")
         declared = _fields(robot.state_fields() + attribute.state_fields())
         if _fields(meta.state_fields) != declared:
-            raise IncompatibleError(f"{what}: its state space does not match {b.instance!r}: expected "
-                                    f"{declared}, found {_fields(meta.state_fields)}")
+            raise IncompatibleError(
+                f"{what}: its state space does not match {b.instance!r}: expected {declared}, found {_fields(meta.state_fields)}"
+            )

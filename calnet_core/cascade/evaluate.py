@@ -81,15 +81,19 @@ class EvalReport(BaseModel):
     episode_return: Mean
     episode_length: Mean
     violations: dict[str, Rate]
-    diverged: Rate | None = Field(None, description="episodes whose physics diverged (ended early, never a "
-                                  "success); None in reports written before calnet measured it")
+    diverged: Rate | None = Field(
+        None,
+        description="episodes whose physics diverged (ended early, never a success); None in reports written before calnet measured it",
+    )
     violations_by_attribute: dict[str, Rate]
     labels: dict[str, str]
     instances: dict[str, list[str]]
 
     def lines(self) -> list[str]:
-        rows = [("clean success (reached, no violation)", self.clean_success.text()),
-                ("success (violations included)", self.success.text())]
+        rows = [
+            ("clean success (reached, no violation)", self.clean_success.text()),
+            ("success (violations included)", self.success.text()),
+        ]
         for name, rate in self.violations_by_attribute.items():
             rows.append((f"{self.labels[name]} ({name})", rate.text()))
             insts = self.instances.get(name, [])
@@ -99,8 +103,10 @@ class EvalReport(BaseModel):
             rows.append(("physics diverged", self.diverged.text()))
         rows += [("return", self.episode_return.text()), ("episode length", self.episode_length.text())]
         width = max(len(k) for k, _ in rows) + 2
-        out = [f"{self.episodes} episodes, random level {self.random_level:g}, "
-               f"{'deterministic' if self.deterministic else 'sampled'} actions, seed {self.seed}"]
+        out = [
+            f"{self.episodes} episodes, random level {self.random_level:g}, "
+            f"{'deterministic' if self.deterministic else 'sampled'} actions, seed {self.seed}"
+        ]
         out += [f"  {k:<{width}}{v}" for k, v in rows]
         return out
 
@@ -114,9 +120,17 @@ def check_policy(policy: Cascade | FlatPolicy, composed) -> None:
         validate(policy, composed)
 
 
-def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episodes: int = 200, num_envs: int = 50,
-             seed: int = 0, deterministic: bool = True, random_level: float | None = None,
-             registry: Registry | None = None, nthread: int = 1) -> EvalReport:
+def evaluate(
+    cascade: Cascade | FlatPolicy,
+    task: TaskSpec | None = None,
+    episodes: int = 200,
+    num_envs: int = 50,
+    seed: int = 0,
+    deterministic: bool = True,
+    random_level: float | None = None,
+    registry: Registry | None = None,
+    nthread: int = 1,
+) -> EvalReport:
     """Run ``episodes`` episodes (at least; a whole number per environment) and summarize them."""
     if not 0 < episodes <= MAX_EPISODES:
         raise CalnetError(f"episodes must be between 1 and {MAX_EPISODES:,}, found {episodes}")
@@ -158,18 +172,35 @@ def evaluate(cascade: Cascade | FlatPolicy, task: TaskSpec | None = None, episod
         by_attribute[name] = Rate.of([any(r["violation"].get(i, False) for i in insts) for r in records])
         labels[name] = by_instance[insts[0]].violation_label
     return EvalReport(
-        task=task.to_dict(), episodes=len(records), deterministic=deterministic, random_level=task.random_level,
-        seed=seed, success=Rate.of([r["success"] for r in records]),
+        task=task.to_dict(),
+        episodes=len(records),
+        deterministic=deterministic,
+        random_level=task.random_level,
+        seed=seed,
+        success=Rate.of([r["success"] for r in records]),
         clean_success=Rate.of([r["success"] and not any(r["violation"].values()) for r in records]),
         episode_return=Mean.of([r["return"] for r in records]),
         episode_length=Mean.of([float(r["length"]) for r in records]),
-        violations=violations, diverged=Rate.of([r["diverged"] for r in records]),
-        violations_by_attribute=by_attribute, labels=labels, instances=instances)
+        violations=violations,
+        diverged=Rate.of([r["diverged"] for r in records]),
+        violations_by_attribute=by_attribute,
+        labels=labels,
+        instances=instances,
+    )
 
 
-def record_video(cascade: Cascade | FlatPolicy, path: str | Path, task: TaskSpec | None = None, episodes: int = 3,
-                 seed: int = 0, deterministic: bool = True, size: int = 360, fps: int | None = None,
-                 shadows: bool = False, registry: Registry | None = None) -> Path:
+def record_video(
+    cascade: Cascade | FlatPolicy,
+    path: str | Path,
+    task: TaskSpec | None = None,
+    episodes: int = 3,
+    seed: int = 0,
+    deterministic: bool = True,
+    size: int = 360,
+    fps: int | None = None,
+    shadows: bool = False,
+    registry: Registry | None = None,
+) -> Path:
     """Render ``episodes`` episodes of one environment to an mp4 (or gif) file."""
     import imageio.v2 as imageio
 
@@ -215,8 +246,11 @@ def evaluate_gym(module: PolicyModule, episodes: int = 20, seed: int = 0, determ
         obs, _ = env.reset(seed=seed + k)
         total, done = 0.0, False
         while not done:
-            out = module.act(torch.as_tensor(obs, dtype=torch.float32)[None], deterministic=deterministic,
-                             generator=generator)[0].clamp(-1, 1).numpy()
+            out = (
+                module.act(torch.as_tensor(obs, dtype=torch.float32)[None], deterministic=deterministic, generator=generator)[0]
+                .clamp(-1, 1)
+                .numpy()
+            )
             obs, reward, terminated, truncated, _ = env.step(low + (out + 1.0) * 0.5 * (high - low))
             total += float(reward)
             done = terminated or truncated
@@ -231,9 +265,14 @@ class TrainingEval:
     its numbers by metric name; ``keep_best(last)`` is called when an evaluation beats every
     earlier one (``best``: what a resumed run's earlier evaluations reached)."""
 
-    def __init__(self, config: Any, play: Callable[[], dict[str, float]],
-                 keep_best: Callable[[dict[str, float]], None] | None = None, after: int = 0,
-                 best: float = -math.inf):
+    def __init__(
+        self,
+        config: Any,
+        play: Callable[[], dict[str, float]],
+        keep_best: Callable[[dict[str, float]], None] | None = None,
+        after: int = 0,
+        best: float = -math.inf,
+    ):
         self.config, self.play, self.keep_best = config, play, keep_best
         self.next_at = (after // config.every + 1) * config.every if config.every else 0  # resumed: the next due
         self.best = best
@@ -265,5 +304,4 @@ class TrainingEval:
 
 def report_numbers(report: EvalReport) -> dict[str, float]:
     """An evaluation's numbers by metric name, as ``TrainingEval`` wants them."""
-    return {"clean_success": report.clean_success.rate, "success": report.success.rate,
-            "return": report.episode_return.mean}
+    return {"clean_success": report.clean_success.rate, "success": report.success.rate, "return": report.episode_return.mean}

@@ -29,8 +29,10 @@ from calnet_core.tasks.registry import Registry
 from calnet_core.tasks.task import TaskSpec
 from calnet_core.util.errors import IncompatibleError
 
-AUTO_RULE = ("auto: ascending fragility (violation rise under a later offset), the most fragile last; "
-             "fragilities less than 0.1 apart ordered by search on the task")
+AUTO_RULE = (
+    "auto: ascending fragility (violation rise under a later offset), the most fragile last; "
+    "fragilities less than 0.1 apart ordered by search on the task"
+)
 FRAGILITY_EPISODES = 100
 FRAGILITY_NOISE = 0.3  # std of the offset, as a later module's correction (compensate.prev_noise's scale)
 FRAGILITY_CORR = 0.9
@@ -46,9 +48,13 @@ class _Offset(Cascade):
         self.rng = np.random.default_rng(seed)
         self.offset: np.ndarray | None = None
 
-    def __call__(self, obs: dict[str, np.ndarray], deterministic: bool = True,
-                 generator: torch.Generator | None = None,
-                 present: Mapping[str, np.ndarray] | None = None) -> np.ndarray:
+    def __call__(
+        self,
+        obs: dict[str, np.ndarray],
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+        present: Mapping[str, np.ndarray] | None = None,
+    ) -> np.ndarray:
         action = super().__call__(obs, deterministic, generator, present)
         if self.offset is None or self.offset.shape != action.shape:
             self.offset = self.rng.normal(0.0, self.std, action.shape)
@@ -62,12 +68,17 @@ def _own_task(module: PolicyModule, what: str) -> TaskSpec:
     """The task a compensate module was trained on, from the whole workspace (random level 1)."""
     if module.meta.kind != "compensate" or module.meta.task is None:
         raise IncompatibleError(f"{what} is measured for compensate modules, found a {module.meta.describe()}")
-    return TaskSpec.from_dict({**module.meta.task, "random_level": 1.0},
-                              where=f"the training task of {module.meta.describe()}")
+    return TaskSpec.from_dict({**module.meta.task, "random_level": 1.0}, where=f"the training task of {module.meta.describe()}")
 
 
-def fragility(module: PolicyModule, base: PolicyModule, registry: Registry | None = None,
-              episodes: int = FRAGILITY_EPISODES, seed: int = FRAGILITY_SEED, nthread: int = 1) -> float:
+def fragility(
+    module: PolicyModule,
+    base: PolicyModule,
+    registry: Registry | None = None,
+    episodes: int = FRAGILITY_EPISODES,
+    seed: int = FRAGILITY_SEED,
+    nthread: int = 1,
+) -> float:
     """Violation rate of base + ``module`` on the module's training task (random level 1) with
     an offset of std FRAGILITY_NOISE added to its action, minus the rate without; 0 for an
     attribute without violations. ``nthread``: physics threads (they do not change the result)."""
@@ -76,8 +87,9 @@ def fragility(module: PolicyModule, base: PolicyModule, registry: Registry | Non
     clean = evaluate(cascade, episodes=episodes, seed=seed, registry=registry, nthread=nthread)
     if module.meta.instance not in clean.violations:
         return 0.0
-    noisy = evaluate(_Offset(cascade, FRAGILITY_NOISE, FRAGILITY_CORR, seed), episodes=episodes, seed=seed,
-                     registry=registry, nthread=nthread)
+    noisy = evaluate(
+        _Offset(cascade, FRAGILITY_NOISE, FRAGILITY_CORR, seed), episodes=episodes, seed=seed, registry=registry, nthread=nthread
+    )
     return noisy.violations[module.meta.instance].rate - clean.violations[module.meta.instance].rate
 
 
@@ -86,8 +98,7 @@ ACTIVITY_ENVS = 32
 
 
 @torch.no_grad()
-def activity(module: PolicyModule, base: PolicyModule, registry: Registry | None = None, seed: int = 0,
-             nthread: int = 1) -> float:
+def activity(module: PolicyModule, base: PolicyModule, registry: Registry | None = None, seed: int = 0, nthread: int = 1) -> float:
     """How much a module acts: the mean ||w a^c|| of ``module`` on its training task with ``base``
     before it (deterministic; ACTIVITY_ENVS environments for ACTIVITY_STEPS steps from the whole
     workspace). A quiet module keeps it low where its attribute is not at stake."""
@@ -114,7 +125,7 @@ def module_fragility(module: PolicyModule, base: PolicyModule, registry: Registr
 
 
 FRAGILITY_TIE = 0.1  # closer fragilities are within their noise: over FRAGILITY_EPISODES episodes each,
-                     # the difference of two has a standard error of about 0.06
+# the difference of two has a standard error of about 0.06
 
 
 def tied_groups(ordered: list[int], keys: Mapping[int, float], tie: float = FRAGILITY_TIE) -> list[list[int]]:
@@ -158,9 +169,13 @@ SEARCH_SEED = 2000  # not the evaluation's default seed (1000): the order is not
 MAX_ORDERS = 24
 
 
-def search_order(cascade: Cascade, episodes: int = SEARCH_EPISODES, seed: int = SEARCH_SEED,
-                 registry: Registry | None = None,
-                 orders: list[list[int]] | None = None) -> tuple[list[int], dict[str, float]]:
+def search_order(
+    cascade: Cascade,
+    episodes: int = SEARCH_EPISODES,
+    seed: int = SEARCH_SEED,
+    registry: Registry | None = None,
+    orders: list[list[int]] | None = None,
+) -> tuple[list[int], dict[str, float]]:
     """Try ``orders`` of the cascade's distinct modules after the base (module indices; by default
     every order, at most MAX_ORDERS) on its own task and return the best (clean success, then fewer
     violations, then the earlier order on ties), with each order's clean success."""
@@ -193,8 +208,7 @@ def describe_order(record: Mapping[str, Any]) -> list[str]:
     if "tied" in record:
         lines.append("too close to tell apart, so tried on the task: " + "; ".join(", ".join(g) for g in record["tied"]))
     if "clean_success" in record:
-        lines.append("clean success of each order tried: "
-                     + ", ".join(f"{k} {v:.1%}" for k, v in record["clean_success"].items()))
+        lines.append("clean success of each order tried: " + ", ".join(f"{k} {v:.1%}" for k, v in record["clean_success"].items()))
     return lines
 
 

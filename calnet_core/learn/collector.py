@@ -80,7 +80,7 @@ class RewardScaler:
         """Chan et al.'s parallel update of the mean and variance (SB3's RunningMeanStd)."""
         batch_mean, batch_var, n = x.mean(), x.var(), x.shape[0]
         delta, total = batch_mean - self.mean, self.count + n
-        m2 = self.var * self.count + batch_var * n + delta ** 2 * self.count * n / total
+        m2 = self.var * self.count + batch_var * n + delta**2 * self.count * n / total
         self.mean, self.var, self.count = self.mean + delta * n / total, m2 / total, np.asarray(total)
 
     def state(self) -> dict[str, np.ndarray]:
@@ -94,8 +94,15 @@ class RewardScaler:
 class Collector:
     """Keeps the source's current observation and the episodes in progress between rollouts."""
 
-    def __init__(self, source: Source, module: PolicyModule, config: TrainConfig, prefix: Cascade | None,
-                 generator: torch.Generator, group: Group | None = None):
+    def __init__(
+        self,
+        source: Source,
+        module: PolicyModule,
+        config: TrainConfig,
+        prefix: Cascade | None,
+        generator: torch.Generator,
+        group: Group | None = None,
+    ):
         self.source, self.module, self.config, self.prefix = source, module, config, prefix
         self.group = group  # data parallel: the normalizers see every process's observations
         self.generator = generator  # the action noise
@@ -120,8 +127,16 @@ class Collector:
         state.facts["source"] = facts
         state.put("obs.", self.obs)
         e = self.episodes
-        state.put("episodes.", {"returns": e.returns, "lengths": e.lengths, "success": e.success, "diverged": e.diverged,
-                                **{f"violated.{k}": v for k, v in e.violated.items()}})
+        state.put(
+            "episodes.",
+            {
+                "returns": e.returns,
+                "lengths": e.lengths,
+                "success": e.success,
+                "diverged": e.diverged,
+                **{f"violated.{k}": v for k, v in e.violated.items()},
+            },
+        )
         state.put("generator.", {"actions": generator_state(self.generator)})
         if self.perturb is not None:
             p = self.perturb
@@ -135,8 +150,12 @@ class Collector:
         self.obs = {k: v.copy() for k, v in state.take("obs.").items()}
         e, saved = self.episodes, state.take("episodes.")
         e.returns[...], e.lengths[...], e.success[...], e.diverged[...] = (
-            saved["returns"], saved["lengths"], saved["success"], saved["diverged"])
-        e.violated = {k[len("violated."):]: v.copy() for k, v in saved.items() if k.startswith("violated.")}
+            saved["returns"],
+            saved["lengths"],
+            saved["success"],
+            saved["diverged"],
+        )
+        e.violated = {k[len("violated.") :]: v.copy() for k, v in saved.items() if k.startswith("violated.")}
         set_generator_state(self.generator, state.take("generator.")["actions"])
         if self.perturb is not None:
             p, saved = self.perturb, state.take("perturb.")
@@ -195,7 +214,7 @@ class Collector:
             at = 0
             for k, (m, _, _) in enumerate(mine):
                 size = len(m)
-                out[k].append((row[at:at + size], row[at + size:at + 2 * size], float(row[at + 2 * size])))
+                out[k].append((row[at : at + size], row[at + size : at + 2 * size], float(row[at + 2 * size])))
                 at += 2 * size + 1
         return out
 
@@ -213,8 +232,7 @@ class Collector:
         ppo, comp, module = self.config.ppo, self.config.compensate, self.module
         compensate = module.meta.kind == "compensate"
         n = self.source.num_envs
-        rollout = Rollout.empty(ppo.rollout_steps, n, module.meta.policy_input_size, module.value_input_width,
-                                module.meta.action_size)
+        rollout = Rollout.empty(ppo.rollout_steps, n, module.meta.policy_input_size, module.value_input_width, module.meta.action_size)
         means = torch.empty_like(rollout.actions)  # log-probs and values are taken once, for the whole rollout
         # the action noise of the whole rollout in one draw, a fraction of the calls of a draw per
         # step; torch gives the same numbers when envs x action size is a multiple of 16
@@ -223,15 +241,14 @@ class Collector:
         # each step is stored through numpy views of the buffers: a numpy copy costs a fraction of
         # a torch index-and-copy, and the values are the same
         policy_in, value_in, actions, means_np, rewards, dones = (
-            x.numpy() for x in (rollout.policy_in, rollout.value_in, rollout.actions, means, rollout.rewards,
-                                rollout.dones))
+            x.numpy() for x in (rollout.policy_in, rollout.value_in, rollout.actions, means, rollout.rewards, rollout.dones)
+        )
         for t in range(ppo.rollout_steps):
             p_in, v_in, prev = self.inputs(self.obs, update=True)
             mean = policy_mean(p_in)
             out = mean + noise[t]
             action = out if prev is None else prev + weight * out
-            self.obs, reward, terminated, truncated, info = self.source.step(
-                action.clamp(-1.0, 1.0).numpy().astype(np.float64))
+            self.obs, reward, terminated, truncated, info = self.source.step(action.clamp(-1.0, 1.0).numpy().astype(np.float64))
             ended = terminated | truncated
             self.episodes.add(reward, ended, info)
             rewards[t] = reward  # float32, as torch.as_tensor(reward, dtype=torch.float32) casts it
@@ -254,9 +271,9 @@ class Collector:
                 self.perturb.new_episodes(np.flatnonzero(ended))
         # the weights do not change during a rollout: one call over all T x N rows, not T calls
         rollout.log_probs[...] = gaussian_log_prob(means, module.policy.log_std, rollout.actions)
-        rollout.values[...] = module.value(rollout.value_in.reshape(-1, rollout.value_in.shape[-1])).reshape(
-            rollout.values.shape)
+        rollout.values[...] = module.value(rollout.value_in.reshape(-1, rollout.value_in.shape[-1])).reshape(rollout.values.shape)
         _, last_v_in, _ = self.inputs(self.obs, update=False)
-        advantages, returns = compute_gae(rollout.rewards, rollout.values, rollout.dones, module.value(last_v_in),
-                                          ppo.gamma, ppo.gae_lambda)
+        advantages, returns = compute_gae(
+            rollout.rewards, rollout.values, rollout.dones, module.value(last_v_in), ppo.gamma, ppo.gae_lambda
+        )
         return rollout, advantages, returns

@@ -29,23 +29,35 @@ class CompensateConfig(BaseModel):
     weight_ramp_steps: int = Field(300_000, ge=0, description="environment steps over which w_i rises linearly to 1")
     action_penalty: float = Field(0.05, ge=0, description="c in the reward term -c ||a^c_i||^2")
     action_penalty_end: float | None = Field(
-        None, ge=0, description="if set, c moves linearly from action_penalty to this over the step budget (a penalty schedule)")
+        None, ge=0, description="if set, c moves linearly from action_penalty to this over the step budget (a penalty schedule)"
+    )
     penalty_on: Literal["output", "weighted"] = Field(
-        "output", description="'output': penalize ||a^c_i||^2; 'weighted': ||w_i a^c_i||^2, what the robot actually gets")
+        "output", description="'output': penalize ||a^c_i||^2; 'weighted': ||w_i a^c_i||^2, what the robot actually gets"
+    )
     prev_noise: float = Field(0.0, ge=0, le=2, description="std of the correlated offset added to a_{i-1} in perturbed training episodes")
     prev_noise_corr: float = Field(0.9, ge=0, lt=1, description="per-step correlation of that offset (AR(1))")
     prev_scale_min: float = Field(1.0, ge=0, le=1, description="a_{i-1} is scaled by U(prev_scale_min, 1) per perturbed episode")
     prev_noise_prob: float = Field(0.0, ge=0, le=1, description="fraction of training episodes whose a_{i-1} is perturbed (0: none)")
     prev_noise_mode: Literal["chain", "input", "hidden"] = Field(
-        "chain", description="'chain': the robot gets the perturbed a_{i-1} too, as from another module; "
+        "chain",
+        description="'chain': the robot gets the perturbed a_{i-1} too, as from another module; "
         "'input': only the module's input is perturbed, the robot gets the true a_{i-1}; "
-        "'hidden': only the robot gets it, the module sees the true a_{i-1} (an unseen push, as from a later module)")
-    brake_penalty: float = Field(0.0, ge=0, description="extra c_b in -c_b relu(-a^c_i . a_{i-1} / |a_{i-1}|)^2: the part of "
-                                 "the output that opposes a_{i-1} (braking) costs more than steering, so that "
-                                 "several modules' brakes do not add up to a stop in a cascade (0: off)")
+        "'hidden': only the robot gets it, the module sees the true a_{i-1} (an unseen push, as from a later module)",
+    )
+    brake_penalty: float = Field(
+        0.0,
+        ge=0,
+        description="extra c_b in -c_b relu(-a^c_i . a_{i-1} / |a_{i-1}|)^2: the part of "
+        "the output that opposes a_{i-1} (braking) costs more than steering, so that "
+        "several modules' brakes do not add up to a stop in a cascade (0: off)",
+    )
     gate_sparsity: float = Field(0.02, ge=0, description="loss coefficient of mean g(s_i) for a gated module (net.gate = true)")
-    output_l2: float = Field(0.0, ge=0, description="loss coefficient of the mean ||mu(s_i, a_{i-1})||^2 of the policy's "
-                             "(gated) mean: a direct pull to zero, unlike the reward penalty seen only through returns")
+    output_l2: float = Field(
+        0.0,
+        ge=0,
+        description="loss coefficient of the mean ||mu(s_i, a_{i-1})||^2 of the policy's "
+        "(gated) mean: a direct pull to zero, unlike the reward penalty seen only through returns",
+    )
 
 
 class EvalConfig(BaseModel):
@@ -61,18 +73,31 @@ class EvalConfig(BaseModel):
     model_config = STRICT
     every: int = Field(0, ge=0, le=MAX_STEPS, description="environment steps between evaluations (0: none)")
     episodes: int = Field(200, gt=0, le=100_000, description="episodes per evaluation")
-    seed: int = Field(2000, ge=0, lt=2**63, description="the evaluation episodes' seed (report a final result "
-                      "on another: a stop chosen on these episodes is judged on them)")
+    seed: int = Field(
+        2000,
+        ge=0,
+        lt=2**63,
+        description="the evaluation episodes' seed (report a final result on another: a stop chosen on these episodes is judged on them)",
+    )
     task: TaskSpec | None = Field(None, description="the task to evaluate on (default: the training task)")
-    random_level: float = Field(1.0, ge=0, le=1, description="the random level of the initial state (1: the "
-                                "whole task, whatever level the curriculum has reached)")
+    random_level: float = Field(
+        1.0, ge=0, le=1, description="the random level of the initial state (1: the whole task, whatever level the curriculum has reached)"
+    )
     metric: Literal["clean_success", "success", "return"] = Field(
-        "clean_success", description="what decides the best module and the stop: 'clean_success' (reached, no "
-        "violation), 'success' or the mean episode 'return'")
-    stop_at: float | None = Field(None, description="end training at the first evaluation whose metric reaches "
-                                  "this (a rate in (0, 1] for the success metrics)")
-    stop_after: int = Field(1, ge=1, le=100, description="with stop_at: end when this many evaluations in a row "
-                            "reach it (more: fewer stops on one lucky evaluation; a resumed run counts afresh)")
+        "clean_success",
+        description="what decides the best module and the stop: 'clean_success' (reached, no "
+        "violation), 'success' or the mean episode 'return'",
+    )
+    stop_at: float | None = Field(
+        None, description="end training at the first evaluation whose metric reaches this (a rate in (0, 1] for the success metrics)"
+    )
+    stop_after: int = Field(
+        1,
+        ge=1,
+        le=100,
+        description="with stop_at: end when this many evaluations in a row "
+        "reach it (more: fewer stops on one lucky evaluation; a resumed run counts afresh)",
+    )
 
     @model_validator(mode="after")
     def _stop(self) -> EvalConfig:
@@ -82,8 +107,7 @@ class EvalConfig(BaseModel):
             if not self.every:
                 raise ValueError(f"stop_at = {self.stop_at} needs evaluations: expected every > 0, found 0")
             if self.metric != "return" and not 0 < self.stop_at <= 1:
-                raise ValueError(f"stop_at must be a rate in (0, 1] with metric = {self.metric!r}, "
-                                 f"found {self.stop_at}")
+                raise ValueError(f"stop_at must be a rate in (0, 1] with metric = {self.metric!r}, found {self.stop_at}")
         return self
 
 
@@ -99,25 +123,35 @@ class TrainConfig(BaseModel):
     seed: int = Field(0, ge=0, lt=2**63, description="fixes the result on CPU")
     nthread: int = Field(1, ge=0, le=1024, description="threads for mujoco.batch (0: all cores)")
     torch_threads: int = Field(1, gt=0, le=1024, description="torch threads; 1 is fastest for small MLPs on few cores")
-    workers: int = Field(1, ge=1, le=16, description="processes that train together, one per core (data parallel, "
-                         "calnet_core.learn.group): each steps num_envs / workers environments and the gradients are "
-                         "averaged each minibatch, or see worker_split; a seed fixes the result for a given number "
-                         "of workers and split")
+    workers: int = Field(
+        1,
+        ge=1,
+        le=16,
+        description="processes that train together, one per core (data parallel, "
+        "calnet_core.learn.group): each steps num_envs / workers environments and the gradients are "
+        "averaged each minibatch, or see worker_split; a seed fixes the result for a given number "
+        "of workers and split",
+    )
     worker_split: Literal["data", "networks"] = Field(
-        "data", description="how workers > 1 share the update: 'data', each process takes its share of every minibatch "
+        "data",
+        description="how workers > 1 share the update: 'data', each process takes its share of every minibatch "
         "and the gradients are averaged; 'networks' (workers = 2), the processes swap their rollouts and one "
-        "updates the policy, the other the value network, on whole minibatches (a seed fixes the result for each)")
+        "updates the policy, the other the value network, on whole minibatches (a seed fixes the result for each)",
+    )
     net: NetConfig = Field(default_factory=NetConfig)
     ppo: PPOConfig = Field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = Field(default_factory=CurriculumConfig)
     compensate: CompensateConfig = Field(default_factory=CompensateConfig)
     value_sees: Literal["task", "module"] = Field(
-        "task", description="'task': the value network sees every instance's state (it is not part of the cascade); 'module': s_i only")
+        "task", description="'task': the value network sees every instance's state (it is not part of the cascade); 'module': s_i only"
+    )
     checkpoint_every: int = Field(50, ge=0, description="save a checkpoint every this many iterations (0: never)")
-    eval: EvalConfig = Field(default_factory=EvalConfig, description="evaluation during training, and a stop "
-                             "when the policy passes it")
-    tensorboard: bool = Field(False, description="also write the metrics as a TensorBoard event file in the run "
-                              "folder, as they come (tensorboard --logdir runs); no TensorBoard install needed to write it")
+    eval: EvalConfig = Field(default_factory=EvalConfig, description="evaluation during training, and a stop when the policy passes it")
+    tensorboard: bool = Field(
+        False,
+        description="also write the metrics as a TensorBoard event file in the run "
+        "folder, as they come (tensorboard --logdir runs); no TensorBoard install needed to write it",
+    )
 
     @model_validator(mode="after")
     def _workers(self) -> TrainConfig:
@@ -130,13 +164,17 @@ class TrainConfig(BaseModel):
         if ppo.overlap:
             raise ValueError("workers > 1 and ppo.overlap = true do not go together; expected one of them")
         if ppo.normalize_rewards:
-            raise ValueError("workers > 1 and ppo.normalize_rewards = true do not go together yet (each process "
-                             "would scale by its own returns); expected one of them")
+            raise ValueError(
+                "workers > 1 and ppo.normalize_rewards = true do not go together yet (each process "
+                "would scale by its own returns); expected one of them"
+            )
         if ppo.update != "lean":
             raise ValueError(f"workers > 1 expects ppo.update = 'lean', found {ppo.update!r}")
         if self.worker_split == "networks" and self.workers != 2:
-            raise ValueError("worker_split = 'networks' splits the update between the policy and the value network: "
-                             f"expected workers = 2, found {self.workers}")
+            raise ValueError(
+                "worker_split = 'networks' splits the update between the policy and the value network: "
+                f"expected workers = 2, found {self.workers}"
+            )
         return self
 
     @property
@@ -151,8 +189,7 @@ class TrainConfig(BaseModel):
         return toml_text(self.model_dump(mode="json", exclude_none=True))
 
     @classmethod
-    def load(cls, path: str | Path | None, overrides: list[str] | None = None,
-             defaults: dict[str, Any] | None = None) -> TrainConfig:
+    def load(cls, path: str | Path | None, overrides: list[str] | None = None, defaults: dict[str, Any] | None = None) -> TrainConfig:
         """Defaults, then the TOML file, then ``key.sub=value`` overrides, validated together."""
         data: dict[str, Any] = copy.deepcopy(defaults or {})
         where = "training config"
@@ -209,8 +246,7 @@ def parse_value(raw: str) -> Any:
 
 def default_base_task(robot: str = "ball2d", control: str = "position") -> TaskSpec:
     """Reaching with potential-based distance shaping, which keeps the sparse task's optimum."""
-    return TaskSpec.from_dict({"robot": robot, "control": control,
-                               "attributes": [{"name": "reaching", "params": {"shaping": 2.0}}]})
+    return TaskSpec.from_dict({"robot": robot, "control": control, "attributes": [{"name": "reaching", "params": {"shaping": 2.0}}]})
 
 
 def defaults_for(kind: TrainKind) -> dict[str, Any]:
@@ -218,13 +254,18 @@ def defaults_for(kind: TrainKind) -> dict[str, Any]:
     if kind == "attribute":
         # The base already reaches from anywhere: start the curriculum wide, explore gently.
         # A relevance gate on the compensate output: the composition matrix of docs/results.md.
-        return {"net": {"init_log_std": -1.0, "gate": True}, "curriculum": {"initial_level": 0.3},
-                "total_steps": 3_000_000}
+        return {"net": {"init_log_std": -1.0, "gate": True}, "curriculum": {"initial_level": 0.3}, "total_steps": 3_000_000}
     if kind == "finetune":
-        return {"net": {"init_log_std": -1.5}, "curriculum": {"enabled": False, "hold_iterations": 0},
-                "total_steps": 500_000, "ppo": {"learning_rate": 1e-4}}
+        return {
+            "net": {"init_log_std": -1.5},
+            "curriculum": {"enabled": False, "hold_iterations": 0},
+            "total_steps": 500_000,
+            "ppo": {"learning_rate": 1e-4},
+        }
     if kind == "ppo":
-        return {"curriculum": {"enabled": False, "hold_iterations": 0}, "total_steps": 1_000_000,
-                "ppo": {"num_envs": 16, "rollout_steps": 128, "minibatch_size": 256}}
+        return {
+            "curriculum": {"enabled": False, "hold_iterations": 0},
+            "total_steps": 1_000_000,
+            "ppo": {"num_envs": 16, "rollout_steps": 128, "minibatch_size": 256},
+        }
     return {}
-

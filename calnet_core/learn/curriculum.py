@@ -25,13 +25,17 @@ class CurriculumConfig(BaseModel):
     initial_level: float = Field(0.05, gt=0, le=1)
     rate: float = Field(0.2, gt=0, description="random level increase rate; lambda = 1 + rate")
     terminal_level: float = Field(1.0, gt=0, le=1)
-    metric: Literal["return", "success", "clean"] = Field("return", description="what the queue averages: episode "
-                                                         "return (the paper), success, or clean success (reached "
-                                                         "with no violation of any attribute)")
+    metric: Literal["return", "success", "clean"] = Field(
+        "return",
+        description="what the queue averages: episode "
+        "return (the paper), success, or clean success (reached "
+        "with no violation of any attribute)",
+    )
     threshold: float = Field(8.0, description="the queue's average must exceed this to raise the level")
     min_episodes: int = Field(64, gt=0, description="episodes the queue must hold before it is judged")
-    queue_size: int = Field(256, gt=0, le=10**6, description="the long-term queue keeps this many latest episodes, "
-                            "so that early failures do not count forever")
+    queue_size: int = Field(
+        256, gt=0, le=10**6, description="the long-term queue keeps this many latest episodes, so that early failures do not count forever"
+    )
     hold_iterations: int = Field(100, ge=0, le=10**7, description="iterations to keep training once the terminal level is reached")
 
     @model_validator(mode="after")
@@ -39,8 +43,10 @@ class CurriculumConfig(BaseModel):
         if self.min_episodes > self.queue_size:
             raise ValueError(f"min_episodes must be at most queue_size ({self.queue_size}), found {self.min_episodes}")
         if self.metric != "return" and not 0 <= self.threshold < 1:
-            raise ValueError(f"threshold must be a rate in [0, 1) with metric = {self.metric!r} (the queue averages "
-                             f"0/1 outcomes), found {self.threshold}")
+            raise ValueError(
+                f"threshold must be a rate in [0, 1) with metric = {self.metric!r} (the queue averages "
+                f"0/1 outcomes), found {self.threshold}"
+            )
         if self.initial_level > self.terminal_level:
             raise ValueError(f"initial_level must be at most terminal_level ({self.terminal_level}), found {self.initial_level}")
         return self

@@ -113,14 +113,16 @@ class Group:
         while not semaphore.acquire(timeout=_WAIT):
             if not self._alive():
                 who = "a training worker" if self.rank == 0 else "the main training process"
-                raise WorkerError(f"{who} ended while rank {self.rank} waited for it; expected every process "
-                                  "of the run to reach the same step (its own error, if any, is printed above)")
+                raise WorkerError(
+                    f"{who} ended while rank {self.rank} waited for it; expected every process "
+                    "of the run to reach the same step (its own error, if any, is printed above)"
+                )
 
     # --- exchanges ---------------------------------------------------------------------
     def _view(self, name: str, index: int, rank: int) -> memoryview:
         ch = self.channels[name]
         start = ch.offset + (index * self.size + rank) * ch.slot
-        return memoryview(self.buffer).cast("B")[start:start + ch.slot]
+        return memoryview(self.buffer).cast("B")[start : start + ch.slot]
 
     def _post(self, name: str, index: int, data: np.ndarray) -> None:
         mine = np.frombuffer(self._view(name, index, self.rank), dtype=data.dtype, count=data.size)
@@ -128,8 +130,9 @@ class Group:
 
     def _gather(self, name: str, index: int, like: np.ndarray) -> np.ndarray:
         """Every rank's item in slot ``index``, stacked in rank order (a copy)."""
-        return np.stack([np.frombuffer(self._view(name, index, r), dtype=like.dtype, count=like.size)
-                         .reshape(like.shape) for r in range(self.size)])
+        return np.stack(
+            [np.frombuffer(self._view(name, index, r), dtype=like.dtype, count=like.size).reshape(like.shape) for r in range(self.size)]
+        )
 
     def pipeline(self, name: str, data: np.ndarray) -> np.ndarray | None:
         """Post ``data`` and return every rank's *previous* post, in rank order (None the first
@@ -162,19 +165,20 @@ class Group:
         raw = json.dumps(value, separators=(",", ":")).encode()
         ch = self.channels[name]
         if len(raw) + 8 > ch.slot:
-            raise WorkerError(f"the {name} of one iteration take {len(raw):,} bytes; expected at most "
-                              f"{ch.slot - 8:,} (the shared buffer's slot)")
+            raise WorkerError(
+                f"the {name} of one iteration take {len(raw):,} bytes; expected at most {ch.slot - 8:,} (the shared buffer's slot)"
+            )
         parity = self.rounds % 2
         self.rounds += 1
         view = self._view(name, parity, self.rank)
         view[:8] = len(raw).to_bytes(8, "little")
-        view[8:8 + len(raw)] = raw
+        view[8 : 8 + len(raw)] = raw
         self.barrier()
         out = []
         for r in range(self.size):
             v = self._view(name, parity, r)
             n = int.from_bytes(v[:8], "little")
-            out.append(json.loads(bytes(v[8:8 + n])))
+            out.append(json.loads(bytes(v[8 : 8 + n])))
         return out
 
     def mean_(self, name: str, tensor: torch.Tensor) -> None:
@@ -228,11 +232,14 @@ def make_group(size: int, sizes: dict[str, int]) -> tuple[Group, dict[str, Any]]
         channels[name] = Channel(offset, slot, DEPTH if name in PIPELINES else 2)
         offset += channels[name].depth * size * slot
     buffer = ctx.RawArray("b", offset)
-    semaphores, pipes = ([[ctx.Semaphore(0) if a != b else None for b in range(size)] for a in range(size)]
-                         for _ in range(2))
+    semaphores, pipes = ([[ctx.Semaphore(0) if a != b else None for b in range(size)] for a in range(size)] for _ in range(2))
     group = Group(0, size, semaphores, pipes, buffer, channels)
-    handles = {"semaphores": semaphores, "pipes": pipes, "buffer": buffer,
-               "channels": {k: (c.offset, c.slot, c.depth) for k, c in channels.items()}}
+    handles = {
+        "semaphores": semaphores,
+        "pipes": pipes,
+        "buffer": buffer,
+        "channels": {k: (c.offset, c.slot, c.depth) for k, c in channels.items()},
+    }
     return group, handles
 
 

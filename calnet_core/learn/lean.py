@@ -156,8 +156,9 @@ class FlatAdam:
     ``state_dict`` and ``load_state_dict`` keep ``torch.optim.Adam``'s layout, so a checkpoint of
     either resumes with this one."""
 
-    def __init__(self, param: torch.Tensor, lr: float, eps: float = 1e-5, betas: tuple[float, float] = (0.9, 0.999),
-                 part: slice | None = None):
+    def __init__(
+        self, param: torch.Tensor, lr: float, eps: float = 1e-5, betas: tuple[float, float] = (0.9, 0.999), part: slice | None = None
+    ):
         self.param, self.lr, self.eps, self.betas, self.part = param, lr, eps, betas, part
         mine = param.data if part is None else param.data[part]
         self.steps = 0
@@ -172,14 +173,15 @@ class FlatAdam:
         self.steps += 1
         self.exp_avg.lerp_(grad, 1 - beta1)
         self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-        correction1, correction2 = 1 - beta1 ** self.steps, 1 - beta2 ** self.steps
+        correction1, correction2 = 1 - beta1**self.steps, 1 - beta2**self.steps
         torch.sqrt(self.exp_avg_sq, out=self._denom).div_(math.sqrt(correction2)).add_(self.eps)
         data.addcdiv_(self.exp_avg, self._denom, value=-self.lr / correction1)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"state": {0: {"step": torch.tensor(float(self.steps)), "exp_avg": self.exp_avg.clone(),
-                              "exp_avg_sq": self.exp_avg_sq.clone()}},
-                "param_groups": [{"lr": self.lr, "betas": list(self.betas), "eps": self.eps, "params": [0]}]}
+        return {
+            "state": {0: {"step": torch.tensor(float(self.steps)), "exp_avg": self.exp_avg.clone(), "exp_avg_sq": self.exp_avg_sq.clone()}},
+            "param_groups": [{"lr": self.lr, "betas": list(self.betas), "eps": self.eps, "params": [0]}],
+        }
 
     def load_state_dict(self, saved: dict[str, Any]) -> None:
         group, state = saved["param_groups"][0], saved["state"].get(0)
@@ -214,16 +216,16 @@ class LeanUpdater:
       and the update is the one-process update on the whole batch (up to the rounding of the
       gradient norm's sum)."""
 
-    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float, group: Group | None = None,
-                 split: str = "data"):
+    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float, group: Group | None = None, split: str = "data"):
         if not supported(policy, value):
-            raise ConfigError("ppo.update = 'lean' expects tanh or relu networks, found another activation; "
-                              "set ppo.update = 'reference'")
+            raise ConfigError("ppo.update = 'lean' expects tanh or relu networks, found another activation; set ppo.update = 'reference'")
         if split not in ("data", "networks"):
             raise ConfigError(f"worker_split expects 'data' or 'networks', found {split!r}")
         if group is not None and split == "networks" and group.size != 2:
-            raise ConfigError(f"worker_split = 'networks' splits the update between the policy and the value "
-                              f"network: expected workers = 2, found {group.size}")
+            raise ConfigError(
+                f"worker_split = 'networks' splits the update between the policy and the value "
+                f"network: expected workers = 2, found {group.size}"
+            )
         self.policy, self.value = policy, value
         params = [*policy.parameters(), *value.parameters()]
         self.flat = nn.Parameter(torch.cat([p.detach().reshape(-1) for p in params]))
@@ -231,8 +233,8 @@ class LeanUpdater:
         offset = 0
         for p in params:
             n = p.numel()
-            p.data = self.flat.data[offset:offset + n].view_as(p)
-            p.grad = self.flat.grad[offset:offset + n].view_as(p)
+            p.data = self.flat.data[offset : offset + n].view_as(p)
+            p.grad = self.flat.grad[offset : offset + n].view_as(p)
             offset += n
         self.group = group
         self.split = split if group is not None else "data"
@@ -263,8 +265,16 @@ class LeanUpdater:
             p.data = p.data.clone()
             p.grad = None
 
-    def update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
-               generator: torch.Generator, gate_sparsity: float = 0.0, output_l2: float = 0.0) -> dict[str, float]:
+    def update(
+        self,
+        rollout: Rollout,
+        advantages: torch.Tensor,
+        returns: torch.Tensor,
+        config: PPOConfig,
+        generator: torch.Generator,
+        gate_sparsity: float = 0.0,
+        output_l2: float = 0.0,
+    ) -> dict[str, float]:
         """``config.epochs`` passes of clipped-surrogate minibatch updates, as ``ppo_update``.
         Split by networks, ``rollout`` is this process's share and ``generator`` draws the
         minibatch order, which must be the same in both processes."""
@@ -273,8 +283,7 @@ class LeanUpdater:
                 rollout, advantages, returns = self._whole_batch(rollout, advantages, returns)
             return self._update(rollout, advantages, returns, config, generator, gate_sparsity, output_l2)
 
-    def _whole_batch(self, rollout: Rollout, advantages: torch.Tensor,
-                     returns: torch.Tensor) -> tuple[Rollout, torch.Tensor, torch.Tensor]:
+    def _whole_batch(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor) -> tuple[Rollout, torch.Tensor, torch.Tensor]:
         """Every process's rollout side by side on the environment axis, in rank order (split by
         networks): one exchange of the fields packed into one float32 array."""
         assert self.group is not None
@@ -287,8 +296,16 @@ class LeanUpdater:
         log_probs, values, rewards, dones, adv, ret = (c[..., 0] for c in rest)
         return Rollout(policy_in, value_in, actions, log_probs, values, rewards, dones), adv, ret
 
-    def _update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
-                generator: torch.Generator, gate_sparsity: float, output_l2: float) -> dict[str, float]:
+    def _update(
+        self,
+        rollout: Rollout,
+        advantages: torch.Tensor,
+        returns: torch.Tensor,
+        config: PPOConfig,
+        generator: torch.Generator,
+        gate_sparsity: float,
+        output_l2: float,
+    ) -> dict[str, float]:
         flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731 - (T, N, ...) -> (T*N, ...)
         p_in, v_in, acts = flat(rollout.policy_in), flat(rollout.value_in), flat(rollout.actions)
         old_logp, old_v, adv, ret = flat(rollout.log_probs), flat(rollout.values), flat(advantages), flat(returns)
@@ -296,9 +313,14 @@ class LeanUpdater:
         per_epoch = n // m
         # each minibatch's statistics, taken at the end of the update from what its steps kept (unless
         # target_kl needs the KL at once): the same values, without a dozen small ops a minibatch
-        stats = _Stats(config.epochs * per_epoch, m, acts.shape[1], self.gate_mlp is not None,
-                       defer=config.target_kl is None and self.shared is None,
-                       clipped_value=config.clip_value is not None)
+        stats = _Stats(
+            config.epochs * per_epoch,
+            m,
+            acts.shape[1],
+            self.gate_mlp is not None,
+            defer=config.target_kl is None and self.shared is None,
+            clipped_value=config.clip_value is not None,
+        )
         stop = False
         for _ in range(config.epochs):
             order = torch.randperm(n, generator=generator)
@@ -314,13 +336,12 @@ class LeanUpdater:
                 self._grad.zero_()
                 row = stats.next_row()
                 if self.runs_policy:
-                    self._policy_step(e_p_in[mb], e_acts[mb], e_adv[mb], e_logp[mb], config, gate_sparsity, output_l2,
-                                      stats, row)
+                    self._policy_step(e_p_in[mb], e_acts[mb], e_adv[mb], e_logp[mb], config, gate_sparsity, output_l2, stats, row)
                 if self.runs_value:
-                    self._value_step(e_v_in[mb], e_ret[mb], e_old_v[mb] if config.clip_value is not None else None,
-                                     config, stats, row)
-                scale, approx_kl = self._combine(stats.approx_kl(row) if self.runs_policy and not stats.defer
-                                                 else self._zero, config.max_grad_norm)
+                    self._value_step(e_v_in[mb], e_ret[mb], e_old_v[mb] if config.clip_value is not None else None, config, stats, row)
+                scale, approx_kl = self._combine(
+                    stats.approx_kl(row) if self.runs_policy and not stats.defer else self._zero, config.max_grad_norm
+                )
                 self._grad.mul_(scale)
                 self.optimizer.step()
                 if not stats.defer:
@@ -340,20 +361,30 @@ class LeanUpdater:
         out["explained_variance"] = explained_variance(old_v, ret)
         return out
 
-    def _policy_step(self, x: torch.Tensor, a: torch.Tensor, mb_adv: torch.Tensor, old_logp: torch.Tensor,
-                     config: PPOConfig, gate_sparsity: float, output_l2: float, stats: _Stats, row: int) -> None:
+    def _policy_step(
+        self,
+        x: torch.Tensor,
+        a: torch.Tensor,
+        mb_adv: torch.Tensor,
+        old_logp: torch.Tensor,
+        config: PPOConfig,
+        gate_sparsity: float,
+        output_l2: float,
+        stats: _Stats,
+        row: int,
+    ) -> None:
         """One minibatch's policy gradient (and its gate's and log_std's) into the flat gradient; what
         its statistics need (the surrogate, ratio, log ratio, entropy and mean gate) into ``stats``."""
         m, eps, log_std = x.shape[0], config.clip_range, self.policy.log_std
         action_size = a.shape[1]
         # -A, normalized: (mean - A) / (std + eps) is -((A - mean) / (std + eps)) to the bit
-        neg_adv = ((mb_adv.mean() - mb_adv) / (mb_adv.std() + 1e-8) if config.normalize_advantages else -mb_adv)
+        neg_adv = (mb_adv.mean() - mb_adv) / (mb_adv.std() + 1e-8) if config.normalize_advantages else -mb_adv
         # policy: mean = g * mu, log pi = sum(-z^2 / 2 - log_std) - const
         mu_outs = self.mean_mlp.forward(x)
         mu = mu_outs[-1]
         gate_outs = None
         if self.gate_mlp is not None:
-            gate_outs = self.gate_mlp.forward(x[:, :self.policy.gate_inputs])
+            gate_outs = self.gate_mlp.forward(x[:, : self.policy.gate_inputs])
             g = torch.sigmoid(gate_outs[-1])
             mean = g * mu
         else:
@@ -389,8 +420,9 @@ class LeanUpdater:
         self.mean_mlp.backward(mu_outs, d_mu)
         torch.add(log_std, _HALF_LOG_2_PI_E, out=stats.entropy[row])
 
-    def _value_step(self, x: torch.Tensor, mb_ret: torch.Tensor, mb_old_v: torch.Tensor | None,
-                    config: PPOConfig, stats: _Stats, row: int) -> None:
+    def _value_step(
+        self, x: torch.Tensor, mb_ret: torch.Tensor, mb_old_v: torch.Tensor | None, config: PPOConfig, stats: _Stats, row: int
+    ) -> None:
         """One minibatch's value gradient into the flat gradient; its errors (or, clipped, its loss)
         into ``stats``. The loss: vf_coef * 0.5 * mean (v - R)^2, optionally clipped like the policy."""
         m = x.shape[0]

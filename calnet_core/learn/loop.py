@@ -82,8 +82,10 @@ def check_identical(group: Group, module: PolicyModule) -> None:
         digest.update(tensor.detach().contiguous().numpy().tobytes())
     mine = np.frombuffer(digest.digest()[:8], dtype=np.int64)
     if not (group.allgather("check", mine) == mine).all():
-        raise WorkerError(f"the {group.size} processes of a data-parallel run ended with different weights; "
-                          "expected the same in each (report this as a bug)")
+        raise WorkerError(
+            f"the {group.size} processes of a data-parallel run ended with different weights; "
+            "expected the same in each (report this as a bug)"
+        )
 
 
 Checkpoint = Callable[[int, Callable[[], TrainState] | None], None]
@@ -101,21 +103,32 @@ class Training:
     iteration the module holds the weights of the update and the normalizers of the rollout it
     learned from, so that an evaluation or a checkpoint then sees one defined state."""
 
-    def __init__(self, source: Source, module: PolicyModule, config: TrainConfig, prefix: Cascade | None = None,
-                 weight_fixed: float | None = None, group: Group | None = None, resume: TrainState | None = None):
+    def __init__(
+        self,
+        source: Source,
+        module: PolicyModule,
+        config: TrainConfig,
+        prefix: Cascade | None = None,
+        weight_fixed: float | None = None,
+        group: Group | None = None,
+        resume: TrainState | None = None,
+    ):
         ppo = config.ppo
         self.local = ppo  # this process's share of the environments and, split by data, of the minibatch
         by_networks = group is not None and config.worker_split == "networks"
         if group is not None:
-            self.local = ppo.model_copy(update={"num_envs": ppo.num_envs // group.size,
-                                                "minibatch_size": ppo.minibatch_size if by_networks
-                                                else ppo.minibatch_size // group.size})
+            self.local = ppo.model_copy(
+                update={
+                    "num_envs": ppo.num_envs // group.size,
+                    "minibatch_size": ppo.minibatch_size if by_networks else ppo.minibatch_size // group.size,
+                }
+            )
             if source.num_envs != self.local.num_envs:
-                raise ConfigError(f"rank {group.rank} of {group.size} expected {self.local.num_envs} environments, "
-                                  f"found {source.num_envs}")
+                raise ConfigError(f"rank {group.rank} of {group.size} expected {self.local.num_envs} environments, found {source.num_envs}")
         if resume is not None and ppo.overlap:
-            raise ConfigError("resuming a run with ppo.overlap = true is not supported (the rollout under way "
-                              "is not saved); expected a synchronous run")
+            raise ConfigError(
+                "resuming a run with ppo.overlap = true is not supported (the rollout under way is not saved); expected a synchronous run"
+            )
         self.source, self.module, self.config, self.group = source, module, config, group
         self.weight_fixed = weight_fixed
         self.compensate = module.meta.kind == "compensate"
@@ -124,13 +137,16 @@ class Training:
         module.train()
         module.requires_grad_(True)
         if ppo.update == "lean":
-            self.updater: LeanUpdater | ReferenceUpdater = LeanUpdater(module.policy, module.value, ppo.learning_rate, group,
-                                                                       config.worker_split)
+            self.updater: LeanUpdater | ReferenceUpdater = LeanUpdater(
+                module.policy, module.value, ppo.learning_rate, group, config.worker_split
+            )
         else:
             self.updater = ReferenceUpdater(module.policy, module.value, ppo.learning_rate)
         comp = config.compensate
-        self.regularizers = {"gate_sparsity": comp.gate_sparsity if self.compensate else 0.0,
-                             "output_l2": comp.output_l2 if self.compensate else 0.0}
+        self.regularizers = {
+            "gate_sparsity": comp.gate_sparsity if self.compensate else 0.0,
+            "output_l2": comp.output_l2 if self.compensate else 0.0,
+        }
         self.generator = torch.Generator().manual_seed(config.seed)  # minibatch order (and, synchronous, action noise)
         self.order = self.generator
         if by_networks:  # both processes shuffle the whole batch alike: rank 0's seed draws the order
@@ -141,9 +157,9 @@ class Training:
         if ppo.overlap:
             self.behaviour = copy.deepcopy(module)
             self.behaviour.requires_grad_(False)
-        self.collector = Collector(source, self.behaviour, config, prefix,
-                                   torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else self.generator,
-                                   group)
+        self.collector = Collector(
+            source, self.behaviour, config, prefix, torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else self.generator, group
+        )
         self.executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
         self.steps, self.iteration, self.start = 0, 0, time.perf_counter()
         self.weight = weight_fixed if weight_fixed is not None else 1.0
@@ -172,8 +188,13 @@ class Training:
         if self.steps >= self.config.total_steps:
             return True
         weight_done = not self.compensate or self.weight_fixed is not None or self.weight >= 1.0
-        return (self.iteration > 0 and self.config.curriculum.enabled and self.curriculum.finished and weight_done
-                and self.steps >= self.config.min_steps)
+        return (
+            self.iteration > 0
+            and self.config.curriculum.enabled
+            and self.curriculum.finished
+            and weight_done
+            and self.steps >= self.config.min_steps
+        )
 
     def record(self) -> None:
         """Write the counts so far into the module's metadata (the weight the cascade uses)."""
@@ -182,9 +203,16 @@ class Training:
     def snapshot(self) -> TrainState:
         """The training state a checkpoint saves to resume from (only where ``resumable``: not with
         overlap, not with workers, not on a source without ``get_state``)."""
-        state = TrainState(facts={"steps": self.steps, "iteration": self.iteration, "weight": self.weight,
-                                  "seed": self.config.seed, "elapsed": time.perf_counter() - self.start,
-                                  "curriculum": self.curriculum.get_state()})
+        state = TrainState(
+            facts={
+                "steps": self.steps,
+                "iteration": self.iteration,
+                "weight": self.weight,
+                "seed": self.config.seed,
+                "elapsed": time.perf_counter() - self.start,
+                "curriculum": self.curriculum.get_state(),
+            }
+        )
         self.collector.save_state(state)
         arrays, facts = optimizer_state(self.updater.optimizer)
         state.put("optimizer.", arrays)
@@ -235,13 +263,21 @@ class Training:
         self.steps += ppo.batch_size
         self.iteration += 1
         now = time.perf_counter()
-        row: dict[str, Any] = {"iteration": self.iteration, "steps": self.steps, "time": round(now - self.start, 3),
-                               "random_level": level_before, "level_raised": raised, "action_penalty": penalty,
-                               "queue_average": self.curriculum.queue_average(), "weight": self.weight,
-                               "learning_rate": lr, "std": float(self.module.policy.log_std.detach().exp().mean()),
-                               "fps": round(ppo.batch_size / (now - rollout_start)),
-                               "rollout_seconds": round(update_start - rollout_start, 4),
-                               "update_seconds": round(now - update_start, 4)}
+        row: dict[str, Any] = {
+            "iteration": self.iteration,
+            "steps": self.steps,
+            "time": round(now - self.start, 3),
+            "random_level": level_before,
+            "level_raised": raised,
+            "action_penalty": penalty,
+            "queue_average": self.curriculum.queue_average(),
+            "weight": self.weight,
+            "learning_rate": lr,
+            "std": float(self.module.policy.log_std.detach().exp().mean()),
+            "fps": round(ppo.batch_size / (now - rollout_start)),
+            "rollout_seconds": round(update_start - rollout_start, 4),
+            "update_seconds": round(now - update_start, 4),
+        }
         row.update(summarize(finished))
         row.update(stats)
         return row
@@ -271,12 +307,21 @@ class Training:
         meta.init_mode, meta.seed = self.config.curriculum.init_mode, self.config.seed
 
 
-def run_ppo(source: Source, module: PolicyModule, config: TrainConfig, *,
-            prefix: Cascade | None = None, weight_fixed: float | None = None,
-            log: RunLog | None = None, progress: ProgressHook | None = None,
-            checkpoint: Checkpoint | None = None, resume: TrainState | None = None,
-            stop: Callable[[], bool] | None = None, group: Group | None = None,
-            evaluator: TrainingEval | None = None) -> bool:
+def run_ppo(
+    source: Source,
+    module: PolicyModule,
+    config: TrainConfig,
+    *,
+    prefix: Cascade | None = None,
+    weight_fixed: float | None = None,
+    log: RunLog | None = None,
+    progress: ProgressHook | None = None,
+    checkpoint: Checkpoint | None = None,
+    resume: TrainState | None = None,
+    stop: Callable[[], bool] | None = None,
+    group: Group | None = None,
+    evaluator: TrainingEval | None = None,
+) -> bool:
     """Train ``module`` (bound to ``module.meta.instance``) on ``source`` until the curriculum is
     done or the step budget is spent. ``prefix`` (frozen) gives a_{i-1}; the module's weight
     ramps unless ``weight_fixed`` is given.

@@ -37,17 +37,25 @@ class PPOConfig(BaseModel):
     learning_rate: float = Field(3e-4, gt=0, le=1)
     lr_schedule: Literal["constant", "linear"] = Field("linear", description="'linear': anneal to 0 over the step budget")
     normalize_obs: bool = True
-    normalize_rewards: bool = Field(False, description="divide each training reward by the running standard "
-                                    "deviation of the discounted return, then clip it to +-reward_clip "
-                                    "(Stable-Baselines3's VecNormalize, Gymnasium's NormalizeReward)")
+    normalize_rewards: bool = Field(
+        False,
+        description="divide each training reward by the running standard "
+        "deviation of the discounted return, then clip it to +-reward_clip "
+        "(Stable-Baselines3's VecNormalize, Gymnasium's NormalizeReward)",
+    )
     reward_clip: float = Field(10.0, gt=0, description="the clip of normalized rewards (normalize_rewards)")
     normalize_advantages: bool = True
     target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early past this KL")
     update: Literal["lean", "reference"] = Field(
-        "lean", description="'lean': hand-written backward over one flat buffer (calnet_core.learn.lean, the same update, "
-        "faster); 'reference': autograd and per-parameter Adam")
-    overlap: bool = Field(False, description="collect the next rollout while the learner updates (a thread; the "
-                          "policy that acts is one update behind); a seed still fixes the result")
+        "lean",
+        description="'lean': hand-written backward over one flat buffer (calnet_core.learn.lean, the same update, "
+        "faster); 'reference': autograd and per-parameter Adam",
+    )
+    overlap: bool = Field(
+        False,
+        description="collect the next rollout while the learner updates (a thread; the "
+        "policy that acts is one update behind); a seed still fixes the result",
+    )
 
     @model_validator(mode="after")
     def _minibatch(self) -> PPOConfig:
@@ -55,8 +63,7 @@ class PPOConfig(BaseModel):
         if batch > MAX_BATCH:
             raise ValueError(f"num_envs * rollout_steps (one rollout) must be at most {MAX_BATCH:,}, found {batch:,}")
         if self.minibatch_size > batch:
-            raise ValueError(f"minibatch_size must be at most num_envs * rollout_steps = {batch}, "
-                             f"found {self.minibatch_size}")
+            raise ValueError(f"minibatch_size must be at most num_envs * rollout_steps = {batch}, found {self.minibatch_size}")
         return self
 
     @property
@@ -72,23 +79,31 @@ class Rollout:
     so ``dones`` marks every episode end, terminated or truncated.
     """
 
-    policy_in: torch.Tensor   # (T, N, P) normalized policy inputs
-    value_in: torch.Tensor    # (T, N, V) normalized value inputs
-    actions: torch.Tensor     # (T, N, A) sampled (unclipped) policy outputs
-    log_probs: torch.Tensor   # (T, N)
-    values: torch.Tensor      # (T, N)
-    rewards: torch.Tensor     # (T, N)
-    dones: torch.Tensor       # (T, N) 1.0 where the episode ended at this step
+    policy_in: torch.Tensor  # (T, N, P) normalized policy inputs
+    value_in: torch.Tensor  # (T, N, V) normalized value inputs
+    actions: torch.Tensor  # (T, N, A) sampled (unclipped) policy outputs
+    log_probs: torch.Tensor  # (T, N)
+    values: torch.Tensor  # (T, N)
+    rewards: torch.Tensor  # (T, N)
+    dones: torch.Tensor  # (T, N) 1.0 where the episode ended at this step
 
     @classmethod
     def empty(cls, steps: int, envs: int, policy_size: int, value_size: int, action_size: int) -> Rollout:
         z = torch.zeros
-        return cls(z(steps, envs, policy_size), z(steps, envs, value_size), z(steps, envs, action_size),
-                   z(steps, envs), z(steps, envs), z(steps, envs), z(steps, envs))
+        return cls(
+            z(steps, envs, policy_size),
+            z(steps, envs, value_size),
+            z(steps, envs, action_size),
+            z(steps, envs),
+            z(steps, envs),
+            z(steps, envs),
+            z(steps, envs),
+        )
 
 
-def compute_gae(rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor,
-                last_values: torch.Tensor, gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+def compute_gae(
+    rewards: torch.Tensor, values: torch.Tensor, dones: torch.Tensor, last_values: torch.Tensor, gamma: float, lam: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Generalized advantage estimates and value targets (returns) over a (T, N) rollout.
 
     ``dones[t]`` is 1 where the episode ended after step t, so nothing of step t+1 flows back;
@@ -127,9 +142,18 @@ def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:
     return float("nan") if var == 0 else float(1.0 - (target - predicted).var() / var)
 
 
-def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.Optimizer, rollout: Rollout,
-               advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
-               generator: torch.Generator, gate_sparsity: float = 0.0, output_l2: float = 0.0) -> dict[str, float]:
+def ppo_update(
+    policy: GaussianPolicy,
+    value: ValueNet,
+    optimizer: torch.optim.Optimizer,
+    rollout: Rollout,
+    advantages: torch.Tensor,
+    returns: torch.Tensor,
+    config: PPOConfig,
+    generator: torch.Generator,
+    gate_sparsity: float = 0.0,
+    output_l2: float = 0.0,
+) -> dict[str, float]:
     """``config.epochs`` passes of clipped-surrogate minibatch updates over one rollout.
 
     ``gate_sparsity`` adds ``gate_sparsity * mean g(s)`` to the loss of a gated policy: the gate
@@ -146,7 +170,7 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.O
     for _ in range(config.epochs):
         order = torch.randperm(n, generator=generator)
         for start in range(0, n - config.minibatch_size + 1, config.minibatch_size):
-            idx = order[start:start + config.minibatch_size]
+            idx = order[start : start + config.minibatch_size]
             mean, gate = policy.mean_and_gate(p_in[idx])
             logp = gaussian_log_prob(mean, policy.log_std, acts[idx])
             log_ratio = logp - old_logp[idx]
@@ -154,8 +178,7 @@ def ppo_update(policy: GaussianPolicy, value: ValueNet, optimizer: torch.optim.O
             mb_adv = adv[idx]
             if config.normalize_advantages:
                 mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
-            surrogate = torch.max(-mb_adv * ratio,
-                                  -mb_adv * ratio.clamp(1 - config.clip_range, 1 + config.clip_range))
+            surrogate = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - config.clip_range, 1 + config.clip_range))
             policy_loss = surrogate.mean()
             v = value(v_in[idx])
             if config.clip_value is not None:
@@ -207,7 +230,16 @@ class ReferenceUpdater:
     def release(self) -> None:
         """Nothing to give back: the parameters keep their own storage (``LeanUpdater.release``)."""
 
-    def update(self, rollout: Rollout, advantages: torch.Tensor, returns: torch.Tensor, config: PPOConfig,
-               generator: torch.Generator, gate_sparsity: float = 0.0, output_l2: float = 0.0) -> dict[str, float]:
-        return ppo_update(self.policy, self.value, self.optimizer, rollout, advantages, returns, config, generator,
-                          gate_sparsity, output_l2)
+    def update(
+        self,
+        rollout: Rollout,
+        advantages: torch.Tensor,
+        returns: torch.Tensor,
+        config: PPOConfig,
+        generator: torch.Generator,
+        gate_sparsity: float = 0.0,
+        output_l2: float = 0.0,
+    ) -> dict[str, float]:
+        return ppo_update(
+            self.policy, self.value, self.optimizer, rollout, advantages, returns, config, generator, gate_sparsity, output_l2
+        )

@@ -31,6 +31,7 @@ class RunLog:
         self._events = None
         if run_dir is not None and tensorboard:
             from calnet_core.learn.tensorboard import EventWriter
+
             self._events = EventWriter(run_dir)
         if run_dir is not None:
             run_dir.mkdir(parents=True, exist_ok=True)
@@ -83,8 +84,14 @@ def rich_progress(total: int, description: str, enabled: bool = True) -> Iterato
         return
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TextColumn("{task.fields[status]}"), TimeElapsedColumn(), transient=False) as bar:
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(),
+        transient=False,
+    ) as bar:
         task = bar.add_task(description, total=total, status="")
         evaluated = ""  # the last evaluation during training (eval.every), kept on the bar
 

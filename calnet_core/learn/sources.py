@@ -15,15 +15,17 @@ class GymSource:
 
     def __init__(self, env_id: str, num_envs: int):
         try:
-            self.env = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode="sync",
-                                    vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP})
+            self.env = gym.make_vec(
+                env_id, num_envs=num_envs, vectorization_mode="sync", vector_kwargs={"autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
+            )
         except gym.error.Error as exc:
             raise ConfigError(f"cannot make Gymnasium env {env_id!r}: {exc}") from exc
         space = self.env.single_action_space
         obs_space = self.env.single_observation_space
         if not isinstance(space, gym.spaces.Box) or not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
-            raise IncompatibleError(f"calnet's PPO expects a Box observation (flat) and a Box action space; "
-                                    f"{env_id} has {obs_space} and {space}")
+            raise IncompatibleError(
+                f"calnet's PPO expects a Box observation (flat) and a Box action space; {env_id} has {obs_space} and {space}"
+            )
         self.low, self.high = space.low.astype(np.float64), space.high.astype(np.float64)
         self.env_id = env_id
         self.num_envs = num_envs
@@ -51,8 +53,9 @@ class GymSource:
     def set_random_level(self, level: float, init_mode: str | None = None) -> None:
         """A Gymnasium env has its own initial states: only the terminal level (no curriculum) fits."""
         if level < 1.0 or init_mode not in (None, "curriculum"):
-            raise ConfigError(f"a curriculum needs a calnet task; {self.env_id} has its own initial states "
-                              f"(expected random level 1, found {level:g})")
+            raise ConfigError(
+                f"a curriculum needs a calnet task; {self.env_id} has its own initial states (expected random level 1, found {level:g})"
+            )
 
     def close(self) -> None:
         self.env.close()
@@ -92,4 +95,3 @@ class FlatSource:
 
     def close(self) -> None:
         self.env.close()
-

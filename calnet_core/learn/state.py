@@ -49,8 +49,10 @@ class TrainState:
     def load(cls, path: str | Path) -> TrainState:
         tensors, meta = read_file(path)
         if meta.get("format") != STATE_FORMAT or meta.get("format_version") != STATE_VERSION:
-            raise ModuleFileError(f"{path}: expected a calnet training state (format {STATE_FORMAT!r} version "
-                                  f"{STATE_VERSION}), found {meta.get('format')!r} version {meta.get('format_version')!r}")
+            raise ModuleFileError(
+                f"{path}: expected a calnet training state (format {STATE_FORMAT!r} version "
+                f"{STATE_VERSION}), found {meta.get('format')!r} version {meta.get('format_version')!r}"
+            )
         facts = meta.get("facts")
         if not isinstance(facts, dict):
             raise ModuleFileError(f"{path}: expected the training state's facts as a JSON object, found {type(facts).__name__}")

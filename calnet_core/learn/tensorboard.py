@@ -57,15 +57,13 @@ def _field(number: int, payload: bytes) -> bytes:
     return _varint(number << 3 | 2) + _varint(len(payload)) + payload
 
 
-def event(wall_time: float, step: int, *, scalars: dict[str, float] | None = None,
-          file_version: str | None = None) -> bytes:
+def event(wall_time: float, step: int, *, scalars: dict[str, float] | None = None, file_version: str | None = None) -> bytes:
     """One serialized ``Event``: its wall time, step, and either the file version or scalars."""
     out = b"\x09" + struct.pack("<d", wall_time) + b"\x10" + _varint(step)
     if file_version is not None:
         out += _field(3, file_version.encode())
     if scalars:
-        values = b"".join(_field(1, _field(1, tag.encode()) + b"\x15" + struct.pack("<f", value))
-                          for tag, value in scalars.items())
+        values = b"".join(_field(1, _field(1, tag.encode()) + b"\x15" + struct.pack("<f", value)) for tag, value in scalars.items())
         out += _field(5, values)
     return out
 
@@ -91,9 +89,11 @@ class EventWriter:
         self._file.flush()  # TensorBoard shows the run as it goes
 
     def add_scalars(self, step: int, row: dict[str, Any]) -> None:
-        scalars = {k: float(v) for k, v in row.items()
-                   if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-                   and k not in ("steps", "iteration")}
+        scalars = {
+            k: float(v)
+            for k, v in row.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and k not in ("steps", "iteration")
+        }
         if scalars and self._file is not None:
             self._write(event(time.time(), step, scalars=scalars))
 
@@ -109,9 +109,9 @@ def read_scalars(path: Path) -> list[tuple[int, dict[str, float]]]:
     data, at, out = path.read_bytes(), 0, []
     while at < len(data):
         (length,) = struct.unpack_from("<Q", data, at)
-        if struct.unpack_from("<I", data, at + 8)[0] != masked_crc(data[at:at + 8]):
+        if struct.unpack_from("<I", data, at + 8)[0] != masked_crc(data[at : at + 8]):
             raise ValueError(f"{path}: a record's length fails its checksum at byte {at}")
-        body = data[at + 12:at + 12 + length]
+        body = data[at + 12 : at + 12 + length]
         if struct.unpack_from("<I", data, at + 12 + length)[0] != masked_crc(body):
             raise ValueError(f"{path}: a record fails its checksum at byte {at}")
         at += 16 + length
@@ -141,12 +141,12 @@ def _fields(data: bytes) -> list[tuple[int, int, Any]]:
         if wire == 0:
             value, at = _read_varint(data, at)
         elif wire == 1:
-            value, at = data[at:at + 8], at + 8
+            value, at = data[at : at + 8], at + 8
         elif wire == 5:
-            value, at = data[at:at + 4], at + 4
+            value, at = data[at : at + 4], at + 4
         elif wire == 2:
             size, at = _read_varint(data, at)
-            value, at = data[at:at + size], at + size
+            value, at = data[at : at + size], at + size
         else:
             raise ValueError(f"unexpected protobuf wire type {wire}")
         out.append((number, wire, value))

@@ -52,7 +52,6 @@ class TrainResult:
     run_dir: Path | None
 
 
-
 # --- entry points ----------------------------------------------------------------------------
 def _provider(registry: Registry, kind: str, name: str) -> ProviderInfo | None:
     table = registry.robots if kind == "robot" else registry.attributes
@@ -85,15 +84,23 @@ def new_module(env: BatchEnv, instance: str, kind: str, config: TrainConfig, reg
     attribute = next(a for a in env.attributes if a.instance == instance)
     value_inputs, value_size = value_inputs_for(env.task, instance, config)
     meta = ModuleMeta(
-        kind=kind, robot=env.spec.robot, control=env.spec.control, attribute=attribute.name,
-        attribute_params=attribute.params.model_dump(mode="json"), instance=instance,
-        state_fields=[(f.name, f.size) for f in env.state_fields[instance]], action_size=env.robot.nu,
-        sees_prev_action=kind == "compensate" and config.compensate.sees_prev_action, net=config.net,
+        kind=kind,
+        robot=env.spec.robot,
+        control=env.spec.control,
+        attribute=attribute.name,
+        attribute_params=attribute.params.model_dump(mode="json"),
+        instance=instance,
+        state_fields=[(f.name, f.size) for f in env.state_fields[instance]],
+        action_size=env.robot.nu,
+        sees_prev_action=kind == "compensate" and config.compensate.sees_prev_action,
+        net=config.net,
         value_inputs=value_inputs,
         value_input_size=value_size,
-        task=env.spec.to_dict(), train_config=config.model_dump(mode="json", exclude_none=True),
+        task=env.spec.to_dict(),
+        train_config=config.model_dump(mode="json", exclude_none=True),
         provider=_provider(registry, "attribute", attribute.name),
-        robot_provider=_provider(registry, "robot", env.spec.robot))
+        robot_provider=_provider(registry, "robot", env.spec.robot),
+    )
     return PolicyModule(meta)
 
 
@@ -130,6 +137,7 @@ def _checkpointer(run_dir: Path | None, module: PolicyModule) -> Checkpoint | No
             module.meta.status = "complete"
         if snapshot is not None:  # after the module: a kill between the two leaves the previous pair the last whole one
             snapshot().save(state_path(run_dir, iteration))
+
     return save
 
 
@@ -156,8 +164,14 @@ def interruptible() -> Iterator[Callable[[], bool]]:
             signal.signal(s, h)
 
 
-def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, registry: Registry | None,
-               policy: Callable[[], Cascade | FlatPolicy] | None, resume: Resume | None = None) -> TrainingEval | None:
+def _evaluator(
+    config: TrainConfig,
+    module: PolicyModule,
+    run_dir: Path | None,
+    registry: Registry | None,
+    policy: Callable[[], Cascade | FlatPolicy] | None,
+    resume: Resume | None = None,
+) -> TrainingEval | None:
     """The evaluation during training that ``config.eval`` asks for (None when it asks for none).
     ``policy()`` builds the policy as it is now (the cascade with the module last); None for a
     Gymnasium id, whose policy is the module itself. The task is checked against it at once. A
@@ -167,9 +181,11 @@ def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, 
         return None
     if policy is None:
         if spec.metric != "return" or spec.task is not None:
-            raise ConfigError("evaluation on a Gymnasium id measures the mean return on that id: expected "
-                              f"eval.metric = 'return' and no eval.task, found {spec.metric!r}"
-                              f"{' and a task' if spec.task is not None else ''}")
+            raise ConfigError(
+                "evaluation on a Gymnasium id measures the mean return on that id: expected "
+                f"eval.metric = 'return' and no eval.task, found {spec.metric!r}"
+                f"{' and a task' if spec.task is not None else ''}"
+            )
 
         def play() -> dict[str, float]:
             return {"return": evaluate_gym(module, spec.episodes, spec.seed).mean}
@@ -181,8 +197,18 @@ def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, 
         module.requires_grad_(True)
 
         def play() -> dict[str, float]:
-            return report_numbers(evaluate(policy(), task, spec.episodes, seed=spec.seed, random_level=spec.random_level,
-                                           registry=registry, nthread=config.eval_threads))
+            return report_numbers(
+                evaluate(
+                    policy(),
+                    task,
+                    spec.episodes,
+                    seed=spec.seed,
+                    random_level=spec.random_level,
+                    registry=registry,
+                    nthread=config.eval_threads,
+                )
+            )
+
     whole_cascade = policy is not None and module.meta.kind == "compensate"
 
     def keep_best(last: dict[str, float]) -> None:
@@ -195,6 +221,7 @@ def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, 
                 policy().save(run_dir / "best_cascade.safetensors")  # type: ignore[misc]
         finally:
             module.meta.status, module.meta.evaluation = "complete", None
+
     after, best = 0, -math.inf
     if resume is not None:
         after = resume.module.meta.steps
@@ -204,21 +231,40 @@ def _evaluator(config: TrainConfig, module: PolicyModule, run_dir: Path | None, 
     return TrainingEval(spec, play, keep_best, after, best)
 
 
-def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Path | None, label: str, progress: bool,
-         prefix: Cascade | None = None, weight_fixed: float | None = None,
-         registry: Registry | None = None, resume: Resume | None = None,
-         group: Group | None = None, evaluator: TrainingEval | None = None) -> list[dict[str, Any]]:
+def _run(
+    source: Source,
+    module: PolicyModule,
+    config: TrainConfig,
+    run_dir: Path | None,
+    label: str,
+    progress: bool,
+    prefix: Cascade | None = None,
+    weight_fixed: float | None = None,
+    registry: Registry | None = None,
+    resume: Resume | None = None,
+    group: Group | None = None,
+    evaluator: TrainingEval | None = None,
+) -> list[dict[str, Any]]:
     """Train with a progress bar and a run log, close the source, save the final module (a
     compensate module with its activity and fragility, measured once training is over)."""
-    log = RunLog(run_dir, resume_after=resume.iteration if resume is not None else None,
-                 tensorboard=config.tensorboard)
+    log = RunLog(run_dir, resume_after=resume.iteration if resume is not None else None, tensorboard=config.tensorboard)
     completed = False
     try:
         with interruptible() as stop, rich_progress(config.total_steps, label, progress) as hook:
-            completed = run_ppo(source, module, config, prefix=prefix, weight_fixed=weight_fixed, log=log,
-                                progress=hook, checkpoint=_checkpointer(run_dir, module),
-                                resume=resume.state if resume is not None else None, stop=stop, group=group,
-                                evaluator=evaluator)
+            completed = run_ppo(
+                source,
+                module,
+                config,
+                prefix=prefix,
+                weight_fixed=weight_fixed,
+                log=log,
+                progress=hook,
+                checkpoint=_checkpointer(run_dir, module),
+                resume=resume.state if resume is not None else None,
+                stop=stop,
+                group=group,
+                evaluator=evaluator,
+            )
     except KeyboardInterrupt:  # stopped at once: the module as it is, no new checkpoint
         if run_dir is not None:
             module.meta.status = "interrupted"
@@ -234,10 +280,8 @@ def _run(source: Source, module: PolicyModule, config: TrainConfig, run_dir: Pat
             module.save(run_dir / "module.safetensors")
             where = f"; module.safetensors is marked interrupted; continue with: calnet train --resume {run_dir}"
             if config.workers > 1:
-                where = (f"; module.safetensors is marked interrupted (a run with workers = {config.workers} "
-                         "cannot be resumed)")
-        raise TrainingInterrupted(f"training stopped at step {module.meta.steps:,} "
-                                  f"(iteration {module.meta.iterations}){where}")
+                where = f"; module.safetensors is marked interrupted (a run with workers = {config.workers} cannot be resumed)"
+        raise TrainingInterrupted(f"training stopped at step {module.meta.steps:,} (iteration {module.meta.iterations}){where}")
     if prefix is not None:
         base = prefix.modules[prefix.bindings[0].module]
         module.meta.activity = activity(module, base, registry, nthread=config.eval_threads)
@@ -254,21 +298,33 @@ def _one_worker(config: TrainConfig, what: str) -> None:
         raise ConfigError(f"{what} trains in one process: expected workers = 1, found {config.workers}")
 
 
-def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig, run_dir: Path | None,
-                   progress: bool, prefix: Cascade | None, registry: Registry | None,
-                   module: PolicyModule | None = None, weight_fixed: float | None = None,
-                   resume: Resume | None = None) -> TrainResult:
+def _train_on_task(
+    task: TaskSpec,
+    instance: str,
+    kind: str,
+    config: TrainConfig,
+    run_dir: Path | None,
+    progress: bool,
+    prefix: Cascade | None,
+    registry: Registry | None,
+    module: PolicyModule | None = None,
+    weight_fixed: float | None = None,
+    resume: Resume | None = None,
+) -> TrainResult:
     if config.workers > 1:
         if registry is not None and registry is not get_registry():
-            raise ConfigError(f"workers = {config.workers} needs the installed plugins (each worker process loads "
-                              "them by entry point); found a registry built in this process: expected workers = 1")
+            raise ConfigError(
+                f"workers = {config.workers} needs the installed plugins (each worker process loads "
+                "them by entry point); found a registry built in this process: expected workers = 1"
+            )
         if resume is not None:
-            raise ConfigError(f"resuming a run with workers = {config.workers} is not supported (a checkpoint holds "
-                              "one process's environments); expected workers = 1")
+            raise ConfigError(
+                f"resuming a run with workers = {config.workers} is not supported (a checkpoint holds "
+                "one process's environments); expected workers = 1"
+            )
     registry = registry or get_registry()
     seed_everything(config.seed, config.torch_threads)
-    env = BatchEnv(task, config.ppo.num_envs // config.workers, seed=config.seed, nthread=config.nthread,
-                   registry=registry)
+    env = BatchEnv(task, config.ppo.num_envs // config.workers, seed=config.seed, nthread=config.nthread, registry=registry)
     if resume is not None:
         module = resume.module
     module = module or new_module(env, instance, kind, config, registry)
@@ -281,41 +337,63 @@ def _train_on_task(task: TaskSpec, instance: str, kind: str, config: TrainConfig
         """The policy as it is: the frozen prefix, then the module."""
         if prefix is None:
             return Cascade(task, [module], [Binding(0, instance)])
-        return Cascade(task, [*prefix.modules, module], [*prefix.bindings, Binding(len(prefix.modules), instance)],
-                       instances=prefix.instances)
+        return Cascade(
+            task, [*prefix.modules, module], [*prefix.bindings, Binding(len(prefix.modules), instance)], instances=prefix.instances
+        )
+
     evaluator = _evaluator(config, module, run_dir, registry, policy, resume)
     if config.workers == 1:
-        rows = _run(env, module, config, run_dir, label, progress, prefix, weight_fixed, registry, resume,
-                    evaluator=evaluator)
+        rows = _run(env, module, config, run_dir, label, progress, prefix, weight_fixed, registry, resume, evaluator=evaluator)
     else:
         grad_size = sum(p.numel() for net in (module.policy, module.value) for p in net.parameters())
         norm_size = 2 * (module.obs_norm.mean.numel() + module.value_norm.mean.numel()) + 2
         meta = module.meta  # a rollout's row as an update split by networks swaps it
         rollout_width = meta.policy_input_size + meta.action_size + module.value_input_width + 6
         with Workers(config, task, module, prefix, weight_fixed, grad_size, norm_size, rollout_width) as group:
-            rows = _run(env, module, config, run_dir, f"{label} ({config.workers} workers)", progress, prefix,
-                        weight_fixed, registry, resume, group, evaluator)
+            rows = _run(
+                env,
+                module,
+                config,
+                run_dir,
+                f"{label} ({config.workers} workers)",
+                progress,
+                prefix,
+                weight_fixed,
+                registry,
+                resume,
+                group,
+                evaluator,
+            )
     cascade = policy() if prefix is not None else None
     if cascade is not None and run_dir is not None:
         cascade.save(run_dir / "cascade.safetensors")
     return TrainResult(module, cascade, rows, run_dir)
 
 
-def train_base(config: TrainConfig, run_dir: str | Path | None = None, progress: bool = True,
-               registry: Registry | None = None, resume: Resume | None = None) -> TrainResult:
+def train_base(
+    config: TrainConfig,
+    run_dir: str | Path | None = None,
+    progress: bool = True,
+    registry: Registry | None = None,
+    resume: Resume | None = None,
+) -> TrainResult:
     """Train a base module (reaching) on ``config.task`` (default: ball2d, shaped reaching)."""
     task = config.task or default_base_task()
     config = config.model_copy(update={"task": task})
     run_dir = Path(run_dir) if run_dir is not None else None
     if resume is None:
         _write_config(run_dir, config, "base")
-    return _train_on_task(task, task.attributes[0].id or "", "base", config, run_dir, progress, None, registry,
-                          resume=resume)
+    return _train_on_task(task, task.attributes[0].id or "", "base", config, run_dir, progress, None, registry, resume=resume)
 
 
-def train_attribute(config: TrainConfig, on: str | Path | Cascade, run_dir: str | Path | None = None,
-                    progress: bool = True, registry: Registry | None = None,
-                    resume: Resume | None = None) -> TrainResult:
+def train_attribute(
+    config: TrainConfig,
+    on: str | Path | Cascade,
+    run_dir: str | Path | None = None,
+    progress: bool = True,
+    registry: Registry | None = None,
+    resume: Resume | None = None,
+) -> TrainResult:
     """Train a compensate module for ``config.attribute`` on top of a base or cascade file.
 
     The training task is the cascade's task with the attribute appended, or ``config.task`` when
@@ -326,8 +404,9 @@ def train_attribute(config: TrainConfig, on: str | Path | Cascade, run_dir: str 
         task = config.task
         attribute = AttributeSpec.model_validate(task.to_dict()["attributes"][-1])
         if config.attribute is not None and config.attribute.name != attribute.name:
-            raise ConfigError(f"the task's last attribute is the one to train: expected {config.attribute.name!r}, "
-                              f"found {attribute.name!r}")
+            raise ConfigError(
+                f"the task's last attribute is the one to train: expected {config.attribute.name!r}, found {attribute.name!r}"
+            )
         want = [(b.instance, prefix.modules[b.module].meta.attribute) for b in prefix.bindings]
         found = [(a.id, a.name) for a in task.attributes[:-1]]
         if want != found:
@@ -347,15 +426,23 @@ def train_attribute(config: TrainConfig, on: str | Path | Cascade, run_dir: str 
     return _train_on_task(task, instance, "compensate", config, run_dir, progress, prefix, registry, resume=resume)
 
 
-def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path | None = None,
-             progress: bool = True, registry: Registry | None = None, resume: Resume | None = None) -> TrainResult:
+def finetune(
+    config: TrainConfig,
+    cascade_path: str | Path,
+    run_dir: str | Path | None = None,
+    progress: bool = True,
+    registry: Registry | None = None,
+    resume: Resume | None = None,
+) -> TrainResult:
     """Continue training the last module of a cascade on its task (or ``config.task``), the
     earlier ones frozen. The module's weight stays at the value it reached."""
     full = load_cascade(cascade_path, registry)
     last = full.bindings[-1]
     if sum(b.module == last.module for b in full.bindings) > 1:
-        raise IncompatibleError("the last module of this cascade is bound to several instances; fine-tuning "
-                                "trains a module bound once (train an attribute on the cascade instead)")
+        raise IncompatibleError(
+            "the last module of this cascade is bound to several instances; fine-tuning "
+            "trains a module bound once (train an attribute on the cascade instead)"
+        )
     module = full.modules[last.module]
     if resume is not None:  # the checkpoint's module takes the place of the cascade's last
         full.modules[last.module] = module = resume.module
@@ -368,17 +455,35 @@ def finetune(config: TrainConfig, cascade_path: str | Path, run_dir: str | Path 
     if resume is None:
         _write_config(run_dir, config, "finetune", {"cascade": str(Path(cascade_path).resolve())})
     if len(full.bindings) == 1:
-        return _train_on_task(task, last.instance, "base", config, run_dir, progress, None, registry, module,
-                              resume=resume)
-    prefix = Cascade(task, [m for k, m in enumerate(full.modules) if k != last.module],
-                     [Binding(b.module - (b.module > last.module), b.instance) for b in full.bindings[:-1]],
-                     instances=full.instances)
-    return _train_on_task(task, last.instance, "compensate", config, run_dir, progress, prefix, registry,
-                          module, weight_fixed=module.meta.weight, resume=resume)
+        return _train_on_task(task, last.instance, "base", config, run_dir, progress, None, registry, module, resume=resume)
+    prefix = Cascade(
+        task,
+        [m for k, m in enumerate(full.modules) if k != last.module],
+        [Binding(b.module - (b.module > last.module), b.instance) for b in full.bindings[:-1]],
+        instances=full.instances,
+    )
+    return _train_on_task(
+        task,
+        last.instance,
+        "compensate",
+        config,
+        run_dir,
+        progress,
+        prefix,
+        registry,
+        module,
+        weight_fixed=module.meta.weight,
+        resume=resume,
+    )
 
 
-def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress: bool = True,
-               registry: Registry | None = None, resume: Resume | None = None) -> TrainResult:
+def train_flat(
+    config: TrainConfig,
+    run_dir: str | Path | None = None,
+    progress: bool = True,
+    registry: Registry | None = None,
+    resume: Resume | None = None,
+) -> TrainResult:
     """The paper's baseline: plain PPO on a whole calnet task (``config.task``), one network seeing
     every instance's state, with the curriculum (or reverse curriculum) of ``config.curriculum``."""
     if config.task is None:
@@ -389,18 +494,36 @@ def train_flat(config: TrainConfig, run_dir: str | Path | None = None, progress:
     seed_everything(config.seed, config.torch_threads)
     source = FlatSource(BatchEnv(task, config.ppo.num_envs, seed=config.seed, nthread=config.nthread, registry=registry))
     size = sum(n for _, n in source.state_fields)
-    meta = ModuleMeta(kind="base", scope="task", robot=task.robot, control=task.control, instance="all",
-                      state_fields=source.state_fields,
-                      action_size=source.env.robot.nu, net=config.net, value_inputs=["all"], value_input_size=size,
-                      task=task.to_dict(), train_config=config.model_dump(mode="json", exclude_none=True),
-                      robot_provider=_provider(registry, "robot", task.robot))
+    meta = ModuleMeta(
+        kind="base",
+        scope="task",
+        robot=task.robot,
+        control=task.control,
+        instance="all",
+        state_fields=source.state_fields,
+        action_size=source.env.robot.nu,
+        net=config.net,
+        value_inputs=["all"],
+        value_input_size=size,
+        task=task.to_dict(),
+        train_config=config.model_dump(mode="json", exclude_none=True),
+        robot_provider=_provider(registry, "robot", task.robot),
+    )
     module = PolicyModule(meta) if resume is None else resume.module
     run_dir = Path(run_dir) if run_dir is not None else None
     if resume is None:
         _write_config(run_dir, config, "ppo", {"source": "task"})
     evaluator = _evaluator(config, module, run_dir, registry, lambda: FlatPolicy(module), resume)
-    rows = _run(source, module, config, run_dir, f"train ppo on {task.robot} + {' + '.join(source.env.ids)}", progress,
-                resume=resume, evaluator=evaluator)
+    rows = _run(
+        source,
+        module,
+        config,
+        run_dir,
+        f"train ppo on {task.robot} + {' + '.join(source.env.ids)}",
+        progress,
+        resume=resume,
+        evaluator=evaluator,
+    )
     return TrainResult(module, None, rows, run_dir)
 
 
@@ -409,16 +532,27 @@ def train_gym(config: TrainConfig, run_dir: str | Path | None = None, progress: 
     if not config.env_id:
         raise ConfigError("plain PPO needs a Gymnasium id: env_id = 'InvertedPendulum-v5'")
     if config.curriculum.enabled:
-        raise ConfigError("the curriculum widens the initial states of a calnet task; a Gymnasium id has none to "
-                          "widen: expected curriculum.enabled = false, found true")
+        raise ConfigError(
+            "the curriculum widens the initial states of a calnet task; a Gymnasium id has none to "
+            "widen: expected curriculum.enabled = false, found true"
+        )
     _one_worker(config, "plain PPO on a Gymnasium id")
     seed_everything(config.seed, config.torch_threads)
     source = GymSource(config.env_id, config.ppo.num_envs)
-    meta = ModuleMeta(kind="base", scope="gym", env_id=config.env_id, instance="obs",
-                      state_fields=[("obs", source.obs_size)],
-                      action_size=source.action_size, net=config.net, value_inputs=["obs"],
-                      value_input_size=source.obs_size, action_low=source.low.tolist(),
-                      action_high=source.high.tolist(), train_config=config.model_dump(mode="json", exclude_none=True))
+    meta = ModuleMeta(
+        kind="base",
+        scope="gym",
+        env_id=config.env_id,
+        instance="obs",
+        state_fields=[("obs", source.obs_size)],
+        action_size=source.action_size,
+        net=config.net,
+        value_inputs=["obs"],
+        value_input_size=source.obs_size,
+        action_low=source.low.tolist(),
+        action_high=source.high.tolist(),
+        train_config=config.model_dump(mode="json", exclude_none=True),
+    )
     module = PolicyModule(meta)
     run_dir = Path(run_dir) if run_dir is not None else None
     _write_config(run_dir, config, "ppo", {"source": "gym"})
@@ -433,29 +567,37 @@ def resume(run_dir: str | Path, progress: bool = True, registry: Registry | None
     try:
         info = json.loads((run_dir / "run.json").read_text())
     except (OSError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{run_dir}: expected a calnet run folder with a readable run.json, found "
-                          f"{type(exc).__name__}: {getattr(exc, 'strerror', None) or exc}") from exc
+        raise ConfigError(
+            f"{run_dir}: expected a calnet run folder with a readable run.json, found "
+            f"{type(exc).__name__}: {getattr(exc, 'strerror', None) or exc}"
+        ) from exc
     config = TrainConfig.load(run_dir / "config.toml")
     iteration = latest_checkpoint(run_dir)
     if iteration is None:
-        raise ModuleFileError(f"{run_dir}: no checkpoint to resume from (expected checkpoints/iter_N.safetensors "
-                              "with its state_N.safetensors; set checkpoint_every > 0)")
-    at = Resume(PolicyModule.load(module_path(run_dir, iteration)), TrainState.load(state_path(run_dir, iteration)),
-                iteration)
+        raise ModuleFileError(
+            f"{run_dir}: no checkpoint to resume from (expected checkpoints/iter_N.safetensors "
+            "with its state_N.safetensors; set checkpoint_every > 0)"
+        )
+    at = Resume(PolicyModule.load(module_path(run_dir, iteration)), TrainState.load(state_path(run_dir, iteration)), iteration)
     if at.state.facts.get("seed") != config.seed:
-        raise ModuleFileError(f"{run_dir}: the checkpoint was made with seed {at.state.facts.get('seed')}, the "
-                              f"config says {config.seed}; expected the run's own config.toml")
+        raise ModuleFileError(
+            f"{run_dir}: the checkpoint was made with seed {at.state.facts.get('seed')}, the "
+            f"config says {config.seed}; expected the run's own config.toml"
+        )
     kind = info.get("kind")
     if kind == "base":
         return train_base(config, run_dir, progress, registry, resume=at)
     if kind == "attribute":
         if not info.get("on"):
-            raise ConfigError(f"{run_dir}: the run was trained on a cascade given in Python, not a file; "
-                              "resume it with train_attribute(..., resume=...)")
+            raise ConfigError(
+                f"{run_dir}: the run was trained on a cascade given in Python, not a file; resume it with train_attribute(..., resume=...)"
+            )
         return train_attribute(config, info["on"], run_dir, progress, registry, resume=at)
     if kind == "finetune":
         return finetune(config, info["cascade"], run_dir, progress, registry, resume=at)
     if kind == "ppo" and info.get("source") == "task":
         return train_flat(config, run_dir, progress, registry, resume=at)
-    raise ConfigError(f"{run_dir}: expected a run of kind base, attribute, finetune or ppo on a calnet task, found "
-                      f"{kind!r}{' on a Gymnasium id (its environments cannot be saved)' if kind == 'ppo' else ''}")
+    raise ConfigError(
+        f"{run_dir}: expected a run of kind base, attribute, finetune or ppo on a calnet task, found "
+        f"{kind!r}{' on a Gymnasium id (its environments cannot be saved)' if kind == 'ppo' else ''}"
+    )

@@ -38,8 +38,7 @@ def start_workers(group: Group, handles: dict[str, Any], payload: dict[str, Any]
     ctx = transport.context()  # looked up at call time: tests swap the start method
     text = json.dumps(payload)
     for rank in range(1, group.size):
-        p = ctx.Process(target=worker_main, args=(rank, group.size, handles, text, str(files)),
-                        name=f"calnet-worker-{rank}", daemon=True)
+        p = ctx.Process(target=worker_main, args=(rank, group.size, handles, text, str(files)), name=f"calnet-worker-{rank}", daemon=True)
         with _main_hidden():
             p.start()
         group.peers.append(p)
@@ -96,13 +95,23 @@ class Workers:
     """Rank 0's side of a data-parallel run: ``with Workers(...) as group:`` starts the other
     processes and, at the end, waits for them (they end with the same last iteration)."""
 
-    def __init__(self, config: Any, task: Any, module: Any, prefix: Any, weight_fixed: float | None,
-                 grad_size: int, norm_size: int, rollout_width: int = 0):
+    def __init__(
+        self,
+        config: Any,
+        task: Any,
+        module: Any,
+        prefix: Any,
+        weight_fixed: float | None,
+        grad_size: int,
+        norm_size: int,
+        rollout_width: int = 0,
+    ):
         self.size = config.workers
         local_batch = config.ppo.num_envs // self.size * config.ppo.rollout_steps
         rollout_size = local_batch * rollout_width if config.worker_split == "networks" else 0
-        self.group, self.handles = make_group(self.size, channel_sizes(grad_size, norm_size, min(4096 + 512 * local_batch, 8 << 20),
-                                                                       rollout_size))
+        self.group, self.handles = make_group(
+            self.size, channel_sizes(grad_size, norm_size, min(4096 + 512 * local_batch, 8 << 20), rollout_size)
+        )
         self.payload = {"config": config.model_dump(mode="json"), "task": task.to_dict(), "weight_fixed": weight_fixed}
         self.module, self.prefix = module, prefix
         self.directory: tempfile.TemporaryDirectory | None = None

@@ -41,12 +41,17 @@ def versions() -> dict[str, str]:
         calnet_version = md.version("calnet")
     except md.PackageNotFoundError:
         calnet_version = "unknown"
-    return {"calnet": calnet_version, "mujoco": mujoco.__version__, "torch": torch.__version__.split("+")[0],
-            "python": platform.python_version()}
+    return {
+        "calnet": calnet_version,
+        "mujoco": mujoco.__version__,
+        "torch": torch.__version__.split("+")[0],
+        "python": platform.python_version(),
+    }
 
 
 def now() -> str:
     return dt.datetime.now(dt.UTC).isoformat(timespec="seconds")
+
 
 Width = Annotated[int, Field(ge=0, le=MAX_WIDTH)]
 
@@ -64,9 +69,12 @@ class ModuleMeta(BaseModel):
     format: Literal["calnet.module"] = "calnet.module"
     format_version: int = FORMAT_VERSION
     kind: ModuleKind
-    scope: ModuleScope = Field("instance", description="what the policy sees: 'instance', one attribute instance's "
-                               "state (a cascade module); 'task', every instance's (the monolithic baseline); "
-                               "'gym', a Gymnasium id's observation")
+    scope: ModuleScope = Field(
+        "instance",
+        description="what the policy sees: 'instance', one attribute instance's "
+        "state (a cascade module); 'task', every instance's (the monolithic baseline); "
+        "'gym', a Gymnasium id's observation",
+    )
     robot: str | None = Field(None, description="robot plugin name; None for a plain Gymnasium policy")
     control: str | None = None
     env_id: str | None = Field(None, description="the Gymnasium id of a plain PPO policy")
@@ -77,17 +85,23 @@ class ModuleMeta(BaseModel):
     action_size: int = Field(gt=0, le=MAX_WIDTH)
     sees_prev_action: bool = Field(False, description="whether a_{i-1} is an input (compensate modules)")
     weight: float = Field(1.0, ge=0, le=1, description="the weight w_i reached in training; the cascade uses it")
-    activity: float | None = Field(None, description="mean ||w a^c|| on its training task at the end of training (calnet_core.cascade.ordering)")
-    fragility: float | None = Field(None, description="violation rise on its training task under a later offset (calnet_core.cascade.ordering)")
-    evaluation: dict[str, float] | None = Field(None, description="the last evaluation during training (config "
-                                                "eval): steps, clean_success, success, return")
+    activity: float | None = Field(
+        None, description="mean ||w a^c|| on its training task at the end of training (calnet_core.cascade.ordering)"
+    )
+    fragility: float | None = Field(
+        None, description="violation rise on its training task under a later offset (calnet_core.cascade.ordering)"
+    )
+    evaluation: dict[str, float] | None = Field(
+        None, description="the last evaluation during training (config eval): steps, clean_success, success, return"
+    )
     net: NetConfig
     value_inputs: list[str] = Field(default_factory=list, description="instances whose observations feed the value network")
     value_input_size: int = Field(ge=0, le=MAX_VALUE_INPUT)
     action_low: list[float] | None = Field(None, description="Gymnasium action bounds a [-1, 1] output maps to")
     action_high: list[float] | None = None
-    normalization: dict[str, list[float]] = Field(default_factory=dict,
-                                                  description="observation mean and variance (a copy of the tensors, for reading)")
+    normalization: dict[str, list[float]] = Field(
+        default_factory=dict, description="observation mean and variance (a copy of the tensors, for reading)"
+    )
     task: dict[str, Any] | None = Field(None, description="the task it was trained on (TaskSpec)")
     train_config: dict[str, Any] = Field(default_factory=dict)
     random_level: float | None = Field(None, ge=0, le=1)
@@ -100,7 +114,8 @@ class ModuleMeta(BaseModel):
     versions: dict[str, str] = Field(default_factory=versions)
     created: str = Field(default_factory=now)
     status: Literal["complete", "checkpoint", "interrupted"] = Field(
-        "complete", description="'interrupted': training was stopped before its end (calnet train --resume continues it)")
+        "complete", description="'interrupted': training was stopped before its end (calnet train --resume continues it)"
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -169,8 +184,13 @@ class PolicyModule(nn.Module):
         return x
 
     @torch.no_grad()
-    def act(self, obs: torch.Tensor, prev_action: torch.Tensor | None = None, deterministic: bool = True,
-            generator: torch.Generator | None = None) -> torch.Tensor:
+    def act(
+        self,
+        obs: torch.Tensor,
+        prev_action: torch.Tensor | None = None,
+        deterministic: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
         """The module's output (a_0, or a^c_i before weighting), unclipped."""
         x = self.policy_input(obs, prev_action)
         mean = self.policy.mean_and_gate(x)[0]  # not through nn.Module's call: the same, cheaper
@@ -181,8 +201,11 @@ class PolicyModule(nn.Module):
 
     def sync_meta(self) -> None:
         """Copy the normalizer statistics into the metadata (for people reading the file)."""
-        self.meta.normalization = {"mean": self.obs_norm.mean.tolist(), "var": self.obs_norm.var.tolist(),
-                                   "count": [float(self.obs_norm.count)]}
+        self.meta.normalization = {
+            "mean": self.obs_norm.mean.tolist(),
+            "var": self.obs_norm.var.tolist(),
+            "count": [float(self.obs_norm.count)],
+        }
 
     # --- files -----------------------------------------------------------------------------
     def tensors(self) -> dict[str, torch.Tensor]:
@@ -202,18 +225,24 @@ class PolicyModule(nn.Module):
         found = {k: tuple(v.shape) for k, v in tensors.items()}
         missing, extra = sorted(expected.keys() - found.keys()), sorted(found.keys() - expected.keys())
         if missing or extra:
-            what = (f"missing {missing[:3]}" if missing else "") + (" and " if missing and extra else "") + \
-                   (f"unexpected {extra[:3]}" if extra else "")
-            raise ModuleFileError(f"{where}: its tensors do not match its metadata ({what}); "
-                                  "the file is damaged or was edited")
+            what = (
+                (f"missing {missing[:3]}" if missing else "")
+                + (" and " if missing and extra else "")
+                + (f"unexpected {extra[:3]}" if extra else "")
+            )
+            raise ModuleFileError(f"{where}: its tensors do not match its metadata ({what}); the file is damaged or was edited")
         for name, shape in expected.items():
             if found[name] != shape:
-                raise ModuleFileError(f"{where}: tensor {name!r} has shape {list(found[name])}, its metadata declares "
-                                      f"{list(shape)}; the file is damaged or was edited")
+                raise ModuleFileError(
+                    f"{where}: tensor {name!r} has shape {list(found[name])}, its metadata declares "
+                    f"{list(shape)}; the file is damaged or was edited"
+                )
         for name, tensor in tensors.items():
             if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
-                raise ModuleFileError(f"{where}: tensor {name!r} holds NaN or infinite values; expected finite weights "
-                                      "(the training that wrote it diverged, or the file was edited)")
+                raise ModuleFileError(
+                    f"{where}: tensor {name!r} holds NaN or infinite values; expected finite weights "
+                    "(the training that wrote it diverged, or the file was edited)"
+                )
         module = skeleton.to_empty(device="cpu")
         module.load_state_dict(tensors, strict=True)
         return module
@@ -230,8 +259,9 @@ class PolicyModule(nn.Module):
 def parse_meta(data: dict[str, Any], where: str) -> ModuleMeta:
     version = data.get("format_version")
     if version != FORMAT_VERSION:
-        raise ModuleFileError(f"{where}: expected module format version {FORMAT_VERSION}, found {version!r}; "
-                              "it was written by another calnet version")
+        raise ModuleFileError(
+            f"{where}: expected module format version {FORMAT_VERSION}, found {version!r}; it was written by another calnet version"
+        )
     try:
         return ModuleMeta.model_validate(data)
     except ValidationError as exc:
@@ -254,9 +284,11 @@ def read_file(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]
             header = f.metadata() or {}
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except Exception as exc:  # safetensors raises its own error types, and OSError
-        raise ModuleFileError(f"{path}: expected a safetensors file, found unreadable data "
-                              f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
-                              "the file is truncated or is not a calnet module") from exc
+        raise ModuleFileError(
+            f"{path}: expected a safetensors file, found unreadable data "
+            f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__}); "
+            "the file is truncated or is not a calnet module"
+        ) from exc
     if METADATA_KEY not in header:
         raise ModuleFileError(f"{path}: a safetensors file without calnet metadata; expected a file written by calnet")
     try:

@@ -23,19 +23,23 @@ Init = Literal["orthogonal", "torch"]
 _ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU, "elu": nn.ELU}
 
 
-
 class NetConfig(BaseModel):
     """Shape of a module's networks."""
 
     model_config = STRICT
     hidden: tuple[Annotated[int, Field(gt=0, le=MAX_WIDTH)], ...] = Field(
-        (64, 64), max_length=MAX_LAYERS, description="hidden layer widths of the policy and value MLPs")
+        (64, 64), max_length=MAX_LAYERS, description="hidden layer widths of the policy and value MLPs"
+    )
     activation: Activation = "tanh"
     init_log_std: float = Field(-0.5, ge=-20, le=5, description="initial log standard deviation of the Gaussian policy")
     out_init_scale: float = Field(0.01, ge=0, description="scale of the policy's last layer at init (0: start at a zero action)")
-    init: Init = Field("orthogonal", description=(
-        "weight init: orthogonal (CleanRL, SB3's default; hidden gain sqrt(2), the last layer out_init_scale), or "
-        "torch, PyTorch's own nn.Linear init for every layer (SB3's ortho_init=False; out_init_scale does not apply)"))
+    init: Init = Field(
+        "orthogonal",
+        description=(
+            "weight init: orthogonal (CleanRL, SB3's default; hidden gain sqrt(2), the last layer out_init_scale), or "
+            "torch, PyTorch's own nn.Linear init for every layer (SB3's ortho_init=False; out_init_scale does not apply)"
+        ),
+    )
     gate: bool = Field(False, description="a learned relevance gate g(s) in [0, 1] multiplies the mean (compensate modules)")
 
 
@@ -184,7 +188,7 @@ class GaussianPolicy(nn.Module):
 
     def gate_value(self, x: torch.Tensor) -> torch.Tensor | None:
         """g(s) in [0, 1], shape (..., 1), or None for an ungated policy."""
-        return None if self.gate is None else torch.sigmoid(run_mlp(self.gate, x[..., :self.gate_inputs]))
+        return None if self.gate is None else torch.sigmoid(run_mlp(self.gate, x[..., : self.gate_inputs]))
 
     def mean_and_gate(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         mean, gate = run_mlp(self.mean, x), self.gate_value(x)

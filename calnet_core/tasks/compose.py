@@ -56,19 +56,17 @@ def compose(spec: TaskSpec, registry: Registry | None = None) -> ComposedTask:
     """Resolve plugins, validate parameters, check fit, and compile the model."""
     registry = registry or get_registry()
     robot_cls = registry.robot(spec.robot)
-    robot = robot_cls(validate_params(robot_cls.Params, spec.robot_params, f"robot {spec.robot!r}"),
-                      spec.control)
+    robot = robot_cls(validate_params(robot_cls.Params, spec.robot_params, f"robot {spec.robot!r}"), spec.control)
     attributes: list[Attribute] = []
     for index, a in enumerate(spec.attributes):
         cls = registry.attribute(a.name)
         if index == 0 and not cls.is_base:
             bases = sorted(n for n, e in registry.attributes.items() if e.cls.is_base)
             raise IncompatibleError(
-                f"the first attribute of a task must be a base attribute ({', '.join(bases)}); "
-                f"found {a.name!r}: put the base first")
+                f"the first attribute of a task must be a base attribute ({', '.join(bases)}); found {a.name!r}: put the base first"
+            )
         if index > 0 and cls.is_base:
-            raise IncompatibleError(f"a task has one base attribute, first; found base attribute "
-                                    f"{a.name!r} again at position {index}")
+            raise IncompatibleError(f"a task has one base attribute, first; found base attribute {a.name!r} again at position {index}")
         assert a.id is not None
         params = validate_params(cls.Params, a.params, f"attribute {a.id!r} ({a.name})")
         attribute = cls(params, a.id, robot)
@@ -101,22 +99,25 @@ def _world(spec: TaskSpec, robot: Robot) -> mujoco.MjSpec:
     root.visual.global_.offheight = 480
     radius = robot.view_extent
     cx, cy, cz = robot.view_center
-    floor = root.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE,
-                                    size=[2 * radius + 0.5, 2 * radius + 0.5, 0.05],
-                                    pos=[cx, cy, robot.plane_z - 0.06 if robot.planar else 0.0],
-                                    rgba=[0.85, 0.87, 0.9, 1])
+    floor = root.worldbody.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[2 * radius + 0.5, 2 * radius + 0.5, 0.05],
+        pos=[cx, cy, robot.plane_z - 0.06 if robot.planar else 0.0],
+        rgba=[0.85, 0.87, 0.9, 1],
+    )
     floor.contype = 0  # visual only: attributes and robots never rest on it
     floor.conaffinity = 0
-    light = root.worldbody.add_light(name="sun", pos=[cx, cy, cz + 4 * radius + 2], dir=[0, 0, -1],
-                                     diffuse=[0.6, 0.6, 0.6], specular=[0.1, 0.1, 0.1])
+    light = root.worldbody.add_light(
+        name="sun", pos=[cx, cy, cz + 4 * radius + 2], dir=[0, 0, -1], diffuse=[0.6, 0.6, 0.6], specular=[0.1, 0.1, 0.1]
+    )
     light.castshadow = False  # software renderers here are ~8x slower with shadows
     root.visual.headlight.ambient = [0.3, 0.3, 0.3]
     root.visual.headlight.diffuse = [0.3, 0.3, 0.3]
     if robot.planar:
         root.worldbody.add_camera(name="view", pos=[cx, cy, cz + 2.45 * radius])
     else:
-        cam = root.worldbody.add_camera(name="view", pos=[cx + 1.5 * radius, cy - 1.5 * radius,
-                                                          cz + 1.2 * radius])
+        cam = root.worldbody.add_camera(name="view", pos=[cx + 1.5 * radius, cy - 1.5 * radius, cz + 1.2 * radius])
         cam.mode = mujoco.mjtCamLight.mjCAMLIGHT_TARGETBODY
         cam.targetbody = "world"
     return root

@@ -62,8 +62,22 @@ def _describe_instance(attribute: Any, registry: Registry | None) -> str:
 def _physics_fields(batch: mjbatch.Batch) -> list[str]:
     """MuJoCo's state fields (mj_getState's mjSTATE_FULLPHYSICS and the rest), those this model has."""
     fields = getattr(mjbatch, "_STATE_FIELDS", None) or [
-        "time", "qpos", "qvel", "act", "history", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied",
-        "eq_active", "mocap_pos", "mocap_quat", "userdata", "plugin_state", "plastic"]
+        "time",
+        "qpos",
+        "qvel",
+        "act",
+        "history",
+        "qacc_warmstart",
+        "ctrl",
+        "qfrc_applied",
+        "xfrc_applied",
+        "eq_active",
+        "mocap_pos",
+        "mocap_quat",
+        "userdata",
+        "plugin_state",
+        "plastic",
+    ]
     out = []
     for name in fields:
         try:
@@ -89,8 +103,7 @@ class _Blame:
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: Any) -> bool:
         if exc is None or isinstance(exc, CalnetError) or not isinstance(exc, Exception):
             return False
-        raise PluginError(f"{self.who}: {self.hook} raised "
-                          f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
+        raise PluginError(f"{self.who}: {self.hook} raised {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
 
 
 def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
@@ -100,8 +113,7 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     try:
         array = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise ActionError(f"expected an action array of shape {shape} of finite numbers, found "
-                          f"{type(action).__name__} ({exc})") from exc
+        raise ActionError(f"expected an action array of shape {shape} of finite numbers, found {type(action).__name__} ({exc})") from exc
     if array.shape != shape:
         raise ActionError(f"action shape mismatch: expected {shape}, found {array.shape}")
     if not np.isfinite(array).all():
@@ -119,8 +131,15 @@ class BatchEnv:
     bootstrap its value at truncation.
     """
 
-    def __init__(self, task: TaskSpec | ComposedTask, num_envs: int = 1, seed: int | None = None,
-                 nthread: int = 0, autoreset: bool = True, registry: Registry | None = None):
+    def __init__(
+        self,
+        task: TaskSpec | ComposedTask,
+        num_envs: int = 1,
+        seed: int | None = None,
+        nthread: int = 0,
+        autoreset: bool = True,
+        registry: Registry | None = None,
+    ):
         self.task = task if isinstance(task, ComposedTask) else compose(task, registry)
         self.spec: TaskSpec = self.task.spec
         self.robot = self.task.robot
@@ -136,9 +155,16 @@ class BatchEnv:
         route_mujoco_log()
         self.batch = mjbatch.Batch(self.model, num_envs, nthread=nthread, persistent=True)
         self._time, self._qpos, self._qvel = (self.batch.bind(f) for f in ("time", "qpos", "qvel"))
-        self.sim = Sim(self.model, self.batch, self.robot, np.random.default_rng(seed),
-                       dt=self.spec.control_dt, substeps=self.spec.substeps,
-                       random_level=self.spec.random_level, init_mode=self.spec.init_mode)
+        self.sim = Sim(
+            self.model,
+            self.batch,
+            self.robot,
+            np.random.default_rng(seed),
+            dt=self.spec.control_dt,
+            substeps=self.spec.substeps,
+            random_level=self.spec.random_level,
+            init_mode=self.spec.init_mode,
+        )
         self._who = {a.instance: _describe_instance(a, registry) for a in self.attributes}
         self._checked_observe = self._checked_step = False
         self.robot.bind(self.sim)
@@ -146,11 +172,10 @@ class BatchEnv:
             with self._blame(attribute, "bind"):
                 attribute.bind(self.sim)
         self.ids = [a.instance for a in self.attributes]
-        self.state_fields: dict[str, list[StateField]] = {
-            a.instance: self.robot.state_fields() + a.state_fields() for a in self.attributes}
+        self.state_fields: dict[str, list[StateField]] = {a.instance: self.robot.state_fields() + a.state_fields() for a in self.attributes}
         self.observation_spaces = {
-            i: gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (sum(f.size for f in fields),), np.float32)
-            for i, fields in self.state_fields.items()}
+            i: gym.spaces.Box(-OBS_BOUND, OBS_BOUND, (sum(f.size for f in fields),), np.float32) for i, fields in self.state_fields.items()
+        }
         self.observation_space = gym.spaces.Dict(self.observation_spaces)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (self.robot.nu,), np.float32)
         self.reward_term_names = [f"{a.instance}/{t}" for a in self.attributes for t in a.reward_terms]
@@ -197,8 +222,7 @@ class BatchEnv:
         if others:  # the hooks may have moved things; with none, the state is the one just forwarded
             self.batch.forward(ids)
 
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray,
-                                                np.ndarray, dict[str, Any]]:
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         action = as_actions(action, (self.num_envs, self.robot.nu))
         sim = self.sim
         self.robot.apply_action(action)
@@ -244,9 +268,14 @@ class BatchEnv:
         self._checked_step = True
         truncated = (sim.steps >= self.max_episode_steps) & ~terminated
         obs = self._observe()
-        info: dict[str, Any] = {"reward_terms": terms, "success": success, "violation": violation,
-                                "attribute_info": attr_info, "episode_step": sim.steps.copy(),
-                                "diverged": diverged}
+        info: dict[str, Any] = {
+            "reward_terms": terms,
+            "success": success,
+            "violation": violation,
+            "attribute_info": attr_info,
+            "episode_step": sim.steps.copy(),
+            "diverged": diverged,
+        }
         done = terminated | truncated
         if self.autoreset and done.any():
             ids = np.flatnonzero(done)
@@ -266,9 +295,12 @@ class BatchEnv:
         if not (np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all()):  # rows only when one is not
             diverged |= ~np.isfinite(self._qpos).all(axis=1) | ~np.isfinite(self._qvel).all(axis=1)
         if diverged.any():
-            log.warning("the simulation diverged in %d of %d environments (%s); their episodes end, "
-                        "with info['diverged'] set", int(diverged.sum()), self.num_envs,
-                        ", ".join(str(i) for i in np.flatnonzero(diverged)[:5]))
+            log.warning(
+                "the simulation diverged in %d of %d environments (%s); their episodes end, with info['diverged'] set",
+                int(diverged.sum()),
+                self.num_envs,
+                ", ".join(str(i) for i in np.flatnonzero(diverged)[:5]),
+            )
         return diverged
 
     def presence(self) -> dict[str, np.ndarray]:
@@ -290,8 +322,7 @@ class BatchEnv:
                 own = attribute.observe(self.sim)
             if not self._checked_observe:
                 self._check_observe(attribute, own)
-            out[attribute.instance] = (np.concatenate([agent, own], axis=1) if own.shape[1]
-                                       else agent).astype(np.float32)
+            out[attribute.instance] = (np.concatenate([agent, own], axis=1) if own.shape[1] else agent).astype(np.float32)
         self._checked_observe = True
         return out
 
@@ -304,9 +335,11 @@ class BatchEnv:
         width = sum(f.size for f in attribute.state_fields())
         shape = getattr(own, "shape", None)
         if not isinstance(own, np.ndarray) or shape != (self.num_envs, width):
-            raise PluginError(f"{self._who[attribute.instance]}: observe must return an array of shape "
-                              f"({self.num_envs}, {width}) as its state_fields() declare, found "
-                              f"{shape if shape is not None else type(own).__name__}")
+            raise PluginError(
+                f"{self._who[attribute.instance]}: observe must return an array of shape "
+                f"({self.num_envs}, {width}) as its state_fields() declare, found "
+                f"{shape if shape is not None else type(own).__name__}"
+            )
 
     def _check_step(self, attribute: Any, out: Any) -> None:
         who, n = self._who[attribute.instance], self.num_envs
@@ -314,18 +347,23 @@ class BatchEnv:
             raise PluginError(f"{who}: after_step must return an AttributeStep, found {type(out).__name__}")
         undeclared = sorted(set(out.rewards) - set(attribute.reward_terms))
         if undeclared:
-            raise PluginError(f"{who}: after_step returned reward terms {undeclared} that reward_terms does not "
-                              f"declare (declared: {list(attribute.reward_terms)})")
+            raise PluginError(
+                f"{who}: after_step returned reward terms {undeclared} that reward_terms does not "
+                f"declare (declared: {list(attribute.reward_terms)})"
+            )
         if (out.violation is not None) != bool(attribute.has_violation):
             found = "a violation" if out.violation is not None else "none"
-            raise PluginError(f"{who}: has_violation is {attribute.has_violation} but after_step returned {found}; "
-                              "declare has_violation = True for an attribute whose requirement can be broken")
+            raise PluginError(
+                f"{who}: has_violation is {attribute.has_violation} but after_step returned {found}; "
+                "declare has_violation = True for an attribute whose requirement can be broken"
+            )
         arrays = {f"rewards[{k!r}]": v for k, v in out.rewards.items()}
         arrays.update({k: getattr(out, k) for k in ("terminated", "success", "violation") if getattr(out, k) is not None})
         for name, value in arrays.items():
             if getattr(value, "shape", None) != (n,):
-                raise PluginError(f"{who}: after_step's {name} must have shape ({n},), found "
-                                  f"{getattr(value, 'shape', type(value).__name__)}")
+                raise PluginError(
+                    f"{who}: after_step's {name} must have shape ({n},), found {getattr(value, 'shape', type(value).__name__)}"
+                )
 
     # --- saving and restoring (resumable training) -------------------------------------
     def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -338,14 +376,21 @@ class BatchEnv:
         arrays.update({f"robot.{k}": v for k, v in object_arrays(self.robot, n).items()})
         for attribute in self.attributes:
             arrays.update({f"attribute.{attribute.instance}.{k}": v for k, v in object_arrays(attribute, n).items()})
-        facts = {"rng": rng_state(sim.rng), "random_level": sim.random_level, "init_mode": sim.init_mode,
-                 "num_envs": n, "instances": self.ids}
+        facts = {
+            "rng": rng_state(sim.rng),
+            "random_level": sim.random_level,
+            "init_mode": sim.init_mode,
+            "num_envs": n,
+            "instances": self.ids,
+        }
         return arrays, facts
 
     def set_state(self, arrays: dict[str, np.ndarray], facts: dict[str, Any]) -> None:
         if facts.get("num_envs") != self.num_envs or facts.get("instances") != self.ids:
-            raise ModuleFileError(f"the saved environments do not fit: expected {self.num_envs} environments of "
-                                  f"{self.ids}, found {facts.get('num_envs')} of {facts.get('instances')}")
+            raise ModuleFileError(
+                f"the saved environments do not fit: expected {self.num_envs} environments of "
+                f"{self.ids}, found {facts.get('num_envs')} of {facts.get('instances')}"
+            )
         sim = self.sim
         for name, value in with_prefix(arrays, "physics.").items():
             self.batch.bind(name)[...] = value
@@ -358,8 +403,7 @@ class BatchEnv:
         self.batch.forward(np.arange(self.num_envs))  # derived quantities (positions, sensors) of that state
 
     # --- rendering --------------------------------------------------------------------------
-    def render(self, env_index: int = 0, width: int = 480, height: int = 480,
-               shadows: bool = False) -> np.ndarray:
+    def render(self, env_index: int = 0, width: int = 480, height: int = 480, shadows: bool = False) -> np.ndarray:
         """An RGB image (height, width, 3) of one environment, from the task's camera."""
         if self._renderer is None or self._renderer.width != width or self._renderer.height != height:
             if self._renderer is not None:

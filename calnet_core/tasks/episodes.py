@@ -40,9 +40,16 @@ class Episodes:
         for i in np.flatnonzero(ended):
             success = bool(self.success[i] and not self.diverged[i])
             violation = {k: bool(v[i]) for k, v in self.violated.items()}
-            self.done.append({"return": float(self.returns[i]), "length": int(self.lengths[i]), "success": success,
-                              "clean": success and not any(violation.values()), "diverged": bool(self.diverged[i]),
-                              "violation": violation})
+            self.done.append(
+                {
+                    "return": float(self.returns[i]),
+                    "length": int(self.lengths[i]),
+                    "success": success,
+                    "clean": success and not any(violation.values()),
+                    "diverged": bool(self.diverged[i]),
+                    "violation": violation,
+                }
+            )
         self.returns[ended] = 0.0
         self.lengths[ended] = 0
         self.success[ended] = False
@@ -58,10 +65,12 @@ class Episodes:
 def summarize(episodes: list[dict[str, Any]]) -> dict[str, float]:
     if not episodes:
         return {"episodes": 0}
-    out: dict[str, float] = {"episodes": len(episodes),
-                             "episode_return": float(np.mean([e["return"] for e in episodes])),
-                             "episode_length": float(np.mean([e["length"] for e in episodes])),
-                             "success_rate": float(np.mean([e["success"] for e in episodes]))}
+    out: dict[str, float] = {
+        "episodes": len(episodes),
+        "episode_return": float(np.mean([e["return"] for e in episodes])),
+        "episode_length": float(np.mean([e["length"] for e in episodes])),
+        "success_rate": float(np.mean([e["success"] for e in episodes])),
+    }
     if any(e.get("diverged") for e in episodes):
         out["diverged_rate"] = float(np.mean([e.get("diverged", False) for e in episodes]))
     for inst in episodes[0]["violation"]:

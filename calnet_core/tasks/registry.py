@@ -97,34 +97,43 @@ class Registry:
             "attribute": (Attribute, AttributeParams, self.attributes),
         }[kind]
         if not (isinstance(cls, type) and issubclass(cls, base)):
-            raise PluginError(f"plugin {provider.plugin!r} registered {cls!r} as a {kind}; "
-                              f"expected a subclass of calnet_core.{base.__name__}")
+            raise PluginError(
+                f"plugin {provider.plugin!r} registered {cls!r} as a {kind}; expected a subclass of calnet_core.{base.__name__}"
+            )
         name = getattr(cls, "name", None)
         if not isinstance(name, str) or not name.isidentifier():
-            raise PluginError(f"plugin {provider.plugin!r}: {kind} {cls.__name__} needs a `name` "
-                              f"that is an identifier, found {name!r}")
+            raise PluginError(f"plugin {provider.plugin!r}: {kind} {cls.__name__} needs a `name` that is an identifier, found {name!r}")
         params = getattr(cls, "Params", None)
         if not (isinstance(params, type) and issubclass(params, params_base)):
-            raise PluginError(f"plugin {provider.plugin!r}: {kind} {name!r} needs `Params`, a "
-                              f"subclass of {params_base.__name__}, found {params!r}")
+            raise PluginError(
+                f"plugin {provider.plugin!r}: {kind} {name!r} needs `Params`, a subclass of {params_base.__name__}, found {params!r}"
+            )
         try:
             params()
         except ValidationError as exc:  # a Params model without defaults cannot make a default task
             missing = [".".join(map(str, e["loc"])) for e in exc.errors() if e["type"] == "missing"]
             if missing:
-                raise PluginError(f"plugin {provider.plugin!r} ({provider.distribution}): {kind} {name!r}: every field "
-                                  f"of Params needs a default, found none for {', '.join(missing)}") from exc
-            raise PluginError(one_line_validation(f"plugin {provider.plugin!r} ({provider.distribution}): {kind} "
-                                                  f"{name!r}: a default of Params breaks its own constraint", exc)) from exc
+                raise PluginError(
+                    f"plugin {provider.plugin!r} ({provider.distribution}): {kind} {name!r}: every field "
+                    f"of Params needs a default, found none for {', '.join(missing)}"
+                ) from exc
+            raise PluginError(
+                one_line_validation(
+                    f"plugin {provider.plugin!r} ({provider.distribution}): {kind} {name!r}: a default of Params breaks its own constraint",
+                    exc,
+                )
+            ) from exc
         except Exception as exc:
-            raise PluginError(f"plugin {provider.plugin!r} ({provider.distribution}): {kind} {name!r}: Params() "
-                              f"failed ({_describe(exc)})") from exc
+            raise PluginError(
+                f"plugin {provider.plugin!r} ({provider.distribution}): {kind} {name!r}: Params() failed ({_describe(exc)})"
+            ) from exc
         if name in table:
             other = table[name].provider
             raise DuplicateNameError(
                 f"{kind} {name!r} is registered twice: by plugin {other.plugin!r} "
                 f"({other.distribution} {other.version}) and by plugin {provider.plugin!r} "
-                f"({provider.distribution} {provider.version}); uninstall one of them")
+                f"({provider.distribution} {provider.version}); uninstall one of them"
+            )
         table[name] = Entry(kind, name, cls, provider)
 
     def register_plugin(self, plugin: object, provider: Provider) -> None:
@@ -169,16 +178,23 @@ def check_api(plugin: object, provider: Provider) -> None:
         theirs = tuple(int(p) for p in str(declared).split("."))[:2]
         major, minor = theirs[0], (theirs[1] if len(theirs) > 1 else 0)
     except (ValueError, IndexError):
-        raise PluginError(f"plugin {provider.plugin!r} ({provider.distribution}): CALNET_PLUGIN_API must be a version "
-                          f"like '1.0', found {declared!r}") from None
+        raise PluginError(
+            f"plugin {provider.plugin!r} ({provider.distribution}): CALNET_PLUGIN_API must be a version like '1.0', found {declared!r}"
+        ) from None
     if major != ours[0]:
-        raise PluginError(f"plugin {provider.plugin!r} ({provider.distribution} {provider.version}) was written for calnet "
-                          f"plugin API {major}.x; this calnet implements {hookspecs.PLUGIN_API}: install a version of "
-                          f"{provider.distribution} for API {ours[0]}.x, or a calnet that implements {major}.x")
+        raise PluginError(
+            f"plugin {provider.plugin!r} ({provider.distribution} {provider.version}) was written for calnet "
+            f"plugin API {major}.x; this calnet implements {hookspecs.PLUGIN_API}: install a version of "
+            f"{provider.distribution} for API {ours[0]}.x, or a calnet that implements {major}.x"
+        )
     if minor > ours[1]:
-        warnings.warn(f"plugin {provider.plugin!r} ({provider.distribution}) was written for calnet plugin API "
-                      f"{major}.{minor}, newer than this calnet's {hookspecs.PLUGIN_API}; what it uses of the newer "
-                      "API may be missing", PluginAPIWarning, stacklevel=2)
+        warnings.warn(
+            f"plugin {provider.plugin!r} ({provider.distribution}) was written for calnet plugin API "
+            f"{major}.{minor}, newer than this calnet's {hookspecs.PLUGIN_API}; what it uses of the newer "
+            "API may be missing",
+            PluginAPIWarning,
+            stacklevel=2,
+        )
 
 
 def _warn_changed_semantics(plugin: object, kind: str, cls: type, provider: Provider) -> None:
@@ -186,10 +202,14 @@ def _warn_changed_semantics(plugin: object, kind: str, cls: type, provider: Prov
     if getattr(plugin, "CALNET_PLUGIN_API", None) is not None or kind != "attribute":
         return
     if cls.before_step is not Attribute.before_step and cls.initialize_episode is Attribute.initialize_episode:
-        warnings.warn(f"plugin {provider.plugin!r} ({provider.distribution}): attribute {cls.name!r} overrides "
-                      "before_step but not initialize_episode; since plugin API 1.0 before_step is no longer called "
-                      "at reset, so set what holds at t = 0 in initialize_episode, then state CALNET_PLUGIN_API = "
-                      "'1.0' to silence this", PluginAPIWarning, stacklevel=2)
+        warnings.warn(
+            f"plugin {provider.plugin!r} ({provider.distribution}): attribute {cls.name!r} overrides "
+            "before_step but not initialize_episode; since plugin API 1.0 before_step is no longer called "
+            "at reset, so set what holds at t = 0 in initialize_episode, then state CALNET_PLUGIN_API = "
+            "'1.0' to silence this",
+            PluginAPIWarning,
+            stacklevel=2,
+        )
 
 
 class PluginAPIWarning(UserWarning):
@@ -198,12 +218,10 @@ class PluginAPIWarning(UserWarning):
 
 def _call_one(pm: pluggy.PluginManager, hook: str, plugin_name: str, register: Callable) -> None:
     """Call one plugin's implementation of a hook, so that its failure is its own."""
-    subset = pm.subset_hook_caller(hook, remove_plugins=[
-        p for name, p in pm.list_name_plugin() if name != plugin_name])
+    subset = pm.subset_hook_caller(hook, remove_plugins=[p for name, p in pm.list_name_plugin() if name != plugin_name])
     result = subset(register=register)
     if any(r is not None for r in result):
-        raise PluginError(f"plugin {plugin_name!r}: hook {hook} must return None and register "
-                          f"through the callback; it returned {result!r}")
+        raise PluginError(f"plugin {plugin_name!r}: hook {hook} must return None and register through the callback; it returned {result!r}")
 
 
 def new_plugin_manager() -> pluggy.PluginManager:
@@ -212,8 +230,7 @@ def new_plugin_manager() -> pluggy.PluginManager:
     return pm
 
 
-def load_registry(extra_plugins: list[tuple[str, object]] | None = None,
-                  autoload: bool | None = None) -> Registry:
+def load_registry(extra_plugins: list[tuple[str, object]] | None = None, autoload: bool | None = None) -> Registry:
     """Build a fresh registry from the entry points (and ``extra_plugins``, for tests)."""
     if autoload is None:
         autoload = os.environ.get(DISABLE_AUTOLOAD_ENV, "") in ("", "0")

@@ -21,8 +21,9 @@ def object_arrays(obj: Any, n: int) -> Arrays:
     """The per-environment numpy arrays an object holds (first axis ``n``, writable), by name."""
     if hasattr(obj, "get_state"):
         return {k: np.array(v) for k, v in obj.get_state().items()}
-    return {k: v.copy() for k, v in vars(obj).items()
-            if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n and v.flags.writeable}
+    return {
+        k: v.copy() for k, v in vars(obj).items() if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n and v.flags.writeable
+    }
 
 
 def set_object_arrays(obj: Any, arrays: Arrays, where: str) -> None:
@@ -32,15 +33,17 @@ def set_object_arrays(obj: Any, arrays: Arrays, where: str) -> None:
     for name, value in arrays.items():
         current = getattr(obj, name, None)
         if not isinstance(current, np.ndarray) or current.shape != value.shape:
-            raise ModuleFileError(f"{where}.{name}: expected an array of shape {value.shape} to restore, "
-                                  f"found {getattr(current, 'shape', type(current).__name__)}; "
-                                  "the run was made by another version of this plugin")
+            raise ModuleFileError(
+                f"{where}.{name}: expected an array of shape {value.shape} to restore, "
+                f"found {getattr(current, 'shape', type(current).__name__)}; "
+                "the run was made by another version of this plugin"
+            )
         current[...] = value
 
 
 def with_prefix(arrays: Arrays, prefix: str) -> Arrays:
     """The arrays whose names start with ``prefix``, under the rest of their names."""
-    return {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+    return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
 
 
 def rng_state(rng: np.random.Generator) -> dict[str, Any]:

@@ -63,15 +63,17 @@ class TaskSpec(BaseModel):
             if not i.replace("_", "").isalnum():
                 raise ValueError(f"attribute id {i!r} must be letters, digits and underscores")
             if i in RESERVED_IDS:
-                raise ValueError(f"attribute id {i!r} is reserved (the observation key of a whole-task or Gymnasium "
-                                 f"policy); expected another id, e.g. {i}_0")
+                raise ValueError(
+                    f"attribute id {i!r} is reserved (the observation key of a whole-task or Gymnasium "
+                    f"policy); expected another id, e.g. {i}_0"
+                )
         ratio = self.control_dt / self.timestep
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-            raise ValueError(f"control_dt must be a whole multiple of timestep, found "
-                             f"{self.control_dt} / {self.timestep} = {ratio:.3f}")
+            raise ValueError(f"control_dt must be a whole multiple of timestep, found {self.control_dt} / {self.timestep} = {ratio:.3f}")
         if round(ratio) > MAX_SUBSTEPS:
-            raise ValueError(f"control_dt / timestep (physics steps per environment step) must be at most "
-                             f"{MAX_SUBSTEPS}, found {ratio:.0f}")
+            raise ValueError(
+                f"control_dt / timestep (physics steps per environment step) must be at most {MAX_SUBSTEPS}, found {ratio:.0f}"
+            )
         return self
 
     @property
@@ -111,5 +113,4 @@ class TaskSpec(BaseModel):
 
 def simple_task(robot: str, *attributes: str, control: ControlMode = "position", **kw: Any) -> TaskSpec:
     """A task of ``robot`` with attributes by name, defaults everywhere: ``simple_task('ball2d', 'reaching', 'obstacle')``."""
-    return TaskSpec(robot=robot, control=control,
-                    attributes=[AttributeSpec(name=a) for a in attributes], **kw)
+    return TaskSpec(robot=robot, control=control, attributes=[AttributeSpec(name=a) for a in attributes], **kw)

@@ -19,9 +19,9 @@ STRICT = ConfigDict(extra="forbid", allow_inf_nan=False, validate_default=True)
 MAX_ENVS = 65_536
 MAX_EPISODE_STEPS = 1_000_000
 MAX_SUBSTEPS = 10_000
-MAX_WIDTH = 4_096          # a hidden layer, an observation or an action
+MAX_WIDTH = 4_096  # a hidden layer, an observation or an action
 MAX_LAYERS = 16
-MAX_STEPS = 10**12         # an environment-step budget
+MAX_STEPS = 10**12  # an environment-step budget
 
 # A point in a task's world (m): plugins type positions with it, so that a target at 1e300 is refused.
 Coordinate = Annotated[float, Field(ge=-100.0, le=100.0)]

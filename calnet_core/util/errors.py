@@ -25,9 +25,7 @@ class UnknownNameError(CalnetError):
         known = sorted(known)
         close = difflib.get_close_matches(name, known, n=1)
         hint = f" Did you mean {close[0]!r}?" if close else ""
-        super().__init__(
-            f"unknown {kind} {name!r}; expected one of: {', '.join(known) or '(none)'}.{hint}{note}"
-        )
+        super().__init__(f"unknown {kind} {name!r}; expected one of: {', '.join(known) or '(none)'}.{hint}{note}")
         self.kind, self.name, self.known, self.suggestion = kind, name, known, close[:1]
 
 

@@ -13,23 +13,48 @@ import tomli_w
 from calnet_core.util.errors import CalnetError
 
 # What calnet writes into a run folder (train) or a demo folder; --force removes exactly these.
-RUN_ENTRIES = frozenset({"checkpoints", "metrics.jsonl", "metrics.csv", "module.safetensors", "cascade.safetensors",
-                         "config.toml", "run.json", "state.safetensors", "result.json", "best.safetensors",
-                         "best_cascade.safetensors",  # eval.every: the best evaluated module (and its cascade)
-                         "events.out.tfevents.*.calnet"})  # TensorBoard's event files (calnet_core.learn.tensorboard)
-DEMO_ENTRIES = frozenset({"base", "obstacle", "two_obstacles.safetensors", "two_obstacles.toml", "training.png",
-                          "two_obstacles.mp4", "two_obstacles.gif", "report.md", "report.json"})
+RUN_ENTRIES = frozenset(
+    {
+        "checkpoints",
+        "metrics.jsonl",
+        "metrics.csv",
+        "module.safetensors",
+        "cascade.safetensors",
+        "config.toml",
+        "run.json",
+        "state.safetensors",
+        "result.json",
+        "best.safetensors",
+        "best_cascade.safetensors",  # eval.every: the best evaluated module (and its cascade)
+        "events.out.tfevents.*.calnet",
+    }
+)  # TensorBoard's event files (calnet_core.learn.tensorboard)
+DEMO_ENTRIES = frozenset(
+    {
+        "base",
+        "obstacle",
+        "two_obstacles.safetensors",
+        "two_obstacles.toml",
+        "training.png",
+        "two_obstacles.mp4",
+        "two_obstacles.gif",
+        "report.md",
+        "report.json",
+    }
+)
 
 
 def toml_text(data: dict[str, Any]) -> str:
     """``data`` as TOML. TOML has no null: a key whose value is None is left out (it reads back
     as the field's default, None), at any depth, also inside free-form plugin params."""
+
     def drop(value: Any) -> Any:
         if isinstance(value, dict):
             return {k: drop(v) for k, v in value.items() if v is not None}
         if isinstance(value, list):
             return [drop(v) for v in value]
         return value
+
     return tomli_w.dumps(drop(data))
 
 
@@ -78,12 +103,14 @@ def prepare_folder(path: str | Path, force: bool, entries: frozenset[str] = RUN_
         raise OutputExistsError(f"{path} is a file; expected a {what}")
     present = sorted(p.name for p in path.iterdir()) if path.is_dir() else []
     if present and not force:
-        raise OutputExistsError(f"{path} exists and is not empty; expected a new {what} "
-                                "(pass --force to start it again, or --resume to continue a run)")
+        raise OutputExistsError(
+            f"{path} exists and is not empty; expected a new {what} (pass --force to start it again, or --resume to continue a run)"
+        )
     foreign = [name for name in present if not any(fnmatch.fnmatchcase(name, entry) for entry in entries)]
     if foreign:
-        raise OutputExistsError(f"{path} holds files calnet did not write ({', '.join(foreign[:5])}); expected a "
-                                f"{what}: choose another folder or remove them")
+        raise OutputExistsError(
+            f"{path} holds files calnet did not write ({', '.join(foreign[:5])}); expected a {what}: choose another folder or remove them"
+        )
     for name in present:
         target = path / name
         shutil.rmtree(target) if target.is_dir() and not target.is_symlink() else target.unlink()

@@ -29,8 +29,9 @@ class Recorded(Cascade):
             if action is None:
                 action = out
             else:
-                jac = torch.stack([(module.act(s, action + H * e) - module.act(s, action - H * e)) / (2 * H)
-                                   for e in torch.eye(action.shape[1])], -1)
+                jac = torch.stack(
+                    [(module.act(s, action + H * e) - module.act(s, action - H * e)) / (2 * H) for e in torch.eye(action.shape[1])], -1
+                )
                 mask = presence_mask(present, b.instance)
                 here = np.broadcast_to(np.asarray(mask), (out.shape[0], 1))[:, 0] > 0
                 RECORD[k].append((jac.numpy(), out.numpy(), here))
@@ -46,16 +47,17 @@ def main() -> None:
     task = modules.task(names)
     c = modules.cascade(names, task)
     r = evaluate(Recorded(task, c.modules, c.bindings, instances="series"), episodes=400, seed=1000)
-    print(f"three obstacles in series: clean {r.clean_success.rate:.3f}, collisions "
-          f"{r.violations_by_attribute['obstacle'].rate:.3f}")
+    print(f"three obstacles in series: clean {r.clean_success.rate:.3f}, collisions {r.violations_by_attribute['obstacle'].rate:.3f}")
     for k, rows in RECORD.items():
         here = np.concatenate([x[2] for x in rows])
         jac, out = np.concatenate([x[0] for x in rows])[here], np.concatenate([x[1] for x in rows])[here]
         size = np.linalg.norm(out, axis=1)
         quiet = size < 0.05
         fmt = lambda j: [[round(float(v), 3) for v in row] for row in j.mean(0)]  # noqa: E731
-        print(f"instance {k}: {len(jac)} steps, |c| median {np.median(size):.3f}; mean J {fmt(jac)}; "
-              f"|c| < 0.05 ({quiet.mean():.0%} of the steps) {fmt(jac[quiet])}; |c| >= 0.2 {fmt(jac[size >= 0.2])}")
+        print(
+            f"instance {k}: {len(jac)} steps, |c| median {np.median(size):.3f}; mean J {fmt(jac)}; "
+            f"|c| < 0.05 ({quiet.mean():.0%} of the steps) {fmt(jac[quiet])}; |c| >= 0.2 {fmt(jac[size >= 0.2])}"
+        )
 
 
 if __name__ == "__main__":

@@ -32,8 +32,10 @@ def main() -> None:
         modules = ModuleSet.from_pattern(f"seed {seed}", pattern)
         task = modules.task(THREE)
         assembled = modules.cascade(THREE, task, order="auto")
-        print(f"seed {seed}: alone collisions {alone['obstacle']:.1%} (bar {alone['obstacle'] + 0.05:.1%}); "
-              f"the other composed tasks meeting the target: {met} / {len(others)}")
+        print(
+            f"seed {seed}: alone collisions {alone['obstacle']:.1%} (bar {alone['obstacle'] + 0.05:.1%}); "
+            f"the other composed tasks meeting the target: {met} / {len(others)}"
+        )
         for mode in ("series", "shared"):
             r = evaluate(Cascade(task, assembled.modules, assembled.bindings, instances=mode), episodes=400, seed=1000)
             ok = meets_targets(Cell(names=THREE, cascade=r, base_alone=three.base_alone), alone)
@@ -45,10 +47,13 @@ def main() -> None:
                 same = " (= recorded)" if counts == want else " (differs from the recorded cell)"
             pair = modules.cascade(THREE[:2], modules.task(THREE[:2]), order="auto")
             two = evaluate(Cascade(pair.task, pair.modules, pair.bindings, instances=mode), episodes=400, seed=1000)
-            print(f"  {mode}: clean {r.clean_success.rate:.1%} success {r.success.rate:.1%} collisions "
-                  f"{r.violations_by_attribute['obstacle'].rate:.1%} ({by}); meets {ok}{same}; all 13: {met + ok} / 13; "
-                  f"two obstacles clean {two.clean_success.rate:.1%} (collisions "
-                  f"{two.violations_by_attribute['obstacle'].rate:.1%})", flush=True)
+            print(
+                f"  {mode}: clean {r.clean_success.rate:.1%} success {r.success.rate:.1%} collisions "
+                f"{r.violations_by_attribute['obstacle'].rate:.1%} ({by}); meets {ok}{same}; all 13: {met + ok} / 13; "
+                f"two obstacles clean {two.clean_success.rate:.1%} (collisions "
+                f"{two.violations_by_attribute['obstacle'].rate:.1%})",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

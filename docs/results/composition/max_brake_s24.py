@@ -45,7 +45,7 @@ def main() -> None:
     if "--blend" in args:
         k = args.index("--blend")
         BLEND = float(args[k + 1])
-        del args[k:k + 2]
+        del args[k : k + 2]
     names = ("obstacle",) * 3
     seed = int(args[0])
     for item in args[1:]:
@@ -54,11 +54,15 @@ def main() -> None:
         task = modules.task(names)
         c = modules.cascade(names, task, order="auto")
         out = []
-        for name, policy in (("shared", Cascade(task, c.modules, c.bindings, instances="shared")),
-                             (f"strongest brake + {BLEND:g} x the rest", StrongestBrake(task, c.modules, c.bindings))):
+        for name, policy in (
+            ("shared", Cascade(task, c.modules, c.bindings, instances="shared")),
+            (f"strongest brake + {BLEND:g} x the rest", StrongestBrake(task, c.modules, c.bindings)),
+        ):
             r = evaluate(policy, episodes=400, seed=seed)
-            out.append(f"{name}: clean {r.clean_success.rate:.1%} success {r.success.rate:.1%} collisions "
-                       f"{r.violations_by_attribute['obstacle'].rate:.1%}")
+            out.append(
+                f"{name}: clean {r.clean_success.rate:.1%} success {r.success.rate:.1%} collisions "
+                f"{r.violations_by_attribute['obstacle'].rate:.1%}"
+            )
         print(f"seed {label}, episodes of seed {seed}: " + " | ".join(out), flush=True)
 
 

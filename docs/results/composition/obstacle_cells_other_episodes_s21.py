@@ -19,8 +19,11 @@ def main() -> None:
         for k in (1, 2, 3):
             names = ("obstacle",) * k
             r = evaluate(modules.cascade(names, modules.task(names)), episodes=400, seed=2000)
-            print(f"| {name} | {k} | {100 * r.clean_success.rate:.2f}% | {100 * r.success.rate:.2f}% | "
-                  f"{100 * r.violations_by_attribute['obstacle'].rate:.2f}% |", flush=True)
+            print(
+                f"| {name} | {k} | {100 * r.clean_success.rate:.2f}% | {100 * r.success.rate:.2f}% | "
+                f"{100 * r.violations_by_attribute['obstacle'].rate:.2f}% |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

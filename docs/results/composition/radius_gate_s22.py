@@ -59,8 +59,11 @@ def main() -> None:
         for label, casc in [("as assembled", c), *gated]:
             r = evaluate(casc, episodes=400, seed=1000)
             by = " / ".join(f"{r.violations[i].rate:.3f}" for i in r.instances["obstacle"])
-            print(f"{k} obstacles {label:14s} clean {r.clean_success.rate:.3f} success {r.success.rate:.3f} "
-                  f"collisions {r.violations_by_attribute['obstacle'].rate:.3f} ({by})", flush=True)
+            print(
+                f"{k} obstacles {label:14s} clean {r.clean_success.rate:.3f} success {r.success.rate:.3f} "
+                f"collisions {r.violations_by_attribute['obstacle'].rate:.3f} ({by})",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

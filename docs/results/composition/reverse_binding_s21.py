@@ -23,9 +23,12 @@ def main() -> None:
             for label, bindings in (("given", cascade.bindings), ("reversed", [first, *reversed(rest)])):
                 r = evaluate(Cascade(task, cascade.modules, bindings, instances="series"), episodes=400, seed=seed)
                 by_instance = " / ".join(f"{r.violations[i].rate:.3f}" for i in r.instances["obstacle"])
-                print(f"seed {seed} {k} obstacles {label:9s} chain {[b.instance for b in bindings[1:]]} "
-                      f"clean {r.clean_success.rate:.3f} success {r.success.rate:.3f} "
-                      f"collisions {r.violations_by_attribute['obstacle'].rate:.3f} ({by_instance})", flush=True)
+                print(
+                    f"seed {seed} {k} obstacles {label:9s} chain {[b.instance for b in bindings[1:]]} "
+                    f"clean {r.clean_success.rate:.3f} success {r.success.rate:.3f} "
+                    f"collisions {r.violations_by_attribute['obstacle'].rate:.3f} ({by_instance})",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":

@@ -39,8 +39,10 @@ class SeeAll(Cascade):
             action = (action + corrections[-1]).clamp(-1.0, 1.0)
         for _ in range(self.passes - 1):
             total = sum(corrections)
-            corrections = [self.correction(k + 1, obs, (base + total - c).clamp(-1.0, 1.0), deterministic, generator,
-                                           present) for k, c in enumerate(corrections)]
+            corrections = [
+                self.correction(k + 1, obs, (base + total - c).clamp(-1.0, 1.0), deterministic, generator, present)
+                for k, c in enumerate(corrections)
+            ]
             action = (base + sum(corrections)).clamp(-1.0, 1.0)
         return action
 
@@ -55,8 +57,11 @@ def main() -> None:
             r = evaluate(SeeAll(cascade, passes), episodes=400, seed=seed)
             rates = ", ".join(f"{k} {x.rate:.3f}" for k, x in r.violations_by_attribute.items())
             by_instance = " / ".join(f"{r.violations[i].rate:.3f}" for i in r.instances.get("obstacle", []))
-            print(f"seed {seed} {' > '.join(names):34s} passes {passes}  clean {r.clean_success.rate:.3f} "
-                  f"success {r.success.rate:.3f}  {rates}  ({by_instance})", flush=True)
+            print(
+                f"seed {seed} {' > '.join(names):34s} passes {passes}  clean {r.clean_success.rate:.3f} "
+                f"success {r.success.rate:.3f}  {rates}  ({by_instance})",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -21,8 +21,13 @@ from calnet_core.cascade.evaluate import evaluate
 from calnet_core.policy.module import PolicyModule
 
 MODULES = Path(__file__).parents[3] / "examples" / "modules"
-STRESS = {"default": {}, "wide 0.15-0.9": {"between_range": [0.15, 0.9]}, "radius 0.2": {"radius": 0.2},
-          "near target 0.7-0.85": {"between_range": [0.7, 0.85]}, "near start 0.2-0.35": {"between_range": [0.2, 0.35]}}
+STRESS = {
+    "default": {},
+    "wide 0.15-0.9": {"between_range": [0.15, 0.9]},
+    "radius 0.2": {"radius": 0.2},
+    "near target 0.7-0.85": {"between_range": [0.7, 0.85]},
+    "near start 0.2-0.35": {"between_range": [0.2, 0.35]},
+}
 
 
 def three_obstacles(matrix_json: str) -> float:
@@ -48,8 +53,7 @@ def main() -> None:
             out.append((r.clean_success.rate, r.success.rate))
         x3.append(three_obstacles(matrix))
         results.append(out)
-        print(path, f"x3 {x3[-1]:.1%}", " ".join(f"{n}: {c:.1%}/{s:.1%}" for n, (c, s) in zip(args.only, out, strict=True)),
-              flush=True)
+        print(path, f"x3 {x3[-1]:.1%}", " ".join(f"{n}: {c:.1%}/{s:.1%}" for n, (c, s) in zip(args.only, out, strict=True)), flush=True)
     if len(x3) > 2:
         print(f"\ncorrelation with three obstacles' clean success, over {len(x3)} modules")
         for k, name in enumerate(args.only):

@@ -28,8 +28,14 @@ def module_cells() -> list[tuple[int, float, float, float]]:
         cells = json.loads((HERE / f"penalty30_6M_seed_{seed}_order_auto.json").read_text())["cells"]
         by = {tuple(c["names"]): c["cascade"] for c in cells}
         three, alone = by[("obstacle",) * 3], by[("obstacle",)]
-        out.append((seed, 100 * three["violations_by_attribute"]["obstacle"]["rate"], 100 * three["clean_success"]["rate"],
-                    100 * alone["violations_by_attribute"]["obstacle"]["rate"]))
+        out.append(
+            (
+                seed,
+                100 * three["violations_by_attribute"]["obstacle"]["rate"],
+                100 * three["clean_success"]["rate"],
+                100 * alone["violations_by_attribute"]["obstacle"]["rate"],
+            )
+        )
     return out
 
 
@@ -47,19 +53,38 @@ def main() -> None:
     cells = module_cells()
     bar = sum(c[3] for c in cells) / len(cells) + 5
     fig, ax = plt.subplots(figsize=(10.5, 5.5))
-    ax.add_patch(plt.Rectangle((0, 85), bar, 15, color="tab:green", alpha=0.12,
-                               label=f"#7's target (clean >= 85%, collisions <= alone + 5 = {bar:.1f}% on the mean)"))
+    ax.add_patch(
+        plt.Rectangle(
+            (0, 85),
+            bar,
+            15,
+            color="tab:green",
+            alpha=0.12,
+            label=f"#7's target (clean >= 85%, collisions <= alone + 5 = {bar:.1f}% on the mean)",
+        )
+    )
     others = [(c[1], c[2]) for c in cells if c[0] != SHIPPED_SEED]
     ax.scatter(*zip(*others, strict=True), color="tab:blue", zorder=3, label="zero-shot cascade, penalty-30 modules (9 other seeds)")
     shipped = next(c for c in cells if c[0] == SHIPPED_SEED)
-    ax.scatter([shipped[1]], [shipped[2]], marker="*", s=220, color="tab:red", zorder=4,
-               label=f"zero-shot cascade, the shipped module (seed {SHIPPED_SEED})")
-    style = {"PPO + curriculum": ("s", "tab:orange"), "PPO + reverse curriculum": ("D", "tab:brown"),
-             "PPO + reverse curriculum (success rule)": ("v", "tab:gray")}
+    ax.scatter(
+        [shipped[1]],
+        [shipped[2]],
+        marker="*",
+        s=220,
+        color="tab:red",
+        zorder=4,
+        label=f"zero-shot cascade, the shipped module (seed {SHIPPED_SEED})",
+    )
+    style = {
+        "PPO + curriculum": ("s", "tab:orange"),
+        "PPO + reverse curriculum": ("D", "tab:brown"),
+        "PPO + reverse curriculum (success rule)": ("v", "tab:gray"),
+    }
     for name, pts in reference_rows().items():
         m, c = style[name]
-        ax.scatter(*zip(*pts, strict=True), marker=m, color=c, edgecolor="k", zorder=3,
-                   label=f"{name}, trained on three obstacles (seeds 0, 1)")
+        ax.scatter(
+            *zip(*pts, strict=True), marker=m, color=c, edgecolor="k", zorder=3, label=f"{name}, trained on three obstacles (seeds 0, 1)"
+        )
     ax.set_xlim(0, 16)
     ax.set_ylim(0, 100)
     ax.set_xlabel("collisions, any obstacle (% of episodes)")

@@ -24,8 +24,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from train_speed import raw_rate  # the benchmark's own raw-physics timing
 
 STEPS = 4096  # an iteration's steps
-SETTINGS = {"2 workers by networks": ["workers=2", "worker_split=networks"], "2 workers by data": ["workers=2"],
-            "one process": []}
+SETTINGS = {"2 workers by networks": ["workers=2", "worker_split=networks"], "2 workers by data": ["workers=2"], "one process": []}
 SHORT, LONG = 65536, 327680
 PHASES = os.path.join(os.path.dirname(os.path.abspath(__file__)), "phases_s25.py")
 
@@ -43,8 +42,7 @@ def busy_cpu() -> float:
 def run(overrides: list[str], steps: int) -> tuple[float, float]:
     """Wall clock and CPU seconds of one training of ``steps`` steps, start-up included."""
     cpu, start = busy_cpu(), time.perf_counter()
-    subprocess.run([sys.executable, PHASES, *overrides, f"total_steps={steps}"], check=True,
-                   stdout=subprocess.DEVNULL)
+    subprocess.run([sys.executable, PHASES, *overrides, f"total_steps={steps}"], check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - start, busy_cpu() - cpu
 
 
@@ -68,14 +66,17 @@ def main() -> None:
         raws.append(raw_ms())
     raw = statistics.median(raws)
     budget = raw / 0.8
-    print(f"raw physics, one thread, 64 envs: {raw:.1f} ms an iteration ({STEPS / raw * 1e3:,.0f} steps/s; "
-          f"rounds {', '.join(f'{r:.1f}' for r in raws)})")
+    print(
+        f"raw physics, one thread, 64 envs: {raw:.1f} ms an iteration ({STEPS / raw * 1e3:,.0f} steps/s; "
+        f"rounds {', '.join(f'{r:.1f}' for r in raws)})"
+    )
     print(f"0.8 of it: {budget:.1f} ms an iteration, so at most {2 * budget:.0f} core-ms on two cores")
     for name, rows in results.items():
         wall, cpu = statistics.median(r[0] for r in rows), statistics.median(r[1] for r in rows)
-        print(f"{name:22} wall {wall:6.1f} ms, CPU {cpu:6.1f} core-ms ({cpu / wall:.2f} cores busy), "
-              f"{raw / wall:.2f} of the raw physics; rounds: "
-              + "; ".join(f"{w:.1f} ms / {c:.1f} core-ms" for w, c in rows))
+        print(
+            f"{name:22} wall {wall:6.1f} ms, CPU {cpu:6.1f} core-ms ({cpu / wall:.2f} cores busy), "
+            f"{raw / wall:.2f} of the raw physics; rounds: " + "; ".join(f"{w:.1f} ms / {c:.1f} core-ms" for w, c in rows)
+        )
 
 
 if __name__ == "__main__":

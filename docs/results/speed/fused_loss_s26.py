@@ -101,28 +101,56 @@ void whole_step(torch::Tensor x, std::vector<torch::Tensor> weights, std::vector
 def whole_step(updater: LeanUpdater, kernel, x, a, mb_adv, old_logp, config, stats: _Stats, row: int) -> None:
     """The same policy step, all of it in C++ (``whole_step`` above)."""
     mlp, log_std = updater.mean_mlp, updater.policy.log_std
-    kernel.whole_step(x, mlp.weights, mlp.biases, [lin.weight.grad for lin in mlp.layers],
-                      [lin.bias.grad for lin in mlp.layers], a, log_std.detach(), old_logp, mb_adv, config.clip_range,
-                      log_std.grad, stats.log_ratio[row], stats.ratio[row], stats.surrogate[row])
+    kernel.whole_step(
+        x,
+        mlp.weights,
+        mlp.biases,
+        [lin.weight.grad for lin in mlp.layers],
+        [lin.bias.grad for lin in mlp.layers],
+        a,
+        log_std.detach(),
+        old_logp,
+        mb_adv,
+        config.clip_range,
+        log_std.grad,
+        stats.log_ratio[row],
+        stats.ratio[row],
+        stats.surrogate[row],
+    )
     torch.add(log_std, 0.5 * math.log(2 * math.pi * math.e), out=stats.entropy[row])
 
 
-def fused_step(updater: LeanUpdater, kernel, x, a, mb_adv, old_logp, config, stats: _Stats, row: int,
-               d_mu: torch.Tensor) -> None:
+def fused_step(updater: LeanUpdater, kernel, x, a, mb_adv, old_logp, config, stats: _Stats, row: int, d_mu: torch.Tensor) -> None:
     """``LeanUpdater._policy_step`` without a gate, output_l2 or ent_coef, its loss fused."""
     neg_adv = (mb_adv.mean() - mb_adv) / (mb_adv.std() + 1e-8)
     outs = updater.mean_mlp.forward(x)
     log_std = updater.policy.log_std
-    kernel.fused_loss(outs[-1], a, log_std.detach(), old_logp, neg_adv, config.clip_range, d_mu, log_std.grad,
-                      stats.log_ratio[row], stats.ratio[row], stats.surrogate[row])
+    kernel.fused_loss(
+        outs[-1],
+        a,
+        log_std.detach(),
+        old_logp,
+        neg_adv,
+        config.clip_range,
+        d_mu,
+        log_std.grad,
+        stats.log_ratio[row],
+        stats.ratio[row],
+        stats.surrogate[row],
+    )
     updater.mean_mlp.backward(outs, d_mu)
     torch.add(log_std, 0.5 * math.log(2 * math.pi * math.e), out=stats.entropy[row])
 
 
 def main() -> None:
     torch.set_num_threads(1)
-    kernel = load_inline("calnet_fused_loss_s26", cpp_sources=SOURCE, functions=["fused_loss", "whole_step"],
-                         extra_cflags=["-O3", "-march=native"], verbose=False)
+    kernel = load_inline(
+        "calnet_fused_loss_s26",
+        cpp_sources=SOURCE,
+        functions=["fused_loss", "whole_step"],
+        extra_cflags=["-O3", "-march=native"],
+        verbose=False,
+    )
     torch.manual_seed(0)
     obs, act, m = 12, 2, 1024
     policy, value = GaussianPolicy(obs, act, NetConfig()), ValueNet(obs, NetConfig())
@@ -144,8 +172,10 @@ def main() -> None:
         whole_grad = updater.flat.grad.clone()
         scale = lean_grad.abs().max().item()
         for name, grad, r in (("loss fused", fused_grad, 1), ("all in C++", whole_grad, 2)):
-            print(f"{name}: gradient within {(lean_grad - grad).abs().max().item() / scale:.1e} of the lean one's "
-                  f"largest entry; surrogate within {(stats.surrogate[0] - stats.surrogate[r]).abs().max().item():.1e}")
+            print(
+                f"{name}: gradient within {(lean_grad - grad).abs().max().item() / scale:.1e} of the lean one's "
+                f"largest entry; surrogate within {(stats.surrogate[0] - stats.surrogate[r]).abs().max().item():.1e}"
+            )
         rounds = []
         for _ in range(3):
             lean = best_us(lambda: updater._policy_step(x, a, adv, old_logp, config, 0.0, 0.0, stats, 0), 300)
@@ -153,8 +183,10 @@ def main() -> None:
             whole = best_us(lambda: whole_step(updater, kernel, x, a, adv, old_logp, config, stats, 2), 300)
             rounds.append((lean, fused, whole))
         for lean, fused, whole in rounds:
-            print(f"1,024-row policy step: lean {lean:,.0f} us, loss fused {fused:,.0f} us ({lean / fused:.2f}x), "
-                  f"all in C++ {whole:,.0f} us ({lean / whole:.2f}x)")
+            print(
+                f"1,024-row policy step: lean {lean:,.0f} us, loss fused {fused:,.0f} us ({lean / fused:.2f}x), "
+                f"all in C++ {whole:,.0f} us ({lean / whole:.2f}x)"
+            )
 
 
 if __name__ == "__main__":

@@ -1,5 +1,6 @@
 """Judge cascades on the time-to-solve benchmark's task (composition_task(("obstacle",)): the plugin's
 default, non-terminating obstacle), 200 episodes, seed 1000, and on their own training task."""
+
 import sys
 
 import torch

@@ -105,7 +105,7 @@ def run(rank: int, handles, rounds: int, out, group=None) -> None:
     part = "policy" if rank == 0 else "value"
     times: dict[str, list[float]] = {"data": [], "networks": []}
     for r in range(rounds + 1):
-        for mode in (("data", "networks") if r % 2 == 0 else ("networks", "data")):
+        for mode in ("data", "networks") if r % 2 == 0 else ("networks", "data"):
             group.barrier()
             t0 = time.perf_counter()
             if mode == "data":

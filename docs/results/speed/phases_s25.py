@@ -19,15 +19,28 @@ from calnet_core.learn.train import train_base
 
 def main() -> None:
     torch.set_num_threads(1)
-    cfg = TrainConfig.load(None, ["total_steps=262144", "curriculum.enabled=false", "checkpoint_every=0",
-                                  "ppo.num_envs=64", "ppo.rollout_steps=64", "ppo.minibatch_size=1024", "ppo.epochs=10",
-                                  *sys.argv[1:]], defaults_for("base"))
+    cfg = TrainConfig.load(
+        None,
+        [
+            "total_steps=262144",
+            "curriculum.enabled=false",
+            "checkpoint_every=0",
+            "ppo.num_envs=64",
+            "ppo.rollout_steps=64",
+            "ppo.minibatch_size=1024",
+            "ppo.epochs=10",
+            *sys.argv[1:],
+        ],
+        defaults_for("base"),
+    )
     rows = train_base(cfg.model_copy(update={"task": default_base_task("ball2d")}), progress=False).metrics[1:]
     rollout = statistics.median(r["rollout_seconds"] for r in rows) * 1e3
     update = statistics.median(r["update_seconds"] for r in rows) * 1e3
     iteration = statistics.median(b["time"] - a["time"] for a, b in itertools.pairwise(rows)) * 1e3
-    print(f"{' '.join(sys.argv[1:]) or 'one process'}: rollout {rollout:.1f} ms, update {update:.1f} ms, "
-          f"iteration {iteration:.1f} ms ({4096 / iteration * 1e3:,.0f} steps/s)")
+    print(
+        f"{' '.join(sys.argv[1:]) or 'one process'}: rollout {rollout:.1f} ms, update {update:.1f} ms, "
+        f"iteration {iteration:.1f} ms ({4096 / iteration * 1e3:,.0f} steps/s)"
+    )
 
 
 if __name__ == "__main__":

@@ -17,9 +17,20 @@ torch.set_num_threads(1)
 overlap = sys.argv[1]
 envs = int(sys.argv[2]) if len(sys.argv) > 2 else 64
 rollout = max(8, 4096 // envs)
-cfg = TrainConfig.load(None, ["total_steps=327680", "curriculum.enabled=false", "checkpoint_every=0",
-                              f"ppo.num_envs={envs}", f"ppo.rollout_steps={rollout}", "ppo.minibatch_size=1024",
-                              "ppo.epochs=10", f"ppo.overlap={overlap}"], defaults_for("base"))
+cfg = TrainConfig.load(
+    None,
+    [
+        "total_steps=327680",
+        "curriculum.enabled=false",
+        "checkpoint_every=0",
+        f"ppo.num_envs={envs}",
+        f"ppo.rollout_steps={rollout}",
+        "ppo.minibatch_size=1024",
+        "ppo.epochs=10",
+        f"ppo.overlap={overlap}",
+    ],
+    defaults_for("base"),
+)
 start = time.perf_counter()
 train_base(cfg.model_copy(update={"task": default_base_task("ball2d")}), progress=False)
 print("wall", time.perf_counter() - start)

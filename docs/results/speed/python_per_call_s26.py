@@ -36,8 +36,7 @@ def per_step(envs: int, calls: int = 8) -> tuple[float, float]:
     """Microseconds of a collector step call and of its physics, the best of five runs of ``calls``
     rollouts of 64 steps."""
     module = PolicyModule.load(BASE)
-    cfg = TrainConfig.load(None, ["curriculum.enabled=false", f"ppo.num_envs={envs}", "ppo.rollout_steps=64"],
-                           defaults_for("base"))
+    cfg = TrainConfig.load(None, ["curriculum.enabled=false", f"ppo.num_envs={envs}", "ppo.rollout_steps=64"], defaults_for("base"))
     env = BatchEnv(default_base_task("ball2d"), envs, seed=0, nthread=1)
     collector = Collector(env, module, cfg, None, torch.Generator().manual_seed(0))
     collector.collect(1.0, 0.0)
@@ -69,9 +68,11 @@ def main() -> None:
 def summary(label: str, runs: list[tuple[float, float]]) -> str:
     """``label``'s median step and physics over the rounds, and its Python (their difference), each round's too."""
     python = [t - p for t, p in runs]
-    return (f"{label} {statistics.median(t for t, _ in runs):,.0f} us, physics "
-            f"{statistics.median(p for _, p in runs):,.0f} us, Python {statistics.median(python):,.0f} us "
-            f"(rounds: {', '.join(f'{x:.0f}' for x in python)})")
+    return (
+        f"{label} {statistics.median(t for t, _ in runs):,.0f} us, physics "
+        f"{statistics.median(p for _, p in runs):,.0f} us, Python {statistics.median(python):,.0f} us "
+        f"(rounds: {', '.join(f'{x:.0f}' for x in python)})"
+    )
 
 
 if __name__ == "__main__":

@@ -39,8 +39,7 @@ class HandRollout:
         robot, reach = self.env.robot, self.env.attributes[0]
         module = PolicyModule.load(BASE)
         self.mean_fn = module.policy.frozen_mean()
-        self.mean64, self.var64, self.count = (t.numpy() for t in (module.obs_norm.mean, module.obs_norm.var,
-                                                                   module.obs_norm.count))
+        self.mean64, self.var64, self.count = (t.numpy() for t in (module.obs_norm.mean, module.obs_norm.var, module.obs_norm.count))
         self.robot, self.target = robot, reach.target_pos
         self.lo, self.hi = robot.jnt_range[:, 0].copy(), robot.jnt_range[:, 1].copy()
         self.touch = reach.touch_distance
@@ -70,8 +69,7 @@ class HandRollout:
             var64[:] = (var64 * c + v * n + d * d * c * n / total) / total
             mean64 += d * n / total
             count[...] = total
-            z = np.clip((self.obs - mean64.astype(np.float32)) / np.sqrt(var64.astype(np.float32) + np.float32(1e-8)),
-                        -10, 10)
+            z = np.clip((self.obs - mean64.astype(np.float32)) / np.sqrt(var64.astype(np.float32) + np.float32(1e-8)), -10, 10)
             out = self.mean_fn(torch.from_numpy(z)) + self.noise[t]
             action = out.clamp(-1.0, 1.0).numpy().astype(np.float64)
             r.ctrl[:] = np.clip(r.qpos + r.params.position_step * action, self.lo, self.hi)

@@ -54,10 +54,13 @@ def update_steps() -> tuple[float, float]:
     extra: tuple = ()
     if "stats" in inspect.signature(updater._policy_step).parameters:  # after session 25: rows to keep
         from calnet_core.learn.lean import _Stats
+
         extra = (_Stats(4, m, act, False, True, False), 0)
     with torch.no_grad():
-        return (best_us(lambda: updater._policy_step(x, a, adv, logp, config, 0.0, 0.0, *extra), 300),
-                best_us(lambda: updater._value_step(x, ret, None, config, *extra), 300))
+        return (
+            best_us(lambda: updater._policy_step(x, a, adv, logp, config, 0.0, 0.0, *extra), 300),
+            best_us(lambda: updater._value_step(x, ret, None, config, *extra), 300),
+        )
 
 
 def collect_call(envs: int) -> float:
@@ -65,8 +68,7 @@ def collect_call(envs: int) -> float:
     module = PolicyModule.load(BASE)
     module.train()
     module.requires_grad_(True)  # as in training: the rollout acts with parameters that require grad
-    config = TrainConfig.load(None, ["curriculum.enabled=false", f"ppo.num_envs={envs}", "ppo.rollout_steps=64"],
-                              defaults_for("base"))
+    config = TrainConfig.load(None, ["curriculum.enabled=false", f"ppo.num_envs={envs}", "ppo.rollout_steps=64"], defaults_for("base"))
     env = BatchEnv(default_base_task("ball2d"), envs, seed=0, nthread=1)
     collector = Collector(env, module, config, None, torch.Generator().manual_seed(0))
     for _ in range(2):

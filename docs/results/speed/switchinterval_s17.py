@@ -1,6 +1,7 @@
 """One-off: the overlapped loop's rate against sys.setswitchinterval (64 and 1024 envs), interleaved
 with the synchronous loop and raw physics. Run from the repository root:
 python docs/results/speed/switchinterval_s17.py 64 1024"""
+
 import os
 import statistics
 import sys

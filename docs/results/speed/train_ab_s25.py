@@ -38,8 +38,14 @@ def rate(tree: str | None, steps: int, envs: int, extra: list[str]) -> float:
     env.pop("PYTHONPATH", None)
     if tree is not None:
         env["PYTHONPATH"] = tree
-    out = subprocess.run([sys.executable, "-c", CHILD, str(steps), str(envs), *extra], env=env, check=True,
-                         capture_output=True, text=True, cwd=tree or os.getcwd())
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD, str(steps), str(envs), *extra],
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+        cwd=tree or os.getcwd(),
+    )
     return float(out.stdout.strip().splitlines()[-1])
 
 
@@ -57,10 +63,11 @@ def main() -> None:
         order = (tree, None) if pair % 2 == 0 else (None, tree)  # alternate which goes first
         rates = {which: rate(which, args.steps, args.envs, args.set) for which in order}
         ratios.append(rates[None] / rates[tree])
-        print(f"pair {pair}: before {rates[tree]:,.0f}, after {rates[None]:,.0f} steps/s, after / before "
-              f"{ratios[-1]:.3f}", flush=True)
-    print(f"{args.envs} envs, {' '.join(args.set) or 'one process'}: after / before {statistics.median(ratios):.3f}x "
-          f"[{min(ratios):.3f}, {max(ratios):.3f}] over {args.pairs} pairs")
+        print(f"pair {pair}: before {rates[tree]:,.0f}, after {rates[None]:,.0f} steps/s, after / before {ratios[-1]:.3f}", flush=True)
+    print(
+        f"{args.envs} envs, {' '.join(args.set) or 'one process'}: after / before {statistics.median(ratios):.3f}x "
+        f"[{min(ratios):.3f}, {max(ratios):.3f}] over {args.pairs} pairs"
+    )
 
 
 if __name__ == "__main__":

@@ -25,16 +25,16 @@ def main() -> None:
     policy, value = GaussianPolicy(OBS, ACT, net), ValueNet(OBS, net)
     updater = LeanUpdater(policy, value, 3e-4)
     rollout = Rollout.empty(T, N, OBS, OBS, ACT)
-    for field in (rollout.policy_in, rollout.value_in, rollout.actions, rollout.log_probs, rollout.values,
-                  rollout.rewards):
+    for field in (rollout.policy_in, rollout.value_in, rollout.actions, rollout.log_probs, rollout.values, rollout.rewards):
         field.normal_()
     rollout.dones.zero_()
     advantages, returns = torch.randn(T, N), torch.randn(T, N)
     config = PPOConfig(num_envs=N, rollout_steps=T, minibatch_size=M, epochs=EPOCHS)
-    shapes = [(lin.in_features, lin.out_features) for seq in (policy.mean, value.net)
-              for lin in seq if isinstance(lin, torch.nn.Linear)]
-    mats = [(torch.randn(M, i), torch.randn(o, i), torch.randn(M, o), torch.empty(M, o), torch.empty(M, i),
-             torch.empty(o, i)) for i, o in shapes]
+    shapes = [(lin.in_features, lin.out_features) for seq in (policy.mean, value.net) for lin in seq if isinstance(lin, torch.nn.Linear)]
+    mats = [
+        (torch.randn(M, i), torch.randn(o, i), torch.randn(M, o), torch.empty(M, o), torch.empty(M, i), torch.empty(o, i))
+        for i, o in shapes
+    ]
     minibatches = EPOCHS * (T * N // M)
 
     def products() -> None:
@@ -55,9 +55,11 @@ def main() -> None:
             best[name] = min(best[name], time.perf_counter() - start)
     steps = T * N
     flops = sum(3 * 2 * M * i * o for i, o in shapes) * minibatches
-    print(f"the lean update {best['update'] * 1e3:.1f} ms, {best['update'] / steps * 1e6:.1f} us per environment step; "
-          f"its matrix products alone {best['products'] * 1e3:.1f} ms, {best['products'] / steps * 1e6:.1f} us per "
-          f"step ({flops / best['products'] / 1e9:.1f} GFLOP/s)")
+    print(
+        f"the lean update {best['update'] * 1e3:.1f} ms, {best['update'] / steps * 1e6:.1f} us per environment step; "
+        f"its matrix products alone {best['products'] * 1e3:.1f} ms, {best['products'] / steps * 1e6:.1f} us per "
+        f"step ({flops / best['products'] / 1e9:.1f} GFLOP/s)"
+    )
 
 
 if __name__ == "__main__":

@@ -39,8 +39,9 @@ def load_source(source: str, name: str):
 
 
 def old_lean():
-    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{BEFORE}:calnet_core/learn/lean.py"], check=True,
-                            capture_output=True, text=True).stdout
+    source = subprocess.run(
+        ["git", "-C", str(ROOT), "show", f"{BEFORE}:calnet_core/learn/lean.py"], check=True, capture_output=True, text=True
+    ).stdout
     return load_source(source, "lean_before")
 
 
@@ -71,21 +72,22 @@ def main() -> None:
     policy, value, rollout, adv, ret = case(gate, steps, envs)
     before = old_lean()
     nets = {"before": (copy.deepcopy(policy), copy.deepcopy(value)), "after": (policy, value)}
-    updaters = {"before": before.LeanUpdater(*nets["before"], cfg.learning_rate),
-                "after": lean.LeanUpdater(*nets["after"], cfg.learning_rate)}
+    updaters = {
+        "before": before.LeanUpdater(*nets["before"], cfg.learning_rate),
+        "after": lean.LeanUpdater(*nets["after"], cfg.learning_rate),
+    }
     for updater in updaters.values():  # one untimed update each: the first pays for allocations
         updater.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(rounds))
     times: dict[str, list[float]] = {"before": [], "after": []}
     for r in range(rounds):
-        for name in (("before", "after") if r % 2 == 0 else ("after", "before")):
+        for name in ("before", "after") if r % 2 == 0 else ("after", "before"):
             t0 = time.perf_counter()
             updaters[name].update(rollout, adv, ret, cfg, torch.Generator().manual_seed(r))
             times[name].append(time.perf_counter() - t0)
     ratios = [b / a for b, a in zip(times["before"], times["after"], strict=True)]
     same = all(torch.equal(p, q) for p, q in zip(updaters["before"].flat, updaters["after"].flat, strict=True))
     print(f"lean update, {envs} envs x {steps} steps, minibatch 1024, 10 epochs, gate={gate}, {rounds} rounds")
-    print(f"  before {statistics.median(times['before']) * 1e3:.1f} ms, after {statistics.median(times['after']) * 1e3:.1f} ms"
-          f" (medians)")
+    print(f"  before {statistics.median(times['before']) * 1e3:.1f} ms, after {statistics.median(times['after']) * 1e3:.1f} ms (medians)")
     print(f"  before / after per round: median {statistics.median(ratios):.2f}x [{min(ratios):.2f}, {max(ratios):.2f}]")
     print(f"  the same parameters after {rounds + 1} updates: {same}")
 

@@ -33,8 +33,11 @@ def timed_lean():
         source = source.replace(line, before + line)
     after = "                count += 1\n"
     assert source.count(after) == 1
-    source = source.replace(after, after + "                _t3 = time.perf_counter()\n"
-                            "                TIMES[0] += _t1 - _t0; TIMES[1] += _t2 - _t1; TIMES[2] += _t3 - _t2; TIMES[3] += 1\n")
+    source = source.replace(
+        after,
+        after + "                _t3 = time.perf_counter()\n"
+        "                TIMES[0] += _t1 - _t0; TIMES[1] += _t2 - _t1; TIMES[2] += _t3 - _t2; TIMES[3] += 1\n",
+    )
     source = source.replace("import math\n", "import math\nimport time\n\nTIMES = [0.0, 0.0, 0.0, 0]\n", 1)
     return load_source(source, "lean_timed")
 
@@ -53,8 +56,10 @@ def main() -> None:
                 updater.update(rollout, adv, ret, cfg, torch.Generator().manual_seed(r))
             n = timed.TIMES[3]
             p, v, rest = (timed.TIMES[i] / n * 1e6 for i in range(3))
-            print(f"gate={gate}, minibatch {m}: policy {p:.0f} us, value {v:.0f} us, norm + Adam + statistics "
-                  f"{rest:.0f} us; {p + v + rest:.0f} us a minibatch, {(p + v + rest) / m:.2f} us a row")
+            print(
+                f"gate={gate}, minibatch {m}: policy {p:.0f} us, value {v:.0f} us, norm + Adam + statistics "
+                f"{rest:.0f} us; {p + v + rest:.0f} us a minibatch, {(p + v + rest) / m:.2f} us a row"
+            )
 
 
 if __name__ == "__main__":

@@ -37,8 +37,7 @@ class KeepOut(Attribute):
         spec = mujoco.MjSpec()
         body = spec.worldbody.add_body(name="zone", mocap=True)
         hx, hy = self.params.half_size
-        body.add_site(name="zone", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, 0.005],
-                      rgba=[1.0, 0.6, 0.0, 0.35])
+        body.add_site(name="zone", type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, 0.005], rgba=[1.0, 0.6, 0.0, 0.35])
         return spec
 
     def state_fields(self):

@@ -31,6 +31,7 @@ def _timed_step(step):
         finally:
             PHYSICS[0] += time.perf_counter() - start
             PHYSICS[1] += 1
+
     return timed
 
 
@@ -39,6 +40,7 @@ def _named(kind, exchange):
     def named(self, name, *args, **kwargs):
         CHANNEL[0] = f"{kind} {name}"
         return exchange(self, name, *args, **kwargs)
+
     return named
 
 
@@ -50,6 +52,7 @@ def _timed_take(take):
             return take(self, semaphore)
         finally:
             WAITS[CHANNEL[0]] = WAITS.get(CHANNEL[0], 0.0) + time.perf_counter() - start
+
     return timed
 
 
@@ -59,9 +62,13 @@ def _reporting(finish):
         if self.group is not None:
             calls = max(PHYSICS[1], 1)
             waits = ", ".join(f"{k} {v:.3f} s" for k, v in sorted(WAITS.items()))
-            print(f"rank {self.group.rank}: physics {PHYSICS[0]:.2f} s in {PHYSICS[1]} calls "
-                  f"({PHYSICS[0] / calls * 1e6:.0f} us a call); waits: {waits}", flush=True)
+            print(
+                f"rank {self.group.rank}: physics {PHYSICS[0]:.2f} s in {PHYSICS[1]} calls "
+                f"({PHYSICS[0] / calls * 1e6:.0f} us a call); waits: {waits}",
+                flush=True,
+            )
         return finish(self)
+
     return reporting
 
 
@@ -69,6 +76,7 @@ def _patch(loop) -> None:
     import mujoco.batch
 
     from calnet_core import parallel
+
     mujoco.batch.Batch.step = _timed_step(mujoco.batch.Batch.step)
     parallel.Group.pipeline = _named("pipeline", parallel.Group.pipeline)
     parallel.Group.allgather = _named("allgather", parallel.Group.allgather)
@@ -90,6 +98,7 @@ class _Hook(importlib.abc.MetaPathFinder):
         def exec_and_patch(module):
             run(module)
             _patch(module)
+
         spec.loader.exec_module = exec_and_patch
         return spec
 
