@@ -2,14 +2,12 @@
 
 import sys
 
+from calnet_core.adapters.gym_env import CalnetEnv, CalnetVectorEnv, make_env, register_envs
 from calnet_core.api import attribute as _attribute
 from calnet_core.api import hookspecs as _hookspecs
 from calnet_core.api import roadmap as _roadmap
 from calnet_core.api import robot as _robot
 from calnet_core.api import sim as _sim
-from calnet_core.util import checks as _checks
-from calnet_core.util import errors as _errors
-from calnet_core.adapters.gym_env import CalnetEnv, CalnetVectorEnv, make_env, register_envs
 from calnet_core.api.attribute import Attribute, AttributeParams, AttributeStep
 from calnet_core.api.hookspecs import PLUGIN_API, hookimpl
 from calnet_core.api.robot import Robot, RobotParams, StateField
@@ -18,6 +16,8 @@ from calnet_core.tasks.compose import ComposedTask, compose
 from calnet_core.tasks.env import BatchEnv
 from calnet_core.tasks.registry import get_registry, load_registry
 from calnet_core.tasks.task import AttributeSpec, TaskSpec, simple_task
+from calnet_core.util import checks as _checks
+from calnet_core.util import errors as _errors
 from calnet_core.util.checks import Coordinate, Position
 from calnet_core.util.errors import (
     ActionError,

@@ -12,8 +12,8 @@ import json
 import sys
 from pathlib import Path
 
-from calnet_core.cascade.chain import Cascade
 from calnet_core.apps.composition import Cell, ModuleSet, alone_rates, meets_targets
+from calnet_core.cascade.chain import Cascade
 from calnet_core.cascade.evaluate import evaluate
 
 HERE = Path(__file__).parent

@@ -14,8 +14,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "examples"))
 from test_time_variants import state_slice
 
-from calnet_core.cascade.chain import Cascade, presence_mask
 from calnet_core.apps.composition import ModuleSet
+from calnet_core.cascade.chain import Cascade, presence_mask
 from calnet_core.cascade.evaluate import evaluate
 
 

@@ -6,8 +6,8 @@ python docs/results/composition/reverse_binding_s21.py "DIR/{attr}.safetensors"
 
 import sys
 
-from calnet_core.cascade.chain import Cascade
 from calnet_core.apps.composition import ModuleSet
+from calnet_core.cascade.chain import Cascade
 from calnet_core.cascade.evaluate import evaluate
 
 

@@ -13,8 +13,8 @@ import sys
 
 import torch
 
-from calnet_core.cascade.chain import Cascade, presence_mask
 from calnet_core.apps.composition import ModuleSet
+from calnet_core.cascade.chain import Cascade, presence_mask
 from calnet_core.cascade.evaluate import evaluate
 
 

@@ -20,8 +20,8 @@ import torch
 from torch.utils.cpp_extension import load_inline
 
 from calnet_core.learn.lean import LeanUpdater, _Stats
-from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 from calnet_core.learn.ppo import PPOConfig
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from step_parts_s25 import best_us  # the one-off beside this one: the fastest of five rounds, in us

@@ -5,8 +5,8 @@ import sys
 
 import torch
 
-from calnet_core.cascade.chain import load_cascade
 from calnet_core.apps.composition import composition_task
+from calnet_core.cascade.chain import load_cascade
 from calnet_core.cascade.evaluate import evaluate
 
 torch.set_num_threads(1)

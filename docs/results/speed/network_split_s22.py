@@ -23,8 +23,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from update_gather_s19 import case
 
-from calnet_core.learn.lean import LeanUpdater
 from calnet_core.learn.group import channel_sizes, context, join_group, make_group
+from calnet_core.learn.lean import LeanUpdater
 from calnet_core.learn.ppo import PPOConfig, Rollout
 
 

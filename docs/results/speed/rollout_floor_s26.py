@@ -20,8 +20,8 @@ import numpy as np
 import torch
 
 from calnet_core.learn.config import default_base_task
-from calnet_core.tasks.env import BatchEnv
 from calnet_core.policy.module import PolicyModule
+from calnet_core.tasks.env import BatchEnv
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import python_per_call_s26 as per_call  # the one-off beside this one

@@ -21,11 +21,11 @@ import torch
 import calnet_core
 from calnet_core.learn.collector import Collector
 from calnet_core.learn.config import TrainConfig, default_base_task, defaults_for
-from calnet_core.tasks.env import BatchEnv
 from calnet_core.learn.lean import LeanUpdater
+from calnet_core.learn.ppo import PPOConfig
 from calnet_core.policy.module import PolicyModule
 from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
-from calnet_core.learn.ppo import PPOConfig
+from calnet_core.tasks.env import BatchEnv
 
 BASE = Path(__file__).resolve().parents[3] / "examples" / "modules" / "ball2d_base.safetensors"
 

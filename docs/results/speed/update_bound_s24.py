@@ -12,8 +12,8 @@ import time
 import torch
 
 from calnet_core.learn.lean import LeanUpdater
-from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 from calnet_core.learn.ppo import PPOConfig, Rollout
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 
 OBS, ACT, T, N, M, EPOCHS = 12, 2, 64, 64, 1024, 10
 

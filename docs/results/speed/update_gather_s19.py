@@ -20,8 +20,8 @@ from pathlib import Path
 import torch
 
 from calnet_core import lean
-from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 from calnet_core.learn.ppo import PPOConfig, Rollout
+from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 
 ROOT = Path(__file__).resolve().parents[3]
 BEFORE = sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else "7e58954"
