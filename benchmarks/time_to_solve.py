@@ -73,7 +73,6 @@ def finish(start: float, steps: int, first_pass: bool, stopped_at: float | None,
 
 def calnet_base(
     seed: int,
-    update: str,
     config: str = "base.toml",
     workers: int = 1,
     sets: list[str] | None = None,
@@ -88,7 +87,6 @@ def calnet_base(
         [
             f"seed={seed}",
             "checkpoint_every=0",
-            f"ppo.update={update}",
             f"workers={workers}",
             *(stop_rule(chunk, episodes, stop_seed, "success") if chunk else []),
             *(sets or []),
@@ -109,7 +107,6 @@ def calnet_base(
 def calnet_obstacle(
     seed: int,
     steps: int,
-    update: str,
     workers: int = 1,
     sets: list[str] | None = None,
     chunk: int = 0,
@@ -129,7 +126,6 @@ def calnet_obstacle(
             "checkpoint_every=0",
             f"total_steps={steps}",
             f"min_steps={steps}",
-            f"ppo.update={update}",
             f"workers={workers}",
             *(stop_rule(chunk, episodes, stop_seed, "clean_success", own_stop) if chunk else []),
             *(sets or []),
@@ -220,7 +216,6 @@ def main() -> None:
     parser.add_argument("--no-stop", action="store_true", help="calnet trains its whole budget (no evaluations)")
     parser.add_argument("--only", choices=["base", "obstacle"], default=None)
     parser.add_argument("--who", choices=["calnet", "sb3", "both"], default="both")
-    parser.add_argument("--update", choices=["lean", "reference"], default="lean", help="calnet's PPO update")
     parser.add_argument(
         "--protocol",
         choices=["first-pass", "held-out"],
@@ -259,7 +254,7 @@ def main() -> None:
             label = f"{args.base_config}, {args.workers} worker{'s' * (args.workers > 1)}, {rule}" + "".join(f", {x}" for x in args.sets)
             report(
                 f"calnet train base ({label})",
-                [calnet_base(s, args.update, args.base_config, args.workers, args.sets, chunk, stop, first) for s in seeds],
+                [calnet_base(s, args.base_config, args.workers, args.sets, chunk, stop, first) for s in seeds],
             )
         if args.who != "calnet":
             report(
@@ -274,10 +269,7 @@ def main() -> None:
             )
             report(
                 f"calnet obstacle module ({label})",
-                [
-                    calnet_obstacle(s, args.obstacle_steps, args.update, args.workers, args.sets, chunk, stop, first, args.obstacle_config)
-                    for s in seeds
-                ],
+                [calnet_obstacle(s, args.obstacle_steps, args.workers, args.sets, chunk, stop, first, args.obstacle_config) for s in seeds],
             )
         # the reward of the module's training: shaped reaching, and the obstacle as its config trains
         # it (a collision ends the episode and costs its collision_penalty)

@@ -8,13 +8,18 @@ from __future__ import annotations
 
 import argparse
 import copy
+import sys
 import time
+from pathlib import Path
 
 import torch
 
 from calnet_core.learn.lean import LeanUpdater
-from calnet_core.learn.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.learn.ppo import PPOConfig, Rollout
 from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from ppo_oracle import ppo_update
 
 
 def main() -> None:

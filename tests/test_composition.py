@@ -6,12 +6,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from ppo_oracle import ppo_update
 
 from calnet_core.apps.composition import Cell, ModuleSet, alone_rates, composition_task, composition_tasks, meets_targets
 from calnet_core.cascade.evaluate import EvalReport, Mean, Rate
 from calnet_core.learn.config import CompensateConfig, TrainConfig
 from calnet_core.learn.perturbation import PrevActionPerturbation
-from calnet_core.learn.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.learn.ppo import PPOConfig, Rollout
 from calnet_core.policy.module import PolicyModule
 from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 

@@ -4,9 +4,10 @@ import copy
 
 import pytest
 import torch
+from ppo_oracle import ppo_update
 
 from calnet_core.learn.lean import LeanUpdater
-from calnet_core.learn.ppo import PPOConfig, Rollout, ppo_update
+from calnet_core.learn.ppo import PPOConfig, Rollout
 from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 
 
@@ -37,6 +38,7 @@ def make_case(net: NetConfig, seed: int = 0, steps: int = 32, envs: int = 16, ob
             "output_l2": 0.1,
         },
         {"net": {"activation": "relu", "hidden": [32, 16, 8]}, "ppo": {"normalize_advantages": False, "clip_range": 0.05}},
+        {"net": {"activation": "elu", "gate": True}, "ppo": {"clip_value": 0.5}, "gate_sparsity": 0.02},
     ],
 )
 def test_lean_update_matches_the_reference(case):
@@ -82,9 +84,19 @@ def test_lean_update_moves_the_parameters_and_keeps_them_views_of_one_buffer():
 def test_lean_update_refuses_an_activation_it_does_not_know():
     from calnet_core.util.errors import ConfigError
 
-    policy, value, *_ = make_case(NetConfig(activation="elu"))
-    with pytest.raises(ConfigError, match="set ppo.update = 'reference'"):
+    policy, value, *_ = make_case(NetConfig())
+    policy.mean[1] = torch.nn.Sigmoid()  # no NetConfig makes it: a network built by hand
+    with pytest.raises(ConfigError, match="expects tanh, relu or elu networks, found another activation"):
         LeanUpdater(policy, value, 1e-3)
+
+
+def test_a_config_that_names_the_one_update_loads_and_the_removed_one_is_refused():
+    from calnet_core.learn.config import TrainConfig, defaults_for
+    from calnet_core.util.errors import ConfigError
+
+    assert "update" not in TrainConfig.load(None, ["ppo.update='lean'"], defaults_for("base")).ppo.model_dump()
+    with pytest.raises(ConfigError, match="the autograd update was removed"):
+        TrainConfig.load(None, ["ppo.update='reference'"], defaults_for("base"))
 
 
 def test_flat_adam_takes_torch_adams_steps_and_resumes_from_either_state():

@@ -214,7 +214,6 @@ def test_a_worker_that_ends_stops_the_others_with_an_error_not_a_hang():
         (["workers=3"], "ppo.num_envs must be a multiple of workers = 3, found 16"),
         (["workers=2", "ppo.minibatch_size=255"], "ppo.minibatch_size must be a multiple of workers = 2, found 255"),
         (["workers=2", "ppo.overlap=true"], "workers > 1 and ppo.overlap = true do not go together"),
-        (["workers=2", "ppo.update='reference'"], "workers > 1 expects ppo.update = 'lean', found 'reference'"),
         (
             ["workers=4", "worker_split='networks'"],
             "worker_split = 'networks' splits the update between the policy and the value network: expected workers = 2, found 4",

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 import torch
+from ppo_oracle import ppo_update
 
 from calnet_core.learn.curriculum import Curriculum, CurriculumConfig
-from calnet_core.learn.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ppo_update, ramp
+from calnet_core.learn.ppo import PPOConfig, Rollout, compute_gae, learning_rate_at, ramp
 from calnet_core.policy.nets import GaussianPolicy, NetConfig, RunningNorm, ValueNet, gaussian_log_prob
 from calnet_core.tasks.episodes import Episodes
 

@@ -168,8 +168,6 @@ class TrainConfig(BaseModel):
                 "workers > 1 and ppo.normalize_rewards = true do not go together yet (each process "
                 "would scale by its own returns); expected one of them"
             )
-        if ppo.update != "lean":
-            raise ValueError(f"workers > 1 expects ppo.update = 'lean', found {ppo.update!r}")
         if self.worker_split == "networks" and self.workers != 2:
             raise ValueError(
                 "worker_split = 'networks' splits the update between the policy and the value network: "

@@ -1,11 +1,12 @@
-"""A lean PPO update: the same update as ``calnet_core.learn.ppo.ppo_update``, with the backward pass
-written out for the MLPs instead of autograd's, every parameter a view into one flat buffer (one
-Adam step over it, one gradient norm), and no host synchronisation per minibatch.
+"""PPO's update: the clipped surrogate, the value loss, the entropy bonus and the compensate
+regularizers, with the backward pass written out for the MLPs instead of autograd's, every
+parameter a view into one flat buffer (one Adam step over it, one gradient norm), and no host
+synchronisation per minibatch.
 
-For the small MLPs of this project on a CPU, the reference update is bound by per-op dispatch and
-autograd bookkeeping, not by arithmetic; this one issues a few large ops per layer. It computes
-the same loss and the same gradients (tests/test_lean.py checks it against the reference within
-float32 tolerance), so it is a drop-in choice (``ppo.update = "lean"``).
+For the small MLPs of this project on a CPU, an autograd update is bound by per-op dispatch and
+autograd bookkeeping, not by arithmetic; this one issues a few large ops per layer. The readable
+autograd version of the same update lives in ``tests/ppo_oracle.py``, and tests/test_lean.py
+checks this one against it (the same loss and gradients within float32 tolerance).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from calnet_core.learn.ppo import PPOConfig, Rollout, explained_variance
 from calnet_core.policy.nets import GaussianPolicy, ValueNet
 from calnet_core.util.errors import ConfigError
 
-SUPPORTED_ACTIVATIONS = (nn.Tanh, nn.ReLU)
+SUPPORTED_ACTIVATIONS = (nn.Tanh, nn.ReLU, nn.ELU)
 _ONE, _MINUS_ONE = torch.tensor(1.0), torch.tensor(-1.0)  # 0-dim operands of the in-place activation steps
 _HALF_LOG_2_PI_E = 0.5 * math.log(2 * math.pi * math.e)  # a Gaussian's entropy per dimension, less log_std
 
@@ -32,7 +33,7 @@ def _linears(seq: nn.Sequential) -> list[nn.Linear]:
 
 
 def supported(policy: GaussianPolicy, value: ValueNet) -> bool:
-    """Whether the lean update can run these networks (tanh or ReLU MLPs)."""
+    """Whether the update can run these networks (tanh, ReLU or ELU MLPs)."""
     seqs = [policy.mean, value.net] + ([policy.gate] if policy.gate is not None else [])
     return all(isinstance(m, (nn.Linear, *SUPPORTED_ACTIVATIONS)) for seq in seqs for m in seq)
 
@@ -49,7 +50,8 @@ class _MLP:
         self.weights_t = [w.t() for w in self.weights]
         self.biases = [lin.bias.detach() for lin in self.layers]
         acts = [m for m in seq if not isinstance(m, nn.Linear)]
-        self.tanh = bool(acts) and isinstance(acts[0], nn.Tanh)
+        self.activation = "tanh" if not acts or isinstance(acts[0], nn.Tanh) else "relu" if isinstance(acts[0], nn.ReLU) else "elu"
+        self.tanh = self.activation == "tanh"
         self.scratch: dict[tuple[int, torch.Size], torch.Tensor] = {}  # 1 - h^2 of each hidden layer
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
@@ -61,8 +63,10 @@ class _MLP:
 
     def hidden(self, i: int, x: torch.Tensor) -> torch.Tensor:
         """Hidden layer ``i``: its linear map and activation."""
-        if not self.tanh:
+        if self.activation == "relu":
             return torch.addmm(self.biases[i], x, self.weights_t[i]).clamp_(min=0.0)
+        if self.activation == "elu":
+            return torch.nn.functional.elu(torch.addmm(self.biases[i], x, self.weights_t[i]))
         # tanh z = 2 sigmoid(2 z) - 1: within 2e-7 of torch.tanh, which took 2.6x as long at
         # 1024 x 64 (benchmarks/lean_kernels.py); 2 z comes out of the addmm exactly
         s = torch.addmm(self.biases[i], x, self.weights_t[i], beta=2.0, alpha=2.0).sigmoid_()
@@ -93,8 +97,10 @@ class _MLP:
                         self.scratch[key] = torch.empty_like(h)
                     hh = torch.mul(h, h, out=self.scratch[key])
                     d = d.mul_(torch.sub(_ONE, hh, out=hh))
-                else:
+                elif self.activation == "relu":
                     d = d.mul_(h > 0)
+                else:  # elu'(z) = 1 for z > 0, else exp(z) = h + 1
+                    d = d.mul_(torch.where(h > 0, _ONE, h + 1))
 
 
 def _rows(order: torch.Tensor, *tensors: torch.Tensor) -> list[torch.Tensor]:
@@ -218,7 +224,7 @@ class LeanUpdater:
 
     def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float, group: Group | None = None, split: str = "data"):
         if not supported(policy, value):
-            raise ConfigError("ppo.update = 'lean' expects tanh or relu networks, found another activation; set ppo.update = 'reference'")
+            raise ConfigError("PPO's update expects tanh, relu or elu networks, found another activation")
         if split not in ("data", "networks"):
             raise ConfigError(f"worker_split expects 'data' or 'networks', found {split!r}")
         if group is not None and split == "networks" and group.size != 2:
@@ -275,7 +281,7 @@ class LeanUpdater:
         gate_sparsity: float = 0.0,
         output_l2: float = 0.0,
     ) -> dict[str, float]:
-        """``config.epochs`` passes of clipped-surrogate minibatch updates, as ``ppo_update``.
+        """``config.epochs`` passes of clipped-surrogate minibatch updates.
         Split by networks, ``rollout`` is this process's share and ``generator`` draws the
         minibatch order, which must be the same in both processes."""
         with torch.no_grad():

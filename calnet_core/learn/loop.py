@@ -1,6 +1,6 @@
 """The PPO loop: collect a rollout, update, and apply Algorithm 1, once per iteration.
 
-The rollout is ``calnet_core.learn.collector``'s; the update ``calnet_core.learn.ppo``'s (or ``lean``'s). This
+The rollout is ``calnet_core.learn.collector``'s; the update ``calnet_core.learn.lean``'s. This
 file holds ``Training``, one training between its iterations (the schedules of an iteration:
 learning rate, compensate weight, action penalty; the curriculum step; the metrics row; the
 stopping rule), and ``run_ppo``, the loop around it: evaluations, logging, checkpoints, Ctrl-C.
@@ -33,7 +33,7 @@ from calnet_core.learn.config import TrainConfig
 from calnet_core.learn.curriculum import Curriculum
 from calnet_core.learn.group import Group, WorkerError
 from calnet_core.learn.lean import LeanUpdater
-from calnet_core.learn.ppo import ReferenceUpdater, learning_rate_at, ramp
+from calnet_core.learn.ppo import learning_rate_at, ramp
 from calnet_core.learn.runlog import ProgressHook, RunLog
 from calnet_core.learn.state import TrainState, load_optimizer_state, optimizer_state
 from calnet_core.policy.module import ModuleMeta, PolicyModule
@@ -136,12 +136,7 @@ class Training:
         source.set_random_level(self.curriculum.level, config.curriculum.init_mode)
         module.train()
         module.requires_grad_(True)
-        if ppo.update == "lean":
-            self.updater: LeanUpdater | ReferenceUpdater = LeanUpdater(
-                module.policy, module.value, ppo.learning_rate, group, config.worker_split
-            )
-        else:
-            self.updater = ReferenceUpdater(module.policy, module.value, ppo.learning_rate)
+        self.updater = LeanUpdater(module.policy, module.value, ppo.learning_rate, group, config.worker_split)
         comp = config.compensate
         self.regularizers = {
             "gate_sparsity": comp.gate_sparsity if self.compensate else 0.0,

@@ -1,19 +1,19 @@
-"""PPO with GAE, as small typed functions: the rollout buffer, GAE, one update, the schedules.
+"""PPO with GAE, as small typed pieces: the hyperparameters, the rollout buffer, GAE, the schedules.
 
-The loop that calls them (collect a rollout, update, adjust the curriculum) is in
-``calnet_core.learn.loop``; these functions know nothing of calnet's tasks and are unit-tested alone.
+The update is ``calnet_core.learn.lean``'s; the loop that calls them all (collect a rollout,
+update, adjust the curriculum) is in ``calnet_core.learn.loop``. These pieces know nothing of
+calnet's tasks and are unit-tested alone.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from pydantic import BaseModel, Field, model_validator
 
-from calnet_core.policy.nets import GaussianPolicy, ValueNet, gaussian_log_prob
 from calnet_core.util.checks import MAX_ENVS, STRICT
 
 MAX_BATCH = 4_194_304  # transitions in one rollout: about 1 GB of float32 at 64 floats each
@@ -46,16 +46,22 @@ class PPOConfig(BaseModel):
     reward_clip: float = Field(10.0, gt=0, description="the clip of normalized rewards (normalize_rewards)")
     normalize_advantages: bool = True
     target_kl: float | None = Field(None, gt=0, description="stop an update's epochs early past this KL")
-    update: Literal["lean", "reference"] = Field(
-        "lean",
-        description="'lean': hand-written backward over one flat buffer (calnet_core.learn.lean, the same update, "
-        "faster); 'reference': autograd and per-parameter Adam",
-    )
     overlap: bool = Field(
         False,
         description="collect the next rollout while the learner updates (a thread; the "
         "policy that acts is one update behind); a seed still fixes the result",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_update(cls, data: Any) -> Any:
+        """Older configs and module files name ``update = "lean"``, once one of two updates; it is
+        the only one now, and the field is accepted and dropped."""
+        if isinstance(data, dict) and "update" in data:
+            data = dict(data)
+            if data.pop("update") != "lean":
+                raise ValueError("ppo.update: the autograd update was removed, PPO has one update (the lean one); drop the field")
+        return data
 
     @model_validator(mode="after")
     def _minibatch(self) -> PPOConfig:
@@ -140,106 +146,3 @@ def ramp(initial: float, steps_done: int, ramp_steps: int) -> float:
 def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:
     var = target.var()
     return float("nan") if var == 0 else float(1.0 - (target - predicted).var() / var)
-
-
-def ppo_update(
-    policy: GaussianPolicy,
-    value: ValueNet,
-    optimizer: torch.optim.Optimizer,
-    rollout: Rollout,
-    advantages: torch.Tensor,
-    returns: torch.Tensor,
-    config: PPOConfig,
-    generator: torch.Generator,
-    gate_sparsity: float = 0.0,
-    output_l2: float = 0.0,
-) -> dict[str, float]:
-    """``config.epochs`` passes of clipped-surrogate minibatch updates over one rollout.
-
-    ``gate_sparsity`` adds ``gate_sparsity * mean g(s)`` to the loss of a gated policy: the gate
-    closes wherever opening it does not pay in advantage. ``output_l2`` adds
-    ``output_l2 * mean ||mean action||^2``: a compensate module's output is pulled to zero
-    wherever the advantage does not hold it up."""
-    flat = lambda x: x.reshape(-1, *x.shape[2:])  # noqa: E731 - (T, N, ...) -> (T*N, ...)
-    p_in, v_in, acts = flat(rollout.policy_in), flat(rollout.value_in), flat(rollout.actions)
-    old_logp, old_v, adv, ret = flat(rollout.log_probs), flat(rollout.values), flat(advantages), flat(returns)
-    n = p_in.shape[0]
-    params = [*policy.parameters(), *value.parameters()]
-    stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "approx_kl": [], "clip_fraction": []}
-    stop = False
-    for _ in range(config.epochs):
-        order = torch.randperm(n, generator=generator)
-        for start in range(0, n - config.minibatch_size + 1, config.minibatch_size):
-            idx = order[start : start + config.minibatch_size]
-            mean, gate = policy.mean_and_gate(p_in[idx])
-            logp = gaussian_log_prob(mean, policy.log_std, acts[idx])
-            log_ratio = logp - old_logp[idx]
-            ratio = log_ratio.exp()
-            mb_adv = adv[idx]
-            if config.normalize_advantages:
-                mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
-            surrogate = torch.max(-mb_adv * ratio, -mb_adv * ratio.clamp(1 - config.clip_range, 1 + config.clip_range))
-            policy_loss = surrogate.mean()
-            v = value(v_in[idx])
-            if config.clip_value is not None:
-                v_clipped = old_v[idx] + (v - old_v[idx]).clamp(-config.clip_value, config.clip_value)
-                value_loss = 0.5 * torch.max((v - ret[idx]).square(), (v_clipped - ret[idx]).square()).mean()
-            else:
-                value_loss = 0.5 * (v - ret[idx]).square().mean()
-            entropy = policy.entropy()
-            loss = policy_loss + config.vf_coef * value_loss - config.ent_coef * entropy
-            if gate is not None:
-                stats.setdefault("gate", []).append(float(gate.detach().mean()))
-                if gate_sparsity:
-                    loss = loss + gate_sparsity * gate.mean()
-            if output_l2:
-                loss = loss + output_l2 * mean.square().sum(-1).mean()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(params, config.max_grad_norm)
-            optimizer.step()
-            with torch.no_grad():
-                approx_kl = float(((ratio - 1) - log_ratio).mean())  # the low-variance k3 estimator
-                stats["approx_kl"].append(approx_kl)
-                stats["clip_fraction"].append(float(((ratio - 1).abs() > config.clip_range).float().mean()))
-            stats["policy_loss"].append(policy_loss.item())
-            stats["value_loss"].append(value_loss.item())
-            stats["entropy"].append(entropy.item())
-            if config.target_kl is not None and approx_kl > 1.5 * config.target_kl:
-                stop = True
-                break
-        if stop:
-            break
-    out = {k: float(np.mean(v)) for k, v in stats.items()}
-    out["explained_variance"] = explained_variance(old_v, ret)
-    return out
-
-
-class ReferenceUpdater:
-    """``ppo_update`` with its Adam optimizer, behind the interface of ``calnet_core.learn.lean.LeanUpdater``."""
-
-    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float):
-        self.policy, self.value = policy, value
-        params = [*policy.parameters(), *value.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=learning_rate, eps=1e-5, fused=True)  # fused: fewer small CPU ops
-
-    def set_learning_rate(self, lr: float) -> None:
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-
-    def release(self) -> None:
-        """Nothing to give back: the parameters keep their own storage (``LeanUpdater.release``)."""
-
-    def update(
-        self,
-        rollout: Rollout,
-        advantages: torch.Tensor,
-        returns: torch.Tensor,
-        config: PPOConfig,
-        generator: torch.Generator,
-        gate_sparsity: float = 0.0,
-        output_l2: float = 0.0,
-    ) -> dict[str, float]:
-        return ppo_update(
-            self.policy, self.value, self.optimizer, rollout, advantages, returns, config, generator, gate_sparsity, output_l2
-        )
