@@ -46,7 +46,7 @@ def costs(envs: int, repeats: int) -> dict[str, float]:
     env = BatchEnv(default_base_task("ball2d"), num_envs=envs, seed=0, nthread=cfg.nthread)
     module = new_module(env, "reaching", "base", cfg, load_registry())
     generator = torch.Generator().manual_seed(0)
-    collector = Collector(env, module, cfg, None, generator)
+    collector = Collector(env, module, cfg.ppo, cfg.compensate, cfg.seed, None, generator)
     updater = LeanUpdater(module.policy, module.value, cfg.ppo.learning_rate)
     rollout = collector.collect(1.0, 0.0)
     actions = np.random.default_rng(0).uniform(-1.0, 1.0, (steps, envs, 2))

@@ -91,6 +91,7 @@ def test_show_refuses_a_negative_step_count():
     _fails(["show", "--steps", "-5"], "'--steps'")
 
 
+@pytest.mark.slow
 def test_force_starts_a_run_folder_clean_and_never_deletes_foreign_files(tmp_path):
     run = tmp_path / "run"
     args = [

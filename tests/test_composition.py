@@ -136,6 +136,7 @@ def test_braking_is_the_part_of_the_output_against_the_previous_action():
     torch.testing.assert_close(braking(out, prev), torch.tensor([0.3, 0.0, 0.0, 0.0, 1.0]))
 
 
+@pytest.mark.slow
 def test_penalty_options_are_validated_and_the_schedule_is_followed():
     from calnet_core.learn.config import defaults_for
     from calnet_core.learn.train import train_attribute, train_base
@@ -295,6 +296,7 @@ def tiny_set():
     return out
 
 
+@pytest.mark.slow
 def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragility(tiny_set, tmp_path):
     from calnet_core.cascade.assemble import assemble
     from calnet_core.cascade.chain import load_cascade
@@ -318,6 +320,7 @@ def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragili
     assert assemble(base, [speed, obstacle], task).order == {"rule": "given"}
 
 
+@pytest.mark.slow
 def test_auto_order_tries_the_orders_of_modules_whose_fragilities_it_cannot_tell_apart(tiny_set):
     from calnet_core.cascade import ordering
     from calnet_core.cascade.assemble import assemble
@@ -352,6 +355,7 @@ def test_fragility_of_the_shipped_modules_puts_the_speed_limit_last():
     assert frag["speed_limit"] > frag["obstacle"] + 0.2
 
 
+@pytest.mark.slow
 def test_search_order_tries_every_order_and_keeps_the_best(tiny_set):
     from calnet_core.cascade import ordering
     from calnet_core.cascade.assemble import assemble

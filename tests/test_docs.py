@@ -105,6 +105,7 @@ def test_the_entry_point_tables_parse():
         assert re.fullmatch(r"[a-z_]+(\.[a-z_]+)+", target)  # a module path, the plugin object
 
 
+@pytest.mark.slow
 def test_the_config_and_the_commands_run(registry, tmp_path, monkeypatch):
     (config,) = [b for b in blocks("toml") if "[attribute]" in b]
     TrainConfig.load(None, None, {**defaults_for("attribute"), **tomllib.loads(config)})  # validates whole

@@ -32,6 +32,7 @@ def weights(result) -> dict[str, torch.Tensor]:
     return {k: v.clone() for k, v in result.module.state_dict().items()}
 
 
+@pytest.mark.slow
 def test_evaluations_are_rows_of_the_metrics_and_leave_the_training_as_it_was(tmp_path):
     plain = train_base(base_config("total_steps=20480"), progress=False)
     watched = train_base(base_config("total_steps=20480", "eval.every=8192", "eval.episodes=20"), tmp_path / "run", progress=False)
@@ -49,6 +50,7 @@ def test_evaluations_are_rows_of_the_metrics_and_leave_the_training_as_it_was(tm
     assert not any("eval_success" in r for r in plain.metrics)
 
 
+@pytest.mark.slow
 def test_training_stops_at_the_first_evaluation_that_passes(tmp_path):
     cfg = base_config("total_steps=300000", "eval.every=8192", "eval.episodes=40", "eval.metric='success'", "eval.stop_at=0.9")
     result = train_base(cfg, tmp_path / "run", progress=False)
@@ -60,6 +62,7 @@ def test_training_stops_at_the_first_evaluation_that_passes(tmp_path):
     assert meta.evaluation is not None and meta.evaluation["success"] == rows[-1]["eval_success"]
 
 
+@pytest.mark.slow
 def test_two_workers_stop_together_at_the_evaluation_that_passes(tmp_path):
     cfg = base_config("total_steps=300000", "workers=2", "eval.every=8192", "eval.episodes=40", "eval.metric='success'", "eval.stop_at=0.9")
     result = train_base(cfg, progress=False)  # a worker that did not stop would hang or fail the weights check
@@ -67,6 +70,7 @@ def test_two_workers_stop_together_at_the_evaluation_that_passes(tmp_path):
     assert result.metrics[-1]["eval_success"] >= 0.9
 
 
+@pytest.mark.slow
 def test_a_compensate_module_is_evaluated_in_its_cascade_and_the_best_cascade_kept(tmp_path):
     cfg = TrainConfig.load(
         None, [*FAST, "total_steps=8192", "eval.every=4096", "eval.episodes=10", "attribute.name='obstacle'"], defaults_for("attribute")
@@ -98,6 +102,7 @@ def test_bad_evaluation_settings_are_refused_in_one_line(sets, message):
     assert message in str(info.value) and "\n" not in str(info.value)
 
 
+@pytest.mark.slow
 def test_an_evaluation_task_that_does_not_fit_is_refused_before_training(tmp_path):
     other = TaskSpec.from_dict({"robot": "arm2d", "attributes": [{"name": "reaching"}]}, where="test")
     cfg = base_config("total_steps=4096", "eval.every=2048").model_copy(deep=True)
@@ -108,6 +113,7 @@ def test_an_evaluation_task_that_does_not_fit_is_refused_before_training(tmp_pat
     assert not (tmp_path / "run" / "metrics.jsonl").exists() or not (tmp_path / "run" / "metrics.jsonl").read_text()
 
 
+@pytest.mark.slow
 def test_the_monolithic_baseline_is_evaluated_as_a_flat_policy(tmp_path):
     from calnet_core.learn.train import train_flat
 
@@ -119,6 +125,7 @@ def test_the_monolithic_baseline_is_evaluated_as_a_flat_policy(tmp_path):
     assert PolicyModule.load(tmp_path / "run" / "best.safetensors").meta.scope == "task"
 
 
+@pytest.mark.slow
 def test_a_gymnasium_id_is_evaluated_on_its_return_only():
     cfg = TrainConfig.load(
         None,

@@ -56,6 +56,7 @@ def trained(tmp_path_factory):
     return {"root": root, "base": base, "obstacle": obstacle, "base_file": base_file, "base_before": before}
 
 
+@pytest.mark.slow
 def test_run_folder_has_config_metrics_checkpoints_and_module(trained):
     run = trained["root"] / "obstacle"
     for name in ("config.toml", "metrics.jsonl", "metrics.csv", "module.safetensors", "cascade.safetensors"):
@@ -74,6 +75,7 @@ def test_run_folder_has_config_metrics_checkpoints_and_module(trained):
     assert TrainConfig.load(run / "config.toml").attribute.name == "obstacle"
 
 
+@pytest.mark.slow
 def test_module_metadata_records_what_made_it(trained):
     meta = PolicyModule.load(trained["root"] / "obstacle" / "module.safetensors").meta
     assert meta.kind == "compensate" and meta.robot == "ball2d" and meta.control == "position"
@@ -87,6 +89,7 @@ def test_module_metadata_records_what_made_it(trained):
     assert meta.random_level is not None
 
 
+@pytest.mark.slow
 def test_earlier_modules_stay_bit_identical(trained):
     after = trained["obstacle"].cascade.modules[0].tensors()
     before = trained["base_before"]
@@ -98,6 +101,7 @@ def test_earlier_modules_stay_bit_identical(trained):
         assert torch.equal(before[k], reloaded[k]), k
 
 
+@pytest.mark.slow
 def test_cascade_action_is_the_clipped_weighted_sum(trained):
     cascade = trained["obstacle"].cascade
     base, comp = cascade.modules
@@ -111,6 +115,7 @@ def test_cascade_action_is_the_clipped_weighted_sum(trained):
     torch.testing.assert_close(cascade.act(obs), expected)
 
 
+@pytest.mark.slow
 def test_zero_shot_assembly_binds_one_module_twice_and_evaluates(trained, tmp_path):
     task = TaskSpec.from_dict(TWO_OBSTACLES)
     cascade = assemble(trained["base"].module, [trained["obstacle"].module], task)
@@ -135,6 +140,7 @@ def test_zero_shot_assembly_binds_one_module_twice_and_evaluates(trained, tmp_pa
     assert evaluate(loaded, episodes=12, num_envs=4) == report  # deterministic actions, one seed: the same episodes
 
 
+@pytest.mark.slow
 def test_assembly_without_a_task_appends_one_instance_per_module(trained):
     cascade = assemble(trained["base"].module, [trained["obstacle"].module] * 2)
     assert [a.name for a in cascade.task.attributes] == ["reaching", "obstacle", "obstacle"]
@@ -147,6 +153,7 @@ def _with_meta(module, **changes):
     return copy
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("changes", "message"),
     [
@@ -161,6 +168,7 @@ def test_assembler_refuses_modules_that_do_not_fit(trained, changes, message):
         assemble(trained["base"].module, [bad], TaskSpec.from_dict(TWO_OBSTACLES))
 
 
+@pytest.mark.slow
 def test_assembler_refuses_a_wrong_state_space(trained):
     meta = trained["obstacle"].module.meta
     bad = PolicyModule(meta.model_copy(update={"state_fields": [*meta.state_fields[:-1], ("obstacle_size", 1)]}))
@@ -168,6 +176,7 @@ def test_assembler_refuses_a_wrong_state_space(trained):
         assemble(trained["base"].module, [bad], TaskSpec.from_dict(TWO_OBSTACLES))
 
 
+@pytest.mark.slow
 def test_assembler_refuses_unused_modules_and_wrong_order(trained):
     reaching_only = TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}]})
     with pytest.raises(IncompatibleError, match="have no instance in the task"):
@@ -176,6 +185,7 @@ def test_assembler_refuses_unused_modules_and_wrong_order(trained):
         assemble(trained["obstacle"].module, [])
 
 
+@pytest.mark.slow
 def test_bad_module_files_give_one_line_errors(trained, tmp_path):
     good = (trained["root"] / "base" / "module.safetensors").read_bytes()
     cut = tmp_path / "cut.safetensors"
@@ -202,6 +212,7 @@ def test_bad_module_files_give_one_line_errors(trained, tmp_path):
         load_cascade(trained["root"] / "obstacle" / "module.safetensors")
 
 
+@pytest.mark.slow
 def test_same_seed_same_weights_other_seed_other_weights():
     runs = [train_base(tiny("base", f"seed={s}"), progress=False).module.tensors() for s in (3, 3, 4)]
     for k in runs[0]:
@@ -209,6 +220,7 @@ def test_same_seed_same_weights_other_seed_other_weights():
     assert any(not torch.equal(runs[0][k], runs[2][k]) for k in runs[0] if "count" not in k)
 
 
+@pytest.mark.slow
 def test_state_only_compensate_network_has_no_action_input(trained):
     result = train_attribute(
         tiny("attribute", 'attribute={name="obstacle"}', "compensate.sees_prev_action=false"), trained["base_file"], progress=False
@@ -218,6 +230,7 @@ def test_state_only_compensate_network_has_no_action_input(trained):
     assert result.module.policy.mean[0].in_features == meta.obs_size
 
 
+@pytest.mark.slow
 def test_reverse_curriculum_starts_episodes_around_the_target(tmp_path):
     """Not only recorded: at random level 0.05 around the target nearly every first episode
     reaches it at once, while from around home none does within the same steps."""
@@ -229,6 +242,7 @@ def test_reverse_curriculum_starts_episodes_around_the_target(tmp_path):
     assert all(r.get("success_rate", 0.0) < 0.2 for r in forward.metrics)
 
 
+@pytest.mark.slow
 def test_finetune_changes_only_the_last_module(trained, tmp_path):
     path = trained["root"] / "obstacle" / "cascade.safetensors"
     before = load_cascade(path)
@@ -241,6 +255,7 @@ def test_finetune_changes_only_the_last_module(trained, tmp_path):
     assert after.modules[1].meta.weight == before.modules[1].meta.weight
 
 
+@pytest.mark.slow
 def test_plain_ppo_on_a_gymnasium_id(tmp_path):
     cfg = TrainConfig.load(None, [*TINY, 'env_id="Pendulum-v1"'], defaults_for("ppo"))
     result = train_gym(cfg, tmp_path, progress=False)
@@ -270,6 +285,7 @@ def test_wilson_interval():
 
 
 # --- the CLI ---------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_cli_train_assemble_eval_end_to_end(tmp_path):
     sets = [x for s in TINY for x in ("--set", s)]
     r = runner.invoke(app, ["train", "base", "--out", str(tmp_path / "base"), "--quiet", *sets])
@@ -317,6 +333,7 @@ def test_cli_train_assemble_eval_end_to_end(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_cli_trains_a_module_on_a_cascade_of_modules(tmp_path):
     """The paper's sequential training: the next module on the cascade of the base and an earlier
     module. The earlier module's recorded params hold a None (the obstacle's position), which TOML
@@ -340,6 +357,7 @@ def _calnet(*args):
     return subprocess.run([sys.executable, "-m", "calnet_cli.main", *args], capture_output=True, text=True)
 
 
+@pytest.mark.slow
 def test_cli_bad_input_is_one_line_and_overwrites_nothing(trained, tmp_path):
     base = str(trained["base_file"])
     out = tmp_path / "keep.safetensors"
@@ -379,6 +397,7 @@ def test_cli_bad_input_is_one_line_and_overwrites_nothing(trained, tmp_path):
     assert not (tmp_path / "new.safetensors").exists() and not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_demo_quick_writes_the_report(tmp_path):
     r = runner.invoke(app, ["demo", "--quick", "--quiet", "--out", str(tmp_path / "demo")])
     assert r.exit_code == 0, r.output
@@ -390,6 +409,7 @@ def test_demo_quick_writes_the_report(tmp_path):
     assert data["reports"]["base + obstacle x2, two obstacles (zero-shot)"]["episodes"] == 20
 
 
+@pytest.mark.slow
 def test_a_cascade_of_modules_with_mismatched_bindings_is_refused(trained):
     c = trained["obstacle"].cascade
     with pytest.raises(IncompatibleError, match="position 1 of a cascade takes a compensate module"):
@@ -399,6 +419,7 @@ def test_a_cascade_of_modules_with_mismatched_bindings_is_refused(trained):
         validate(Cascade(c.task, c.modules, [Binding(0, "reaching"), Binding(0, "obstacle")]), compose(c.task))
 
 
+@pytest.mark.slow
 def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
     from calnet_core.learn.train import train_flat
 
@@ -419,11 +440,13 @@ def test_baseline_ppo_on_a_whole_task_with_reverse_curriculum(tmp_path):
         evaluate(load_policy(tmp_path / "module.safetensors"), TaskSpec.from_dict(TWO_OBSTACLES), episodes=2)
 
 
+@pytest.mark.slow
 def test_cli_train_ppo_needs_exactly_one_of_env_and_task():
     r = runner.invoke(app, ["train", "ppo"])
     assert r.exit_code == 2 and "exactly one of --env" in r.output
 
 
+@pytest.mark.slow
 def test_attribute_training_on_an_explicit_task(trained):
     sparse = TaskSpec.from_dict(
         {
@@ -543,6 +566,7 @@ def test_shipped_modules_compose_across_attributes():
     assert three.clean_success.rate >= 0.8
 
 
+@pytest.mark.slow
 def test_finetune_a_cascade_on_another_task_rebinds_and_refits(trained, tmp_path):
     two = assemble(
         trained["base"].module, [trained["obstacle"].module, _with_meta(trained["obstacle"].module)], TaskSpec.from_dict(TWO_OBSTACLES)
@@ -557,6 +581,7 @@ def test_finetune_a_cascade_on_another_task_rebinds_and_refits(trained, tmp_path
         finetune(tiny("finetune").model_copy(update={"task": arm}), tmp_path / "two.safetensors", progress=False)
 
 
+@pytest.mark.slow
 def test_a_curriculum_on_a_gymnasium_id_is_refused_not_ignored():
     cfg = TrainConfig.load(None, ["env_id=InvertedPendulum-v5", "curriculum.enabled=true"], defaults_for("ppo"))
     with pytest.raises(ConfigError, match="expected curriculum.enabled = false"):
@@ -570,6 +595,7 @@ def test_a_curriculum_on_a_gymnasium_id_is_refused_not_ignored():
     source.close()
 
 
+@pytest.mark.slow
 def test_overlapped_collection_is_deterministic_and_keeps_the_collectors_normalizer():
     def run():
         cfg = TrainConfig.load(None, [*TINY, "total_steps=512", "ppo.overlap=true", "checkpoint_every=0"], defaults_for("base"))
@@ -584,6 +610,7 @@ def test_overlapped_collection_is_deterministic_and_keeps_the_collectors_normali
     assert not torch.equal(sync.module.policy.mean[0].weight, a.module.policy.mean[0].weight)  # its own noise, one update behind
 
 
+@pytest.mark.slow
 def test_overlapped_checkpoints_and_evaluations_hold_the_normalizer_of_the_rollout_learned_from(tmp_path):
     """While the learner checkpoints or evaluates, the collector is already stepping the next
     rollout; what is saved and evaluated must not depend on how far it has got."""
@@ -610,6 +637,7 @@ def test_overlapped_checkpoints_and_evaluations_hold_the_normalizer_of_the_rollo
     assert len(evals[0]) == 4 and evals[0] == evals[1]
 
 
+@pytest.mark.slow
 def test_ppo_with_scaled_rewards_learns_reaching():
     cfg = TrainConfig.load(
         None,

@@ -32,6 +32,7 @@ def tensors(result) -> dict[str, torch.Tensor]:
     return {k: v.clone() for k, v in result.module.state_dict().items()}
 
 
+@pytest.mark.slow
 def test_two_workers_learn_reaching_and_a_seed_fixes_the_result():
     cfg = small_config("total_steps=49152", "workers=2", "ppo.lr_schedule='constant'")
     first, again = train_base(cfg, progress=False), train_base(cfg, progress=False)
@@ -44,6 +45,7 @@ def test_two_workers_learn_reaching_and_a_seed_fixes_the_result():
     assert first.module.meta.train_config["workers"] == 2
 
 
+@pytest.mark.slow
 def test_two_workers_split_by_networks_learn_reaching_and_a_seed_fixes_the_result():
     cfg = small_config("total_steps=49152", "workers=2", "worker_split='networks'", "ppo.lr_schedule='constant'")
     first, again = train_base(cfg, progress=False), train_base(cfg, progress=False)
@@ -59,6 +61,7 @@ def test_two_workers_split_by_networks_learn_reaching_and_a_seed_fixes_the_resul
     assert first.module.meta.train_config["worker_split"] == "networks"
 
 
+@pytest.mark.slow
 def test_the_start_method_does_not_change_a_training(monkeypatch):
     """Workers from the forkserver (calnet imported once) train what spawned ones do, bit for bit."""
     import calnet_core.learn.group as parallel
@@ -225,6 +228,7 @@ def test_a_config_with_workers_that_cannot_split_is_refused(sets, message):
         small_config(*sets)
 
 
+@pytest.mark.slow
 def test_the_baseline_refuses_workers():
     with pytest.raises(ConfigError, match="trains in one process: expected workers = 1, found 2"):
         train_flat(small_config("workers=2", "total_steps=512"), progress=False)
@@ -259,6 +263,7 @@ def test_the_full_demo_trains_in_two_workers_and_the_quick_one_in_one():
         assert envs == ((128, 32) if kind == "base" else (256, 16))  # 4,096 steps a rollout either way
 
 
+@pytest.mark.slow
 def test_the_cli_takes_workers_and_refuses_a_count_that_does_not_divide_the_envs(tmp_path):
     from typer.testing import CliRunner
 
@@ -270,6 +275,7 @@ def test_the_cli_takes_workers_and_refuses_a_count_that_does_not_divide_the_envs
     assert not (tmp_path / "r" / "module.safetensors").exists()
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_both_workers_at_the_same_iteration_with_an_interrupted_module(tmp_path):
     import json
     import os

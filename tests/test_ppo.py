@@ -297,7 +297,7 @@ def test_one_normalizer_standing_for_both_collects_what_two_do():
         env = BatchEnv(default_base_task("ball2d"), num_envs=8, seed=0, registry=registry)
         torch.manual_seed(0)
         module = new_module(env, "reaching", "base", cfg, registry)
-        collector = Collector(env, module, cfg, None, torch.Generator().manual_seed(0))
+        collector = Collector(env, module, cfg.ppo, cfg.compensate, cfg.seed, None, torch.Generator().manual_seed(0))
         assert collector.one_norm  # a new base: the value sees its own state, the moments agree
         collector.one_norm = one
         runs.append(([collector.collect(1.0, 0.0) for _ in range(3)], module))
@@ -316,7 +316,7 @@ def test_one_normalizer_standing_for_both_collects_what_two_do():
     env = BatchEnv(task, num_envs=8, seed=0, registry=registry)
     module = new_module(env, env.attributes[1].instance, "compensate", cfg, registry)
     prefix = load_cascade("examples/modules/ball2d_base.safetensors", registry)
-    assert not Collector(env, module, cfg, prefix, torch.Generator().manual_seed(0)).one_norm
+    assert not Collector(env, module, cfg.ppo, cfg.compensate, cfg.seed, prefix, torch.Generator().manual_seed(0)).one_norm
 
 
 def _returns_seen(rewards: np.ndarray, ends: np.ndarray, gamma: float) -> np.ndarray:

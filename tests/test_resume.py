@@ -15,6 +15,8 @@ from typer.testing import CliRunner
 from calnet_cli.main import app
 from calnet_core.policy.module import read_file
 
+pytestmark = pytest.mark.slow  # every test here trains
+
 SMALL = ["-q", "-s", "ppo.num_envs=16", "-s", "ppo.rollout_steps=32", "-s", "ppo.minibatch_size=256", "-s", "checkpoint_every=2"]
 # the level rises every few iterations, so that the curriculum's state is part of what is resumed
 RISING = ["-s", "curriculum.threshold=-1000", "-s", "curriculum.min_episodes=8", "-s", "curriculum.queue_size=8"]

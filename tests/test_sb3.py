@@ -20,6 +20,7 @@ def success_rate(model, venv, episodes: int) -> float:
     return float(np.mean(outcomes[:episodes]))
 
 
+@pytest.mark.slow
 def test_sb3_ppo_learns_ball2d_reaching_through_the_batched_env():
     import torch
     from stable_baselines3 import PPO

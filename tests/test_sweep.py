@@ -52,6 +52,7 @@ def _rows(out):
     return {r["run"]: r for r in json.loads((out / "results.json").read_text())}
 
 
+@pytest.mark.slow
 def test_a_local_sweep_reports_failures_goes_on_and_skips_what_is_done(tmp_path):
     out = tmp_path / "out"
     result = CliRunner().invoke(app, ["sweep", str(_sweep(tmp_path)), "--out", str(out)])
@@ -72,6 +73,7 @@ def test_a_local_sweep_reports_failures_goes_on_and_skips_what_is_done(tmp_path)
     assert "reused" not in third.output
 
 
+@pytest.mark.slow
 def test_an_edited_config_file_is_trained_again_and_so_are_the_attributes_on_its_base(tmp_path):
     base_toml = tmp_path / "base.toml"
     base_toml.write_text("total_steps = 1024\n")
@@ -91,6 +93,7 @@ def test_an_edited_config_file_is_trained_again_and_so_are_the_attributes_on_its
     assert spec["config_sha256"] is not None
 
 
+@pytest.mark.slow
 def test_an_attribute_whose_base_failed_is_skipped(tmp_path):
     text = TINY.replace(
         '"curriculum.enabled=false", "checkpoint_every=0"]', '"curriculum.enabled=false", "checkpoint_every=0", "ppo.num_envs=0"]'
@@ -103,6 +106,7 @@ def test_an_attribute_whose_base_failed_is_skipped(tmp_path):
     assert "did not finish" in rows["ball2d-position-obstacle-s0-default"]["error"]
 
 
+@pytest.mark.slow
 def test_a_sweep_on_ray_gives_the_same_table(tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -123,6 +127,7 @@ def test_a_sweep_on_ray_gives_the_same_table(tmp_path):
         ), key
 
 
+@pytest.mark.slow
 def test_a_variant_can_evaluate_on_its_own_attribute_parameters(tmp_path):
     text = (
         TINY.replace('attributes = ["obstacle", "door"]', 'attributes = ["obstacle"]')

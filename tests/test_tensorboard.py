@@ -17,6 +17,7 @@ def test_crc32c_matches_the_standard_check_value():
     assert crc32c(b"") == 0
 
 
+@pytest.mark.slow
 def test_a_training_with_tensorboard_logs_every_metric_of_every_iteration(tmp_path):
     cfg = TrainConfig.load(None, [*TINY, "tensorboard=true"], defaults_for("base"))
     train_base(cfg, tmp_path / "run", progress=False)
@@ -30,6 +31,7 @@ def test_a_training_with_tensorboard_logs_every_metric_of_every_iteration(tmp_pa
         assert "steps" not in scalars and "level_raised" not in scalars  # the step itself, and booleans
 
 
+@pytest.mark.slow
 def test_no_event_file_unless_asked(tmp_path):
     train_base(TrainConfig.load(None, TINY, defaults_for("base")), tmp_path / "run", progress=False)
     assert not list((tmp_path / "run").glob("events.out.tfevents.*"))
@@ -60,6 +62,7 @@ def test_tensorboard_reads_the_file(tmp_path):
     assert acc.Scalars("violation_rate/door")[0].value == 0.25
 
 
+@pytest.mark.slow
 def test_force_removes_the_event_file_with_the_run(tmp_path):
     from calnet_core.util.files import prepare_folder
 

@@ -14,10 +14,10 @@ import torch
 
 from calnet_core.api.robot import InitMode
 from calnet_core.cascade.chain import Cascade
-from calnet_core.learn.config import TrainConfig
+from calnet_core.learn.config import CompensateConfig
 from calnet_core.learn.group import Group
 from calnet_core.learn.perturbation import PrevActionPerturbation
-from calnet_core.learn.ppo import Rollout, compute_gae
+from calnet_core.learn.ppo import PPOConfig, Rollout, compute_gae
 from calnet_core.learn.state import TrainState, generator_state, set_generator_state
 from calnet_core.policy.module import PolicyModule
 from calnet_core.policy.nets import RunningNorm, gaussian_log_prob
@@ -98,25 +98,28 @@ class Collector:
         self,
         source: Source,
         module: PolicyModule,
-        config: TrainConfig,
+        ppo: PPOConfig,
+        compensate: CompensateConfig,
+        seed: int,
         prefix: Cascade | None,
         generator: torch.Generator,
         group: Group | None = None,
     ):
-        self.source, self.module, self.config, self.prefix = source, module, config, prefix
+        """``ppo`` and ``compensate``: the rollout's settings (``ppo.num_envs`` is this process's
+        share of the environments); ``seed`` resets the source and seeds the perturbation;
+        ``generator`` draws the action noise."""
+        self.source, self.module, self.ppo, self.compensate, self.prefix = source, module, ppo, compensate, prefix
         self.group = group  # data parallel: the normalizers see every process's observations
         self.generator = generator  # the action noise
         self.episodes = Episodes(source.num_envs)
-        self.obs = source.reset(seed=config.seed)[0]
-        comp = config.compensate
-        perturb = PrevActionPerturbation(comp, source.num_envs, module.meta.action_size, config.seed)
+        self.obs = source.reset(seed=seed)[0]
+        perturb = PrevActionPerturbation(compensate, source.num_envs, module.meta.action_size, seed)
         self.perturb = perturb if prefix is not None and perturb.enabled else None
-        self.mode = comp.prev_noise_mode
+        self.mode = compensate.prev_noise_mode
         # the value network sees the module's own state and its normalizer holds the policy's
         # moments (as it does from the start: both take every step's): the policy's normalizer
         # then stands for both, merged and applied once a step, and the value's copies its moments
         self.one_norm = module.meta.value_inputs == [module.meta.instance] and same_moments(module.obs_norm, module.value_norm)
-        ppo = config.ppo
         self.reward_scaler = RewardScaler(source.num_envs, ppo.gamma, ppo.reward_clip) if ppo.normalize_rewards else None
 
     # --- resumable state ------------------------------------------------------------------
@@ -182,7 +185,7 @@ class Collector:
         module, meta = self.module, self.module.meta
         s = obs[meta.instance]
         vs = value_obs(obs, meta.value_inputs)  # the same array as s when the value sees s_i alone
-        if update and self.config.ppo.normalize_obs:
+        if update and self.ppo.normalize_obs:
             self.update_norms(s, vs)
         seen, prev = self.previous(obs)
         p_in = module.policy_input(torch.from_numpy(s), seen)
@@ -229,7 +232,7 @@ class Collector:
     def collect(self, weight: float, penalty: float) -> tuple[Rollout, torch.Tensor, torch.Tensor]:
         """One rollout of ``rollout_steps`` steps of every environment, with its GAE advantages and
         value targets. Finished episodes accumulate in ``self.episodes``."""
-        ppo, comp, module = self.config.ppo, self.config.compensate, self.module
+        ppo, comp, module = self.ppo, self.compensate, self.module
         compensate = module.meta.kind == "compensate"
         n = self.source.num_envs
         rollout = Rollout.empty(ppo.rollout_steps, n, module.meta.policy_input_size, module.value_input_width, module.meta.action_size)

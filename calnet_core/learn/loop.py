@@ -152,9 +152,8 @@ class Training:
         if ppo.overlap:
             self.behaviour = copy.deepcopy(module)
             self.behaviour.requires_grad_(False)
-        self.collector = Collector(
-            source, self.behaviour, config, prefix, torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else self.generator, group
-        )
+        noise = torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else self.generator
+        self.collector = Collector(source, self.behaviour, self.local, config.compensate, config.seed, prefix, noise, group)
         self.executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
         self.steps, self.iteration, self.start = 0, 0, time.perf_counter()
         self.weight = weight_fixed if weight_fixed is not None else 1.0
