@@ -38,13 +38,13 @@ def main() -> None:
     attributes = [task["attributes"][0]] + [{"name": a, "id": f"pool_{k}", "params": p} for k, (a, p) in enumerate(pool)]
     new = config.attribute.model_dump(mode="json", exclude_none=True)
     new = {**new, "id": new["name"], "params": {**new.get("params", {}), **new_params}}
-    prefix = assemble(
+    frozen = assemble(
         base,
         [PolicyModule.load(MODULES / f"ball2d_{a}.safetensors") for a, _ in pool],
         task=TaskSpec.from_dict({**task, "attributes": attributes}, where="the pool's task"),
     )
     config = config.model_copy(update={"task": TaskSpec.from_dict({**task, "attributes": [*attributes, new]}, where="the training task")})
-    train_attribute(config, prefix, run_dir=out)
+    train_attribute(config, frozen, run_dir=out)
 
 
 if __name__ == "__main__":

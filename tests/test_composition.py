@@ -91,13 +91,13 @@ def test_perturbation_is_seeded_and_leaves_unperturbed_episodes_alone():
 def test_perturbation_mode_decides_who_gets_the_perturbed_previous_action(mode):
     from calnet_core.learn.collector import Collector
 
-    class Prefix:
+    class Frozen:
         def act(self, obs):
             return torch.full((16, 2), 0.4)
 
     cfg = CompensateConfig(prev_noise=0.3, prev_noise_prob=1.0, prev_noise_mode=mode)
-    collector = Collector.__new__(Collector)  # previous() needs only the prefix and the perturbation
-    collector.prefix, collector.mode = Prefix(), mode
+    collector = Collector.__new__(Collector)  # previous() needs only the frozen cascade and the perturbation
+    collector.frozen, collector.mode = Frozen(), mode
     collector.perturb = PrevActionPerturbation(cfg, 16, 2, seed=0)
     seen, robot = collector.previous({})
     true, changed = torch.full((16, 2), 0.4), collector.perturb.apply(torch.full((16, 2), 0.4))

@@ -315,8 +315,8 @@ def test_one_normalizer_standing_for_both_collects_what_two_do():
     cfg = TrainConfig.load(None, ["ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=32"], defaults_for("attribute"))
     env = BatchEnv(task, num_envs=8, seed=0, registry=registry)
     module = new_module(env, env.attributes[1].instance, "compensate", cfg, registry)
-    prefix = load_cascade("examples/modules/ball2d_base.safetensors", registry)
-    assert not Collector(env, module, cfg.ppo, cfg.compensate, cfg.seed, prefix, torch.Generator().manual_seed(0)).one_norm
+    frozen = load_cascade("examples/modules/ball2d_base.safetensors", registry)
+    assert not Collector(env, module, cfg.ppo, cfg.compensate, cfg.seed, frozen, torch.Generator().manual_seed(0)).one_norm
 
 
 def _returns_seen(rewards: np.ndarray, ends: np.ndarray, gamma: float) -> np.ndarray:

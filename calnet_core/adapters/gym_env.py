@@ -17,7 +17,7 @@ from gymnasium.vector.utils import batch_space
 
 from calnet_core.tasks.env import BatchEnv, as_actions
 from calnet_core.tasks.registry import on_registry_load
-from calnet_core.tasks.task import AttributeSpec, TaskSpec
+from calnet_core.tasks.task import TaskSpec, simple_task
 
 BUILTIN_ROBOTS = ("ball2d", "arm2d", "arm3d")  # registered at import, before any plugin loads
 TASK_IDS: dict[str, tuple[str, ...]] = {
@@ -44,7 +44,7 @@ def to_task(
     elif isinstance(task, (str, Path)):
         data = TaskSpec.load(task).to_dict()
     elif robot is not None:
-        data = {"robot": robot, "attributes": [AttributeSpec(name=a).model_dump(exclude_none=True) for a in (attributes or ("reaching",))]}
+        data = simple_task(robot, *(attributes or ("reaching",))).to_dict()
     else:
         raise ValueError("give a task (spec, dict or file) or a robot and its attributes")
     data.update(overrides)

@@ -34,7 +34,9 @@ except ImportError as exc:  # pragma: no cover - the optional extra
 
 from calnet_core.tasks.compose import ComposedTask
 from calnet_core.tasks.env import BatchEnv
+from calnet_core.tasks.episodes import Episodes
 from calnet_core.tasks.registry import Registry
+from calnet_core.tasks.spaces import flat_obs
 from calnet_core.tasks.task import TaskSpec
 
 
@@ -52,12 +54,10 @@ class CalnetVecEnv(VecEnv):
         super().__init__(num_envs, observation_space, self.env.action_space)
         self._first_seed = seed
         self._actions: np.ndarray | None = None
-        self._returns = np.zeros(num_envs)
-        self._lengths = np.zeros(num_envs, dtype=np.int64)
-        self._violated = np.zeros(num_envs, dtype=bool)
+        self._episodes = Episodes(num_envs)
 
     def _flat(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        return np.concatenate([obs[i] for i in self.ids], axis=1)
+        return flat_obs(obs, self.ids)
 
     def reset(self) -> np.ndarray:
         # SB3 seeds through seed(), which fills _seeds; one batched env takes the first
@@ -65,9 +65,7 @@ class CalnetVecEnv(VecEnv):
         self._first_seed = None
         obs, _ = self.env.reset(seed=seed)
         self._reset_seeds()
-        self._returns[:] = 0.0
-        self._lengths[:] = 0
-        self._violated[:] = False
+        self._episodes = Episodes(self.num_envs)
         return self._flat(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
@@ -76,23 +74,17 @@ class CalnetVecEnv(VecEnv):
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         assert self._actions is not None, "step_async first"
         obs, reward, terminated, truncated, info = self.env.step(self._actions)
-        self._returns += reward
-        self._lengths += 1
-        for flag in info["violation"].values():
-            self._violated |= flag
         dones = terminated | truncated
+        self._episodes.add(reward, dones, info)
         infos: list[dict[str, Any]] = [{"success": bool(s)} for s in info["success"]]
         if dones.any():
             final = self._flat(info["final_obs"])
-            for i in np.flatnonzero(dones):
+            for i, episode in zip(np.flatnonzero(dones), self._episodes.take(), strict=True):
                 infos[i]["terminal_observation"] = final[i]
                 infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
                 infos[i]["is_success"] = bool(info["success"][i])
-                infos[i]["violated"] = bool(self._violated[i])  # any attribute, at any step of the episode
-                infos[i]["episode"] = {"r": float(self._returns[i]), "l": int(self._lengths[i])}
-            self._returns[dones] = 0.0
-            self._lengths[dones] = 0
-            self._violated[dones] = False
+                infos[i]["violated"] = any(episode["violation"].values())  # any attribute, at any step of the episode
+                infos[i]["episode"] = {"r": episode["return"], "l": episode["length"]}
         return self._flat(obs), reward.astype(np.float32), dones, infos
 
     def close(self) -> None:

@@ -33,8 +33,10 @@ import torch
 from calnet_core.policy.module import FORMAT_VERSION, PolicyModule, now, parse_meta, read_file, versions, write_file
 from calnet_core.tasks.compose import ComposedTask, compose
 from calnet_core.tasks.registry import Registry
+from calnet_core.tasks.spaces import flat_obs
 from calnet_core.tasks.task import TaskSpec
 from calnet_core.util.errors import IncompatibleError, ModuleFileError
+from calnet_core.util.keys import under
 
 INSTANCE_MODES = ("shared", "series")  # how a run of one module's instances is fed (the module docstring)
 
@@ -183,7 +185,7 @@ class FlatPolicy:
         present: Mapping[str, np.ndarray] | None = None,
     ) -> np.ndarray:
         """``present`` is ignored: one network sees every instance's state."""
-        flat = torch.as_tensor(np.concatenate([obs[i] for i in self.ids], axis=1))
+        flat = torch.as_tensor(flat_obs(obs, self.ids))
         return self.module.act(flat, None, deterministic, generator).clamp(-1.0, 1.0).numpy()
 
     def describe(self) -> list[str]:
@@ -239,8 +241,7 @@ def _cascade_from(tensors: dict[str, torch.Tensor], meta: dict[str, Any], where:
         task = TaskSpec.from_dict(meta["task"], where=f"{where}: task")
         modules = []
         for k, m in enumerate(meta["modules"]):
-            prefix = f"modules.{k}."
-            own = {name[len(prefix) :]: t for name, t in tensors.items() if name.startswith(prefix)}
+            own = under(tensors, f"modules.{k}.")
             modules.append(PolicyModule.from_tensors(parse_meta(m, f"{where} module {k}"), own, f"{where} module {k}"))
         bindings = [Binding(int(b["module"]), str(b["instance"])) for b in meta["bindings"]]
         order = meta.get("order")

@@ -17,6 +17,7 @@ from calnet_core.tasks.compose import compose
 from calnet_core.tasks.env import BatchEnv
 from calnet_core.tasks.episodes import Episodes
 from calnet_core.tasks.registry import Registry
+from calnet_core.tasks.spaces import from_unit
 from calnet_core.tasks.task import TaskSpec
 from calnet_core.util.checks import MAX_ENVS
 from calnet_core.util.errors import CalnetError
@@ -251,7 +252,7 @@ def evaluate_gym(module: PolicyModule, episodes: int = 20, seed: int = 0, determ
                 .clamp(-1, 1)
                 .numpy()
             )
-            obs, reward, terminated, truncated, _ = env.step(low + (out + 1.0) * 0.5 * (high - low))
+            obs, reward, terminated, truncated, _ = env.step(from_unit(out, low, high))
             total += float(reward)
             done = terminated or truncated
         returns.append(total)

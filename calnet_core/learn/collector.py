@@ -1,8 +1,8 @@
 """The rollout half of PPO: step a source with the module's policy and fill a Rollout.
 
-To train attribute i, the earlier modules run frozen as a cascade (the *prefix*) that gives
+To train attribute i, the earlier modules run frozen as a cascade (``frozen``) that gives
 a_{i-1}; the module's output a^c_i is added with the weight w_i, and its reward is the task's
-(R_0 + ... + R_i) minus ``penalty * ||a^c_i||^2``. A base module is the case with no prefix.
+(R_0 + ... + R_i) minus ``penalty * ||a^c_i||^2``. A base module is the case with no frozen cascade.
 """
 
 from __future__ import annotations
@@ -20,9 +20,10 @@ from calnet_core.learn.perturbation import PrevActionPerturbation
 from calnet_core.learn.ppo import PPOConfig, Rollout, compute_gae
 from calnet_core.learn.state import TrainState, generator_state, set_generator_state
 from calnet_core.policy.module import PolicyModule
-from calnet_core.policy.nets import RunningNorm, gaussian_log_prob
+from calnet_core.policy.nets import RunningNorm, gaussian_log_prob, merge_moments
 from calnet_core.tasks.episodes import Episodes
 from calnet_core.tasks.snapshot import rng_state, set_rng_state
+from calnet_core.tasks.spaces import flat_obs
 
 Obs = dict[str, np.ndarray]
 
@@ -54,7 +55,7 @@ def same_moments(a: RunningNorm, b: RunningNorm) -> bool:
 
 def value_obs(obs: Obs, instances: list[str]) -> np.ndarray:
     """The value network's observation: the instances' states side by side (no copy for one)."""
-    return obs[instances[0]] if len(instances) == 1 else np.concatenate([obs[i] for i in instances], axis=1)
+    return obs[instances[0]] if len(instances) == 1 else flat_obs(obs, instances)
 
 
 class RewardScaler:
@@ -77,11 +78,9 @@ class RewardScaler:
         return scaled
 
     def _update(self, x: np.ndarray) -> None:
-        """Chan et al.'s parallel update of the mean and variance (SB3's RunningMeanStd)."""
-        batch_mean, batch_var, n = x.mean(), x.var(), x.shape[0]
-        delta, total = batch_mean - self.mean, self.count + n
-        m2 = self.var * self.count + batch_var * n + delta**2 * self.count * n / total
-        self.mean, self.var, self.count = self.mean + delta * n / total, m2 / total, np.asarray(total)
+        """The running moments of the returns, with this step's (SB3's RunningMeanStd)."""
+        mean, var, count = merge_moments(self.mean, self.var, self.count, x.mean(), x.var(), x.shape[0])
+        self.mean, self.var, self.count = mean, var, np.asarray(count)
 
     def state(self) -> dict[str, np.ndarray]:
         return {"returns": self.returns, "mean": self.mean, "var": self.var, "count": self.count}
@@ -101,20 +100,20 @@ class Collector:
         ppo: PPOConfig,
         compensate: CompensateConfig,
         seed: int,
-        prefix: Cascade | None,
+        frozen: Cascade | None,
         generator: torch.Generator,
         group: Group | None = None,
     ):
         """``ppo`` and ``compensate``: the rollout's settings (``ppo.num_envs`` is this process's
         share of the environments); ``seed`` resets the source and seeds the perturbation;
         ``generator`` draws the action noise."""
-        self.source, self.module, self.ppo, self.compensate, self.prefix = source, module, ppo, compensate, prefix
+        self.source, self.module, self.ppo, self.compensate, self.frozen = source, module, ppo, compensate, frozen
         self.group = group  # data parallel: the normalizers see every process's observations
         self.generator = generator  # the action noise
         self.episodes = Episodes(source.num_envs)
         self.obs = source.reset(seed=seed)[0]
         perturb = PrevActionPerturbation(compensate, source.num_envs, module.meta.action_size, seed)
-        self.perturb = perturb if prefix is not None and perturb.enabled else None
+        self.perturb = perturb if frozen is not None and perturb.enabled else None
         self.mode = compensate.prev_noise_mode
         # the value network sees the module's own state and its normalizer holds the policy's
         # moments (as it does from the start: both take every step's): the policy's normalizer
@@ -170,9 +169,9 @@ class Collector:
     def previous(self, obs: Obs, rows: np.ndarray | None = None) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """a_{i-1} as the module sees it, and as the robot gets it ('input' perturbs the first,
         'hidden' the second, 'chain' both)."""
-        if self.prefix is None:
+        if self.frozen is None:
             return None, None
-        prev = self.prefix.act(obs)
+        prev = self.frozen.act(obs)
         if self.perturb is None:
             return prev, prev
         changed = self.perturb.apply(prev, rows)

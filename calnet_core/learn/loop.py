@@ -108,7 +108,7 @@ class Training:
         source: Source,
         module: PolicyModule,
         config: TrainConfig,
-        prefix: Cascade | None = None,
+        frozen: Cascade | None = None,
         weight_fixed: float | None = None,
         group: Group | None = None,
         resume: TrainState | None = None,
@@ -153,7 +153,7 @@ class Training:
             self.behaviour = copy.deepcopy(module)
             self.behaviour.requires_grad_(False)
         noise = torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else self.generator
-        self.collector = Collector(source, self.behaviour, self.local, config.compensate, config.seed, prefix, noise, group)
+        self.collector = Collector(source, self.behaviour, self.local, config.compensate, config.seed, frozen, noise, group)
         self.executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
         self.steps, self.iteration, self.start = 0, 0, time.perf_counter()
         self.weight = weight_fixed if weight_fixed is not None else 1.0
@@ -306,7 +306,7 @@ def run_ppo(
     module: PolicyModule,
     config: TrainConfig,
     *,
-    prefix: Cascade | None = None,
+    frozen: Cascade | None = None,
     weight_fixed: float | None = None,
     log: RunLog | None = None,
     progress: ProgressHook | None = None,
@@ -317,7 +317,7 @@ def run_ppo(
     evaluator: TrainingEval | None = None,
 ) -> bool:
     """Train ``module`` (bound to ``module.meta.instance``) on ``source`` until the curriculum is
-    done or the step budget is spent. ``prefix`` (frozen) gives a_{i-1}; the module's weight
+    done or the step budget is spent. ``frozen`` (the earlier modules, as a cascade) gives a_{i-1}; the module's weight
     ramps unless ``weight_fixed`` is given.
 
     ``checkpoint(iteration, snapshot)`` is called every ``config.checkpoint_every`` iterations,
@@ -330,7 +330,7 @@ def run_ppo(
     With ``group`` (``calnet_core.learn.group``) this process is one of ``group.size`` that train
     together: ``source`` holds its ``num_envs / size`` environments, each minibatch is
     ``minibatch_size / size`` of its samples, and steps count every process's."""
-    run = Training(source, module, config, prefix, weight_fixed, group, resume)
+    run = Training(source, module, config, frozen, weight_fixed, group, resume)
     completed = True
     try:
         while not run.over():

@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 
 from calnet_core.tasks.env import BatchEnv
+from calnet_core.tasks.spaces import flat_obs, from_unit
 from calnet_core.util.errors import ConfigError, IncompatibleError
 
 
@@ -38,7 +39,7 @@ class GymSource:
         return {"obs": obs.astype(np.float32)}, {}
 
     def step(self, action: np.ndarray):
-        scaled = self.low + (action + 1.0) * 0.5 * (self.high - self.low)
+        scaled = from_unit(action, self.low, self.high)
         obs, reward, terminated, truncated, info = self.env.step(scaled)
         if "final_obs" in info:
             mask = info["_final_obs"]
@@ -72,7 +73,7 @@ class FlatSource:
         self.state_fields = [(f"{i}.{f.name}", f.size) for i in env.ids for f in env.state_fields[i]]
 
     def _flat(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {"all": np.concatenate([obs[i] for i in self.env.ids], axis=1)}
+        return {"all": flat_obs(obs, self.env.ids)}
 
     def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict]:
         obs, info = self.env.reset(seed=seed)

@@ -19,8 +19,9 @@ import numpy as np
 import torch
 
 from calnet_core.policy.module import read_file, write_file
-from calnet_core.tasks.snapshot import Arrays, with_prefix
+from calnet_core.tasks.snapshot import Arrays
 from calnet_core.util.errors import ModuleFileError
+from calnet_core.util.keys import under
 
 STATE_FORMAT = "calnet.train_state"
 STATE_VERSION = 1
@@ -33,12 +34,12 @@ class TrainState:
         self.arrays: Arrays = arrays if arrays is not None else {}
         self.facts: dict[str, Any] = facts if facts is not None else {}
 
-    def put(self, prefix: str, arrays: Arrays) -> None:
+    def put(self, scope: str, arrays: Arrays) -> None:
         for k, v in arrays.items():
-            self.arrays[f"{prefix}{k}"] = np.ascontiguousarray(v)
+            self.arrays[f"{scope}{k}"] = np.ascontiguousarray(v)
 
-    def take(self, prefix: str) -> Arrays:
-        return with_prefix(self.arrays, prefix)
+    def take(self, scope: str) -> Arrays:
+        return under(self.arrays, scope)
 
     def save(self, path: str | Path) -> Path:
         tensors = {k: torch.from_numpy(np.array(v, copy=True)) for k, v in self.arrays.items()}

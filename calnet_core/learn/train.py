@@ -238,7 +238,7 @@ def _run(
     run_dir: Path | None,
     label: str,
     progress: bool,
-    prefix: Cascade | None = None,
+    frozen: Cascade | None = None,
     weight_fixed: float | None = None,
     registry: Registry | None = None,
     resume: Resume | None = None,
@@ -255,7 +255,7 @@ def _run(
                 source,
                 module,
                 config,
-                prefix=prefix,
+                frozen=frozen,
                 weight_fixed=weight_fixed,
                 log=log,
                 progress=hook,
@@ -282,8 +282,8 @@ def _run(
             if config.workers > 1:
                 where = f"; module.safetensors is marked interrupted (a run with workers = {config.workers} cannot be resumed)"
         raise TrainingInterrupted(f"training stopped at step {module.meta.steps:,} (iteration {module.meta.iterations}){where}")
-    if prefix is not None:
-        base = prefix.modules[prefix.bindings[0].module]
+    if frozen is not None:
+        base = frozen.modules[frozen.bindings[0].module]
         module.meta.activity = activity(module, base, registry, nthread=config.eval_threads)
         module.meta.fragility = fragility(module, base, registry, nthread=config.eval_threads)
     if evaluator is not None:
@@ -305,7 +305,7 @@ def _train_on_task(
     config: TrainConfig,
     run_dir: Path | None,
     progress: bool,
-    prefix: Cascade | None,
+    frozen: Cascade | None,
     registry: Registry | None,
     module: PolicyModule | None = None,
     weight_fixed: float | None = None,
@@ -329,27 +329,27 @@ def _train_on_task(
         module = resume.module
     module = module or new_module(env, instance, kind, config, registry)
     module.meta.train_config = config.model_dump(mode="json", exclude_none=True)
-    if prefix is not None:
+    if frozen is not None:
         module.meta.activity = module.meta.fragility = None  # measured again at the end, for the module as it ends
     label = f"train {kind} {module.meta.attribute} on {task.robot}"
 
     def policy() -> Cascade:
-        """The policy as it is: the frozen prefix, then the module."""
-        if prefix is None:
+        """The policy as it is: the frozen cascade, then the module."""
+        if frozen is None:
             return Cascade(task, [module], [Binding(0, instance)])
         return Cascade(
-            task, [*prefix.modules, module], [*prefix.bindings, Binding(len(prefix.modules), instance)], instances=prefix.instances
+            task, [*frozen.modules, module], [*frozen.bindings, Binding(len(frozen.modules), instance)], instances=frozen.instances
         )
 
     evaluator = _evaluator(config, module, run_dir, registry, policy, resume)
     if config.workers == 1:
-        rows = _run(env, module, config, run_dir, label, progress, prefix, weight_fixed, registry, resume, evaluator=evaluator)
+        rows = _run(env, module, config, run_dir, label, progress, frozen, weight_fixed, registry, resume, evaluator=evaluator)
     else:
         grad_size = sum(p.numel() for net in (module.policy, module.value) for p in net.parameters())
         norm_size = 2 * (module.obs_norm.mean.numel() + module.value_norm.mean.numel()) + 2
         meta = module.meta  # a rollout's row as an update split by networks swaps it
         rollout_width = meta.policy_input_size + meta.action_size + module.value_input_width + 6
-        with Workers(config, task, module, prefix, weight_fixed, grad_size, norm_size, rollout_width) as group:
+        with Workers(config, task, module, frozen, weight_fixed, grad_size, norm_size, rollout_width) as group:
             rows = _run(
                 env,
                 module,
@@ -357,14 +357,14 @@ def _train_on_task(
                 run_dir,
                 f"{label} ({config.workers} workers)",
                 progress,
-                prefix,
+                frozen,
                 weight_fixed,
                 registry,
                 resume,
                 group,
                 evaluator,
             )
-    cascade = policy() if prefix is not None else None
+    cascade = policy() if frozen is not None else None
     if cascade is not None and run_dir is not None:
         cascade.save(run_dir / "cascade.safetensors")
     return TrainResult(module, cascade, rows, run_dir)
@@ -399,7 +399,7 @@ def train_attribute(
     The training task is the cascade's task with the attribute appended, or ``config.task`` when
     given: its last instance is the new attribute and the others are the cascade's, in order
     (a way to change, say, the base's reward while keeping its module)."""
-    prefix = on if isinstance(on, Cascade) else load_cascade(on, registry)
+    frozen = on if isinstance(on, Cascade) else load_cascade(on, registry)
     if config.task is not None:
         task = config.task
         attribute = AttributeSpec.model_validate(task.to_dict()["attributes"][-1])
@@ -407,7 +407,7 @@ def train_attribute(
             raise ConfigError(
                 f"the task's last attribute is the one to train: expected {config.attribute.name!r}, found {attribute.name!r}"
             )
-        want = [(b.instance, prefix.modules[b.module].meta.attribute) for b in prefix.bindings]
+        want = [(b.instance, frozen.modules[b.module].meta.attribute) for b in frozen.bindings]
         found = [(a.id, a.name) for a in task.attributes[:-1]]
         if want != found:
             raise IncompatibleError(f"the training task must start with the cascade's instances {want}, found {found}")
@@ -415,7 +415,7 @@ def train_attribute(
     else:
         if config.attribute is None:
             raise ConfigError("attribute training needs an attribute, e.g. attribute = {name = 'obstacle'}")
-        data = prefix.task.to_dict()
+        data = frozen.task.to_dict()
         data["attributes"].append(config.attribute.model_dump(mode="json", exclude_none=True))
         task = TaskSpec.from_dict(data, where="training task")
     instance = task.attributes[-1].id or ""
@@ -423,7 +423,7 @@ def train_attribute(
     run_dir = Path(run_dir) if run_dir is not None else None
     if resume is None:
         _write_config(run_dir, config, "attribute", {"on": str(Path(on).resolve()) if not isinstance(on, Cascade) else None})
-    return _train_on_task(task, instance, "compensate", config, run_dir, progress, prefix, registry, resume=resume)
+    return _train_on_task(task, instance, "compensate", config, run_dir, progress, frozen, registry, resume=resume)
 
 
 def finetune(
@@ -456,7 +456,7 @@ def finetune(
         _write_config(run_dir, config, "finetune", {"cascade": str(Path(cascade_path).resolve())})
     if len(full.bindings) == 1:
         return _train_on_task(task, last.instance, "base", config, run_dir, progress, None, registry, module, resume=resume)
-    prefix = Cascade(
+    frozen = Cascade(
         task,
         [m for k, m in enumerate(full.modules) if k != last.module],
         [Binding(b.module - (b.module > last.module), b.instance) for b in full.bindings[:-1]],
@@ -469,7 +469,7 @@ def finetune(
         config,
         run_dir,
         progress,
-        prefix,
+        frozen,
         registry,
         module,
         weight_fixed=module.meta.weight,

@@ -58,7 +58,7 @@ def _main_hidden() -> Iterator[None]:
 
 
 def worker_main(rank: int, size: int, handles: dict[str, Any], text: str, files: str) -> None:
-    """One worker: rebuild the source, module and prefix from the files, then run the same loop.
+    """One worker: rebuild the source, the module and the frozen cascade from the files, then run the same loop.
     Ctrl-C and SIGTERM are rank 0's to handle (it stops every rank at the same iteration); an
     error is one line on stderr and exit code 1, which rank 0 sees at its next exchange."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -84,9 +84,9 @@ def _worker(rank: int, size: int, handles: dict[str, Any], text: str, files: str
     env = BatchEnv(task, config.ppo.num_envs // size, seed=config.seed, nthread=config.nthread, registry=registry)
     try:
         module = PolicyModule.load(Path(files) / "module.safetensors")
-        prefix_file = Path(files) / "prefix.safetensors"
-        prefix = load_cascade(prefix_file, registry) if prefix_file.exists() else None
-        run_ppo(env, module, config, prefix=prefix, weight_fixed=payload["weight_fixed"], group=group)
+        frozen_file = Path(files) / "frozen.safetensors"
+        frozen = load_cascade(frozen_file, registry) if frozen_file.exists() else None
+        run_ppo(env, module, config, frozen=frozen, weight_fixed=payload["weight_fixed"], group=group)
     finally:
         env.close()
 
@@ -100,7 +100,7 @@ class Workers:
         config: Any,
         task: Any,
         module: Any,
-        prefix: Any,
+        frozen: Any,
         weight_fixed: float | None,
         grad_size: int,
         norm_size: int,
@@ -113,15 +113,15 @@ class Workers:
             self.size, channel_sizes(grad_size, norm_size, min(4096 + 512 * local_batch, 8 << 20), rollout_size)
         )
         self.payload = {"config": config.model_dump(mode="json"), "task": task.to_dict(), "weight_fixed": weight_fixed}
-        self.module, self.prefix = module, prefix
+        self.module, self.frozen = module, frozen
         self.directory: tempfile.TemporaryDirectory | None = None
 
     def __enter__(self) -> Group:
         self.directory = tempfile.TemporaryDirectory(prefix="calnet-workers-")
         files = Path(self.directory.name)
         self.module.save(files / "module.safetensors")
-        if self.prefix is not None:
-            self.prefix.save(files / "prefix.safetensors")
+        if self.frozen is not None:
+            self.frozen.save(files / "frozen.safetensors")
         start_workers(self.group, self.handles, self.payload, files)
         return self.group
 

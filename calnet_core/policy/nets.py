@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Callable
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
@@ -94,6 +94,15 @@ class FrozenMLP:
         return x
 
 
+def merge_moments(mean: Any, var: Any, count: Any, b_mean: Any, b_var: Any, b_count: Any) -> tuple[Any, Any, Any]:
+    """Running moments (mean, variance, count) with a batch's folded in: Chan et al.'s parallel
+    update, for arrays or numbers. Returns the new mean, variance and count."""
+    delta = b_mean - mean
+    total = count + b_count
+    m2 = var * count + b_var * b_count + delta**2 * count * b_count / total
+    return mean + delta * b_count / total, m2 / total, total
+
+
 class RunningNorm(nn.Module):
     """Running mean and variance of inputs (parallel Welford), saved as buffers with the module."""
 
@@ -137,13 +146,7 @@ class RunningNorm(nn.Module):
         on views of the buffers: a rollout merges at every step, and a torch op costs several
         numpy ones on arrays this small."""
         mean, var, cnt = self.arrays()
-        count = float(cnt)
-        delta = b_mean - mean
-        total = count + b_count
-        m2 = var * count + b_var * b_count + delta**2 * count * b_count / total
-        mean += delta * b_count / total  # in place: numpy views of the buffers
-        var[:] = m2 / total
-        cnt[...] = total
+        mean[...], var[...], cnt[...] = merge_moments(mean, var, float(cnt), b_mean, b_var, b_count)  # numpy views of the buffers
 
     def copy_moments(self, other: RunningNorm) -> None:
         """Take ``other``'s mean, variance and count (numpy copies into the buffers)."""

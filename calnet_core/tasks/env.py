@@ -21,10 +21,11 @@ from calnet_core.api.robot import InitMode, StateField
 from calnet_core.api.sim import Sim
 from calnet_core.tasks.compose import ComposedTask, compose
 from calnet_core.tasks.registry import Registry, get_registry
-from calnet_core.tasks.snapshot import object_arrays, rng_state, set_object_arrays, set_rng_state, with_prefix
+from calnet_core.tasks.snapshot import object_arrays, rng_state, set_object_arrays, set_rng_state
 from calnet_core.tasks.task import TaskSpec
 from calnet_core.util.checks import MAX_ENVS
 from calnet_core.util.errors import ActionError, CalnetError, ConfigError, ModuleFileError, PluginError
+from calnet_core.util.keys import under
 
 OBS_BOUND = np.inf
 log = logging.getLogger("calnet.env")
@@ -392,12 +393,12 @@ class BatchEnv:
                 f"{self.ids}, found {facts.get('num_envs')} of {facts.get('instances')}"
             )
         sim = self.sim
-        for name, value in with_prefix(arrays, "physics.").items():
+        for name, value in under(arrays, "physics.").items():
             self.batch.bind(name)[...] = value
         sim.steps[...], sim.goal[...], sim.start[...] = arrays["sim.steps"], arrays["sim.goal"], arrays["sim.start"]
-        set_object_arrays(self.robot, with_prefix(arrays, "robot."), "robot")
+        set_object_arrays(self.robot, under(arrays, "robot."), "robot")
         for attribute in self.attributes:
-            set_object_arrays(attribute, with_prefix(arrays, f"attribute.{attribute.instance}."), attribute.instance)
+            set_object_arrays(attribute, under(arrays, f"attribute.{attribute.instance}."), attribute.instance)
         set_rng_state(sim.rng, facts["rng"])
         sim.random_level, sim.init_mode = float(facts["random_level"]), facts["init_mode"]
         self.batch.forward(np.arange(self.num_envs))  # derived quantities (positions, sensors) of that state

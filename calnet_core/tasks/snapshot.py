@@ -41,11 +41,6 @@ def set_object_arrays(obj: Any, arrays: Arrays, where: str) -> None:
         current[...] = value
 
 
-def with_prefix(arrays: Arrays, prefix: str) -> Arrays:
-    """The arrays whose names start with ``prefix``, under the rest of their names."""
-    return {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
-
-
 def rng_state(rng: np.random.Generator) -> dict[str, Any]:
     return rng.bit_generator.state
 
