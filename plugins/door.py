@@ -16,7 +16,7 @@ from pydantic import Field, model_validator
 from calnet_core.api import Attribute, AttributeParams, AttributeStep, Sim, StateField, hookimpl
 from calnet_plugins.schedule import cycle_position, random_phase
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 OPEN_LIFT = 5.0  # an open door is moved this far up, out of every robot's reach
 DOORWAY = 0.02  # the robot is in the doorway when its surface comes within this of the box (m)
@@ -65,6 +65,7 @@ class DoorParams(AttributeParams):
 
 class Door(Attribute):
     name = "door"
+    episode_state = ("home", "phase")
     Params = DoorParams
     reward_terms = ("hit",)
     has_violation = True

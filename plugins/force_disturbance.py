@@ -15,7 +15,7 @@ from pydantic import Field
 from calnet_core.api import Attribute, AttributeParams, AttributeStep, Sim, StateField, hookimpl
 from calnet_plugins.schedule import random_phase
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 
 class ForceDisturbanceParams(AttributeParams):
@@ -27,6 +27,7 @@ class ForceDisturbanceParams(AttributeParams):
 
 class ForceDisturbance(Attribute):
     name = "force_disturbance"
+    episode_state = ("phase", "scale", "current")
     Params = ForceDisturbanceParams
     reward_terms = ()
     description = "a time-variant force on each joint (acceleration phase)"

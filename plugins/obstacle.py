@@ -15,7 +15,7 @@ from pydantic import Field, model_validator
 
 from calnet_core.api import Attribute, AttributeParams, AttributeStep, Position, Sim, StateField, hookimpl
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 ASIDE = 10.0  # an obstacle with no place in an episode is put this far above its target, out of reach (m)
 SOLVABLE_TOUCH = 0.05  # solvable: the end effector counts as at the target within this of its surface (m)
@@ -94,6 +94,7 @@ class ObstacleParams(AttributeParams):
 
 class Obstacle(Attribute):
     name = "obstacle"
+    episode_state = ()  # the episode's state is in the physics (positions, mocap bodies)
     Params = ObstacleParams
     reward_terms = ("collision", "proximity")
     has_violation = True

@@ -8,7 +8,7 @@ from pydantic import Field
 
 from calnet_core.api import Attribute, AttributeParams, AttributeStep, Position, Sim, StateField, hookimpl
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 
 class ReachingParams(AttributeParams):
@@ -24,6 +24,7 @@ class Reaching(Attribute):
     """Target reaching, the base attribute: s_0 is the agent state plus the target position."""
 
     name = "reaching"
+    episode_state = ("last_distance",)
     Params = ReachingParams
     is_base = True
     reward_terms = ("success", "shaping")

@@ -13,7 +13,7 @@ from pydantic import Field, model_validator
 from calnet_core.api import Attribute, AttributeParams, AttributeStep, Sim, StateField, hookimpl
 from calnet_plugins.schedule import random_phase
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 
 class SpeedLimitParams(AttributeParams):
@@ -44,6 +44,7 @@ class SpeedLimitParams(AttributeParams):
 
 class SpeedLimit(Attribute):
     name = "speed_limit"
+    episode_state = ("phase",)
     Params = SpeedLimitParams
     reward_terms = ("over_limit",)
     has_violation = True

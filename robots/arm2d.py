@@ -8,7 +8,7 @@ import mujoco
 
 from calnet_core.api import Robot, RobotParams, hookimpl
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 LINKS = (0.5, 0.4)
 
@@ -17,6 +17,7 @@ class Arm2D(Robot):
     """A two-link arm in the x-y plane, base at the origin; reach 0.9 m."""
 
     name = "arm2d"
+    episode_state = ()  # its episode state is the physics (qpos, qvel), saved with it
     Params = RobotParams
     planar = True
     joints = ("shoulder", "elbow")

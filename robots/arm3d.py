@@ -9,7 +9,7 @@ import numpy as np
 
 from calnet_core.api import Robot, RobotParams, hookimpl
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 LINKS = (0.45, 0.4)
 SHOULDER_HEIGHT = 0.2
@@ -20,6 +20,7 @@ class Arm3D(Robot):
     """Yaw, shoulder and elbow joints; reach 0.85 m around a shoulder 0.2 m above the floor."""
 
     name = "arm3d"
+    episode_state = ()  # its episode state is the physics (qpos, qvel), saved with it
     Params = RobotParams
     planar = False
     joints = ("yaw", "shoulder", "elbow")

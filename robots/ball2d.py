@@ -6,7 +6,7 @@ import mujoco
 
 from calnet_core.api import Robot, RobotParams, hookimpl
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 HALF_EXTENT = 1.0
 
@@ -15,6 +15,7 @@ class Ball2D(Robot):
     """A 5 cm ball in a 2 m x 2 m square, driven by position servos or forces on x and y."""
 
     name = "ball2d"
+    episode_state = ()  # its episode state is the physics (qpos, qvel), saved with it
     Params = RobotParams
     planar = True
     joints = ("x", "y")

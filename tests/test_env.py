@@ -615,3 +615,69 @@ def test_way_placement_is_the_same_at_every_random_level():
         assert (env.attributes[1].pos[:, 2] < 1.0).all()  # never moved aside (z + 10)
     np.testing.assert_array_equal(placed[0], placed[1])
     np.testing.assert_array_equal(placed[0], placed[2])
+
+
+def _all_attributes_env(seed=0):
+    from calnet_core import BatchEnv, TaskSpec
+
+    names = ["obstacle", "door", "speed_limit", "force_disturbance"]
+    attributes = [{"name": "reaching", "params": {"shaping": 2.0}}] + [{"name": n} for n in names]  # shaping: last_distance counts
+    return BatchEnv(TaskSpec.from_dict({"robot": "ball2d", "attributes": attributes}), 6, seed=seed)
+
+
+def _run(env, steps, seed=1):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(steps):
+        obs, reward, terminated, truncated, _ = env.step(rng.uniform(-1, 1, (env.num_envs, env.robot.nu)))
+        out.append(({k: v.copy() for k, v in obs.items()}, reward.copy(), terminated.copy(), truncated.copy()))
+    return out
+
+
+def _same(a, b):
+    for (oa, ra, ta, ua), (ob, rb, tb, ub) in zip(a, b, strict=True):
+        assert all(np.array_equal(oa[k], ob[k]) for k in oa) and np.array_equal(ra, rb)
+        assert np.array_equal(ta, tb) and np.array_equal(ua, ub)
+
+
+def test_a_restored_env_steps_on_bit_identically_with_every_attribute():
+    """The declared episode state (episode_state) and the physics are the whole state: an env
+    restored from a snapshot steps as the original does, through episode ends."""
+    env = _all_attributes_env()
+    env.reset(seed=3)
+    _run(env, 150, seed=2)
+    arrays, facts = env.get_state()
+    assert "attribute.door.phase" in arrays and "attribute.door.all_ids" not in arrays  # declared, not reflected
+    expected = _run(env, 250)
+    other = _all_attributes_env()  # built as the run built it (a resume does), then reset elsewhere
+    other.reset(seed=11)
+    other.set_state(arrays, facts)
+    _same(_run(other, 250), expected)
+
+
+def test_a_snapshot_made_by_reflection_still_restores(monkeypatch):
+    """Checkpoints written before the plugins declared episode_state hold every per-env array
+    (views and constants too); they restore what is declared and ignore the rest."""
+    env = _all_attributes_env()
+    env.reset(seed=3)
+    _run(env, 120, seed=2)
+    with monkeypatch.context() as m:
+        for attribute in env.attributes:
+            m.setattr(type(attribute), "episode_state", None)
+        m.setattr(type(env.robot), "episode_state", None)
+        arrays, facts = env.get_state()
+    assert "attribute.door.all_ids" in arrays and "robot.qpos" in arrays
+    expected = _run(env, 200)
+    other = _all_attributes_env()  # built as the run built it (a resume does), then reset elsewhere
+    other.reset(seed=11)
+    other.set_state(arrays, facts)
+    _same(_run(other, 200), expected)
+
+
+def test_an_episode_state_that_is_not_there_is_refused_naming_the_plugin(monkeypatch):
+    from calnet_core import PluginError
+
+    door = type(_all_attributes_env().attributes[2])
+    monkeypatch.setattr(door, "episode_state", ("phase", "nothing_here"))
+    with pytest.raises(PluginError, match=r"attribute instance 'door'.*episode_state names 'nothing_here', expected a writable numpy"):
+        _all_attributes_env()

@@ -69,6 +69,11 @@ class Attribute:
     violation_label: ClassVar[str] = "violation"
     """What a violation is called in evaluation reports ('collision', 'door hit')."""
     description: ClassVar[str] = ""
+    episode_state: ClassVar[tuple[str, ...] | None] = None
+    """Names of the per-environment numpy arrays (first axis the environment, made in ``bind``)
+    that hold this attribute's episode state beyond the physics: a checkpoint saves them and a resume
+    restores them in place. ``None`` (plugins written for API 1.0): every writable array attribute
+    whose first axis is the environment, found by reflection."""
 
     def __init__(self, params: AttributeParams, instance: str, robot: Robot):
         self.params = params

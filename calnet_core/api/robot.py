@@ -73,6 +73,11 @@ class Robot(ABC):
     view_extent: ClassVar[float] = 1.0
     """Half the width of the area the default camera shows (m)."""
     prefix: ClassVar[str] = "robot/"
+    episode_state: ClassVar[tuple[str, ...] | None] = None
+    """Names of the per-environment numpy arrays (first axis the environment, made in ``bind``)
+    that hold this robot's episode state beyond the physics: a checkpoint saves them and a resume
+    restores them in place. ``None`` (plugins written for API 1.0): every writable array attribute
+    whose first axis is the environment, found by reflection."""
 
     def __init__(self, params: RobotParams | None = None, control: ControlMode = "position"):
         self.params = params if params is not None else self.Params()

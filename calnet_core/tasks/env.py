@@ -21,7 +21,7 @@ from calnet_core.api.robot import InitMode, StateField
 from calnet_core.api.sim import Sim
 from calnet_core.tasks.compose import ComposedTask, compose
 from calnet_core.tasks.registry import Registry, get_registry
-from calnet_core.tasks.snapshot import object_arrays, rng_state, set_object_arrays, set_rng_state
+from calnet_core.tasks.snapshot import check_episode_state, object_arrays, rng_state, set_object_arrays, set_rng_state
 from calnet_core.tasks.task import TaskSpec
 from calnet_core.util.checks import MAX_ENVS
 from calnet_core.util.errors import ActionError, CalnetError, ConfigError, ModuleFileError, PluginError
@@ -169,9 +169,11 @@ class BatchEnv:
         self._who = {a.instance: _describe_instance(a, registry) for a in self.attributes}
         self._checked_observe = self._checked_step = False
         self.robot.bind(self.sim)
+        check_episode_state(self.robot, num_envs, f"robot {self.robot.name!r}")
         for attribute in self.attributes:
             with self._blame(attribute, "bind"):
                 attribute.bind(self.sim)
+            check_episode_state(attribute, num_envs, self._who[attribute.instance])
         self.ids = [a.instance for a in self.attributes]
         self.state_fields: dict[str, list[StateField]] = {a.instance: self.robot.state_fields() + a.state_fields() for a in self.attributes}
         self.observation_spaces = {

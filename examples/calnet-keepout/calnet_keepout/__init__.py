@@ -13,7 +13,7 @@ from pydantic import Field
 
 from calnet_core.api import Attribute, AttributeParams, AttributeStep, IncompatibleError, StateField, hookimpl
 
-CALNET_PLUGIN_API = "1.0"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
 
 
 class KeepOutParams(AttributeParams):
@@ -23,6 +23,7 @@ class KeepOutParams(AttributeParams):
 
 class KeepOut(Attribute):
     name = "keep_out"
+    episode_state = ()  # the zone is a mocap body: its placement is saved with the physics
     Params = KeepOutParams
     reward_terms = ("inside",)
     has_violation = True
