@@ -343,3 +343,19 @@ def test_a_robot_needs_no_actuator_or_sensor_code_and_is_checked_for_base_and_ee
     pos, quat = env.attributes[0].body_pose(env.sim, env.robot.prefix + "base")
     np.testing.assert_allclose(pos[:, :2], env.robot.ee_pos[:, :2], atol=1e-9)
     assert quat.shape == (2, 4)
+
+
+def test_a_base_attribute_that_does_not_set_the_goal_is_refused_naming_it(monkeypatch):
+    from calnet_core import BatchEnv, PluginError, simple_task
+    from calnet_plugins.reaching import Reaching
+
+    original = Reaching.initialize_episode
+
+    def half(self, sim, ids):
+        original(self, sim, ids[1:])  # forgets the first environment it resets
+
+    monkeypatch.setattr(Reaching, "initialize_episode", half)
+    with pytest.raises(
+        PluginError, match=r"attribute instance 'reaching' .*must set sim.goal of every environment it resets, found 1 of 4"
+    ):
+        BatchEnv(simple_task("ball2d", "reaching"), 4, seed=0).reset(seed=0)

@@ -210,8 +210,15 @@ class BatchEnv:
         self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
         sim.steps[ids] = 0
         base, *others = self.attributes
+        sim.goal[ids] = np.nan  # the base attribute sets it: checked below
         with self._blame(base, "initialize_episode"):
             base.initialize_episode(sim, ids)  # sets sim.goal, which reverse curriculum centers on
+        unset = int((~np.isfinite(sim.goal[ids]).all(axis=1)).sum())
+        if unset:
+            raise PluginError(
+                f"{self._who[base.instance]}: a base attribute's initialize_episode must set sim.goal of every environment "
+                f"it resets, found {unset} of {len(ids)} not set (or not finite)"
+            )
         reverse = sim.init_mode == "reverse"
         centers = sim.goal[ids] if reverse else np.broadcast_to(robot.home_ee(), (len(ids), 3))
         clear = 1.05 * base.goal_clearance() if reverse else 0.0  # a reverse start does not touch the target
