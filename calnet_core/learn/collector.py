@@ -15,7 +15,7 @@ import torch
 from calnet_core.api.robot import InitMode
 from calnet_core.cascade.chain import Cascade
 from calnet_core.learn.config import CompensateConfig
-from calnet_core.learn.group import Group
+from calnet_core.learn.peers import Alone, Peers
 from calnet_core.learn.perturbation import PrevActionPerturbation
 from calnet_core.learn.ppo import PPOConfig, Rollout, compute_gae
 from calnet_core.learn.state import TrainState, generator_state, set_generator_state
@@ -26,6 +26,7 @@ from calnet_core.tasks.snapshot import rng_state, set_rng_state
 from calnet_core.tasks.spaces import flat_obs
 
 Obs = dict[str, np.ndarray]
+Collected = tuple[Rollout, torch.Tensor, torch.Tensor]  # a rollout, its advantages and value targets
 
 
 class Source(Protocol):
@@ -102,13 +103,13 @@ class Collector:
         seed: int,
         frozen: Cascade | None,
         generator: torch.Generator,
-        group: Group | None = None,
+        peers: Peers | None = None,
     ):
         """``ppo`` and ``compensate``: the rollout's settings (``ppo.num_envs`` is this process's
         share of the environments); ``seed`` resets the source and seeds the perturbation;
         ``generator`` draws the action noise."""
         self.source, self.module, self.ppo, self.compensate, self.frozen = source, module, ppo, compensate, frozen
-        self.group = group  # data parallel: the normalizers see every process's observations
+        self.peers = peers if peers is not None else Alone()  # the processes whose observations the normalizers see
         self.generator = generator  # the action noise
         self.episodes = Episodes(source.num_envs)
         self.obs = source.reset(seed=seed)[0]
@@ -197,28 +198,12 @@ class Collector:
         norms = (module.obs_norm,) if self.one_norm else (module.obs_norm, module.value_norm)
         first = norms[0].moments(s)
         mine = [first] if self.one_norm else [first, first if vs is s else norms[1].moments(vs)]
-        batches = self.moments_together(mine) if self.group is not None else [[m] for m in mine]
+        batches = self.peers.moments(mine)
         for norm, parts in zip(norms, batches, strict=True):
             for m, v, c in parts:
                 norm.merge(m, v, c)
         if self.one_norm:  # the same merges would give the same moments
             module.value_norm.copy_moments(module.obs_norm)
-
-    def moments_together(self, mine: list[tuple[np.ndarray, np.ndarray, int]]) -> list[list[tuple[np.ndarray, np.ndarray, float]]]:
-        """Every process's batch moments of the last step, in rank order, for each normalizer:
-        this step's are posted and the last step's (every process's) returned, one step late, so
-        that no process waits at each step for the others to get there."""
-        assert self.group is not None
-        packed = np.concatenate([np.concatenate([m, v, [c]]) for m, v, c in mine])
-        previous = self.group.pipeline("norm", packed)
-        out: list[list[tuple[np.ndarray, np.ndarray, float]]] = [[] for _ in mine]
-        for row in previous if previous is not None else []:
-            at = 0
-            for k, (m, _, _) in enumerate(mine):
-                size = len(m)
-                out[k].append((row[at : at + size], row[at + size : at + 2 * size], float(row[at + 2 * size])))
-                at += 2 * size + 1
-        return out
 
     def final_values(self, info: dict[str, Any], rows: np.ndarray) -> torch.Tensor:
         """V(final_obs) of the environments ``rows``, whose episodes were cut by the time limit."""
@@ -228,7 +213,7 @@ class Collector:
         return module.value(module.value_input(torch.from_numpy(value_obs(final, module.meta.value_inputs)), seen))
 
     @torch.no_grad()
-    def collect(self, weight: float, penalty: float) -> tuple[Rollout, torch.Tensor, torch.Tensor]:
+    def collect(self, weight: float, penalty: float) -> Collected:
         """One rollout of ``rollout_steps`` steps of every environment, with its GAE advantages and
         value targets. Finished episodes accumulate in ``self.episodes``."""
         ppo, comp, module = self.ppo, self.compensate, self.module

@@ -5,25 +5,17 @@ file holds ``Training``, one training between its iterations (the schedules of a
 learning rate, compensate weight, action penalty; the curriculum step; the metrics row; the
 stopping rule), and ``run_ppo``, the loop around it: evaluations, logging, checkpoints, Ctrl-C.
 
-With ``ppo.overlap`` the next rollout is collected in a thread while the learner updates on the
-last one (the physics and torch's kernels release the GIL, so on two cores both run at once).
-The collector acts with its own copy of the module (the *behaviour* module), refreshed with the
-learner's weights once per iteration, so it is one update behind; the PPO ratio is taken against
-the behaviour policy's log-probabilities, which the rollout holds. Everything the two threads
-share is handed over at the join, in program order, and each has its own random generator, so
-a seed still fixes the result.
+The three ways of running sit behind two interfaces: ``Peers`` (``calnet_core.learn.peers``:
+one process, or a group of worker processes) and ``Rollouts`` (``calnet_core.learn.rollouts``:
+collected when asked, or overlapped with the update in a thread).
 """
 
 from __future__ import annotations
 
-import copy
-import hashlib
 import time
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
-import numpy as np
 import torch
 
 from calnet_core.cascade.chain import Cascade
@@ -31,9 +23,11 @@ from calnet_core.cascade.evaluate import TrainingEval
 from calnet_core.learn.collector import Collector, Source
 from calnet_core.learn.config import TrainConfig
 from calnet_core.learn.curriculum import Curriculum
-from calnet_core.learn.group import Group, WorkerError
+from calnet_core.learn.group import Group
 from calnet_core.learn.lean import LeanUpdater
+from calnet_core.learn.peers import peers_of
 from calnet_core.learn.ppo import learning_rate_at, ramp
+from calnet_core.learn.rollouts import Overlapped, Rollouts, Synchronous
 from calnet_core.learn.runlog import ProgressHook, RunLog
 from calnet_core.learn.state import TrainState, load_optimizer_state, optimizer_state
 from calnet_core.policy.module import ModuleMeta, PolicyModule
@@ -62,32 +56,6 @@ def record_progress(meta: ModuleMeta, steps: int, iterations: int, curriculum: C
     meta.steps, meta.iterations, meta.random_level, meta.weight = steps, iterations, curriculum.level, weight
 
 
-def sync_weights(target: PolicyModule, source: PolicyModule) -> None:
-    """Copy the policy and value weights (not the normalizers) of ``source`` into ``target``."""
-    with torch.no_grad():
-        for net in ("policy", "value"):
-            for t, s in zip(getattr(target, net).parameters(), getattr(source, net).parameters(), strict=True):
-                t.copy_(s)
-
-
-def sync_normalizers(target: PolicyModule, source: PolicyModule) -> None:
-    target.obs_norm.load_state_dict(source.obs_norm.state_dict())
-    target.value_norm.load_state_dict(source.value_norm.state_dict())
-
-
-def check_identical(group: Group, module: PolicyModule) -> None:
-    """The processes of a data-parallel run end with the same weights and normalizers, bit for bit."""
-    digest = hashlib.sha256()
-    for tensor in module.state_dict().values():
-        digest.update(tensor.detach().contiguous().numpy().tobytes())
-    mine = np.frombuffer(digest.digest()[:8], dtype=np.int64)
-    if not (group.allgather("check", mine) == mine).all():
-        raise WorkerError(
-            f"the {group.size} processes of a data-parallel run ended with different weights; "
-            "expected the same in each (report this as a bug)"
-        )
-
-
 Checkpoint = Callable[[int, Callable[[], TrainState] | None], None]
 
 
@@ -114,22 +82,17 @@ class Training:
         resume: TrainState | None = None,
     ):
         ppo = config.ppo
-        self.local = ppo  # this process's share of the environments and, split by data, of the minibatch
+        self.peers = peers_of(group)
         by_networks = group is not None and config.worker_split == "networks"
-        if group is not None:
-            self.local = ppo.model_copy(
-                update={
-                    "num_envs": ppo.num_envs // group.size,
-                    "minibatch_size": ppo.minibatch_size if by_networks else ppo.minibatch_size // group.size,
-                }
-            )
-            if source.num_envs != self.local.num_envs:
-                raise ConfigError(f"rank {group.rank} of {group.size} expected {self.local.num_envs} environments, found {source.num_envs}")
+        self.local = self.peers.share(ppo, by_networks)  # this process's environments and minibatch rows
+        if source.num_envs != self.local.num_envs:
+            share = f"ppo.num_envs / workers = {ppo.num_envs} / {group.size}" if group is not None else "ppo.num_envs"
+            raise ConfigError(f"expected {self.local.num_envs} environments ({share}), found {source.num_envs}")
         if resume is not None and ppo.overlap:
             raise ConfigError(
                 "resuming a run with ppo.overlap = true is not supported (the rollout under way is not saved); expected a synchronous run"
             )
-        self.source, self.module, self.config, self.group = source, module, config, group
+        self.source, self.module, self.config = source, module, config
         self.weight_fixed = weight_fixed
         self.compensate = module.meta.kind == "compensate"
         self.curriculum = Curriculum(config.curriculum)
@@ -143,18 +106,17 @@ class Training:
             "output_l2": comp.output_l2 if self.compensate else 0.0,
         }
         self.generator = torch.Generator().manual_seed(config.seed)  # minibatch order (and, synchronous, action noise)
-        self.order = self.generator
-        if by_networks:  # both processes shuffle the whole batch alike: rank 0's seed draws the order
-            assert group is not None
-            seed = int(group.allgather("check", np.array([config.seed], dtype=np.int64))[0, 0])
-            self.order = torch.Generator().manual_seed(seed)
-        self.behaviour = module  # the module the collector acts with
+        # split by networks both processes shuffle the whole batch alike: rank 0's seed draws the order
+        self.order = torch.Generator().manual_seed(self.peers.common_seed(config.seed)) if by_networks else self.generator
         if ppo.overlap:
-            self.behaviour = copy.deepcopy(module)
-            self.behaviour.requires_grad_(False)
-        noise = torch.Generator().manual_seed(config.seed + 1) if ppo.overlap else self.generator
-        self.collector = Collector(source, self.behaviour, self.local, config.compensate, config.seed, frozen, noise, group)
-        self.executor = ThreadPoolExecutor(1, thread_name_prefix="calnet-collector") if ppo.overlap else None
+            behaviour = Overlapped.behaviour_of(module)
+            collector = Collector(
+                source, behaviour, self.local, comp, config.seed, frozen, torch.Generator().manual_seed(config.seed + 1), self.peers
+            )
+            self.rollouts: Rollouts = Overlapped(collector, module)
+        else:
+            self.rollouts = Synchronous(Collector(source, module, self.local, comp, config.seed, frozen, self.generator, self.peers))
+        self.collector = self.rollouts.collector
         self.steps, self.iteration, self.start = 0, 0, time.perf_counter()
         self.weight = weight_fixed if weight_fixed is not None else 1.0
         if resume is not None:
@@ -164,10 +126,8 @@ class Training:
             self.steps, self.iteration = int(resume.facts["steps"]), int(resume.facts["iteration"])
             self.weight = float(resume.facts["weight"])
             self.start -= float(resume.facts["elapsed"])
-        self.resumable = not ppo.overlap and group is None and hasattr(source, "get_state")
-        self.pending: Future | None = None
-        if self.executor is not None:
-            self.pending = self.executor.submit(self.collector.collect, *self.schedules(0))
+        self.resumable = self.rollouts.resumable and group is None and hasattr(source, "get_state")
+        self.rollouts.start(*self.schedules(0))
 
     def schedules(self, at: int) -> tuple[float, float]:
         """The compensate weight and the action penalty of the rollout that starts at step ``at``."""
@@ -213,22 +173,10 @@ class Training:
         state.facts["optimizer"] = facts
         return state
 
-    def _rollout(self, weight: float, penalty: float) -> tuple[Any, torch.Tensor, torch.Tensor]:
-        """This iteration's rollout: collected now (at ``weight`` and ``penalty``), or, overlapped,
-        the one collected during the last update, with the learner taking its normalizers."""
-        if self.pending is None:
-            return self.collector.collect(weight, penalty)
-        collected = self.pending.result()
-        sync_normalizers(self.module, self.behaviour)  # the moments the rollout was normalized with
-        return collected
-
     def _finished_episodes(self) -> list[dict[str, Any]]:
         """The episodes that ended in the rollout (with workers, every process's, so that all take
         the same curriculum step and log the same row)."""
-        finished = self.collector.episodes.take()
-        if self.group is not None:
-            finished = [e for part in self.group.allgather_json("episodes", finished) for e in part]
-        return finished
+        return self.peers.episodes(self.collector.episodes.take())
 
     def _curriculum_step(self, finished: list[dict[str, Any]]) -> bool:
         """Algorithm 1 on the finished episodes; true if it raised the random level."""
@@ -244,14 +192,12 @@ class Training:
         self.updater.set_learning_rate(lr)
         self.weight, penalty = self.schedules(self.steps)
         rollout_start = time.perf_counter()
-        rollout, advantages, returns = self._rollout(self.weight, penalty)
+        rollout, advantages, returns = self.rollouts.take(self.weight, penalty)
         finished = self._finished_episodes()
         level_before = self.curriculum.level
         raised = self._curriculum_step(finished)
-        self.pending = None
-        if self.executor is not None and self.steps + ppo.batch_size < self.config.total_steps:
-            sync_weights(self.behaviour, self.module)
-            self.pending = self.executor.submit(self.collector.collect, *self.schedules(self.steps + ppo.batch_size))
+        following = self.steps + ppo.batch_size  # where the next rollout starts, if there is one
+        self.rollouts.prefetch(self.schedules(following) if following < self.config.total_steps else None)
         update_start = time.perf_counter()
         stats = self.updater.update(rollout, advantages, returns, self.local, self.order, **self.regularizers)
         self.steps += ppo.batch_size
@@ -277,22 +223,13 @@ class Training:
         return row
 
     def close(self) -> None:
-        """Stop the collector's thread; a rollout under way ends first (before the source closes)."""
-        if self.executor is None:
-            return
-        if self.pending is not None:
-            self.pending.cancel()
-            try:
-                self.pending.result()
-            except Exception:
-                pass
-        self.executor.shutdown(wait=True)
+        """Stop collecting; a rollout under way ends first (before the source closes)."""
+        self.rollouts.close()
 
     def finish(self) -> None:
         """The module as its file will hold it, to the last bit, in eval mode; with workers, the
         same in every process."""
-        if self.group is not None:
-            check_identical(self.group, self.module)
+        self.peers.check_identical(self.module)
         self.updater.release()
         self.module.eval()
         self.module.requires_grad_(False)
@@ -347,9 +284,7 @@ def run_ppo(
                 progress(row)
             due = bool(config.checkpoint_every) and run.iteration % config.checkpoint_every == 0
             stopping = stop is not None and stop()
-            if group is not None:  # rank 0's Ctrl-C (bit 0) and pass (bit 1) stop every process at the same iteration
-                flags = group.allgather("flag", np.array([int(stopping) | 2 * int(solved)], dtype=np.int64))
-                stopping, solved = bool((flags & 1).any()), bool((flags & 2).any())
+            stopping, solved = run.peers.decide(stopping, solved)  # with workers, the same in every process
             if checkpoint is not None and (due or stopping):  # a stop always leaves a checkpoint to resume from
                 run.record()
                 checkpoint(run.iteration, run.snapshot if run.resumable else None)
