@@ -38,7 +38,7 @@ def per_step(envs: int, calls: int = 8) -> tuple[float, float]:
     module = PolicyModule.load(BASE)
     cfg = TrainConfig.load(None, ["curriculum.enabled=false", f"ppo.num_envs={envs}", "ppo.rollout_steps=64"], defaults_for("base"))
     env = BatchEnv(default_base_task("ball2d"), envs, seed=0, nthread=1)
-    collector = Collector(env, module, cfg, None, torch.Generator().manual_seed(0))
+    collector = Collector(env, module, cfg.ppo, cfg.compensate, cfg.seed, None, torch.Generator().manual_seed(0))
     collector.collect(1.0, 0.0)
     best = (float("inf"), 0.0)
     for _ in range(5):

@@ -70,7 +70,7 @@ def collect_call(envs: int) -> float:
     module.requires_grad_(True)  # as in training: the rollout acts with parameters that require grad
     config = TrainConfig.load(None, ["curriculum.enabled=false", f"ppo.num_envs={envs}", "ppo.rollout_steps=64"], defaults_for("base"))
     env = BatchEnv(default_base_task("ball2d"), envs, seed=0, nthread=1)
-    collector = Collector(env, module, config, None, torch.Generator().manual_seed(0))
+    collector = Collector(env, module, config.ppo, config.compensate, config.seed, None, torch.Generator().manual_seed(0))
     for _ in range(2):
         collector.collect(1.0, 0.0)
     return best_us(lambda: collector.collect(1.0, 0.0), 4) / 64

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from calnet_core import lean
+from calnet_core.learn import lean
 from calnet_core.learn.ppo import PPOConfig, Rollout
 from calnet_core.policy.nets import GaussianPolicy, NetConfig, ValueNet
 

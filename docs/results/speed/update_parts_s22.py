@@ -16,7 +16,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from update_gather_s19 import case, load_source
 
-from calnet_core import lean
+from calnet_core.learn import lean
 from calnet_core.learn.ppo import PPOConfig
 
 MARKS = [  # (line of lean.py, what goes before it)
