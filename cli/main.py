@@ -57,19 +57,12 @@ def one_line_errors(command: Callable[P, R]) -> Callable[P, R]:
 
 
 def _task(task_file: Path | None, robot: str | None, attributes: list[str], control: str, random_level: float | None):
-    from calnet_core.tasks.task import AttributeSpec, TaskSpec
+    from calnet_core.tasks.task import TaskSpec, simple_task
 
     if task_file is not None:
         spec = TaskSpec.load(task_file)
     else:
-        spec = TaskSpec.from_dict(
-            {
-                "robot": robot or "ball2d",
-                "control": control,
-                "attributes": [AttributeSpec(name=a).model_dump(exclude_none=True) for a in (attributes or ["reaching"])],
-            },
-            where="task from the command line",
-        )
+        spec = simple_task(robot or "ball2d", *(attributes or ["reaching"]), control=control, where="task from the command line")
     if random_level is not None:
         spec = TaskSpec.from_dict({**spec.to_dict(), "random_level": random_level})
     return spec

@@ -44,7 +44,7 @@ def to_task(
     elif isinstance(task, (str, Path)):
         data = TaskSpec.load(task).to_dict()
     elif robot is not None:
-        data = simple_task(robot, *(attributes or ("reaching",))).to_dict()
+        return simple_task(robot, *(attributes or ("reaching",)), **overrides)
     else:
         raise ValueError("give a task (spec, dict or file) or a robot and its attributes")
     data.update(overrides)

@@ -1,9 +1,11 @@
-"""The robot: the agent of every task, with its MJCF, state, action mapping and initial states.
+"""The robot: what a robot plugin declares (its model, joints and workspace size).
 
-A robot is a small typed object with a lifecycle the environment calls in order:
-``mjcf()`` once at build time, ``bind(sim)`` once after compiling, ``initial_state(...)`` at each
-episode start, ``apply_action(sim, action)`` before each step. Subclasses declare the model and
-the joints; the rest (control modes, state, random-level sampling) is shared here.
+A robot is a small typed object with a lifecycle the environment calls in order: ``build()``
+(``mjcf()`` with actuators and sensors) once at build time, then ``bind(sim)`` once after
+compiling, which makes the bound robot, ``robot.body`` (``calnet_core.api.body.RobotBody``):
+live views, initial states, workspace points, surface geometry, the roadmap. A plugin declares
+the class attributes below and implements ``mjcf`` and ``reach_radius``; the members of the bound
+robot stay reachable from the robot, which is what attributes hold.
 """
 
 from __future__ import annotations
@@ -16,11 +18,12 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, Field
 
-from calnet_core.api.roadmap import JointSpaceRoadmap, segment_offsets
+from calnet_core.api.body import RobotBody
 from calnet_core.util.checks import STRICT
 from calnet_core.util.errors import IncompatibleError
 
 if TYPE_CHECKING:
+    from calnet_core.api.roadmap import JointSpaceRoadmap
     from calnet_core.api.sim import Sim
 
 ControlMode = Literal["position", "force"]
@@ -62,9 +65,9 @@ class Robot(ABC):
     default_goal: ClassVar[tuple[float, float, float]]
     """A reachable point: the target of a reaching task that does not name one."""
     ee_radius: ClassVar[float]
+    """Radius of the end-effector geom; reaching counts a touch from its surface."""
     force_gear: ClassVar[tuple[float, ...]]
     """Largest force or torque of each joint's motor in force mode (N or N m)."""
-    """Radius of the end-effector geom; reaching counts a touch from its surface."""
     plane_z: ClassVar[float] = 0.0
     """Height of the plane a planar robot moves in (attributes put their objects there)."""
 
@@ -82,8 +85,7 @@ class Robot(ABC):
     def __init__(self, params: RobotParams | None = None, control: ControlMode = "position"):
         self.params = params if params is not None else self.Params()
         self.control: ControlMode = control
-        self._sim: Sim | None = None
-        self._roadmap: JointSpaceRoadmap | None = None
+        self._body: RobotBody | None = None
 
     # --- build time -----------------------------------------------------------------------
     @abstractmethod
@@ -146,115 +148,6 @@ class Robot(ABC):
         n = len(self.joints)
         return [StateField("qpos", n), StateField("qvel", n), StateField("ee_pos", self.dim), StateField("ee_vel", self.dim)]
 
-    def bind(self, sim: Sim) -> None:
-        """Called once after compiling: keep live views of the batch's arrays."""
-        model = sim.model
-        if model.nq != len(self.joints) or model.nu != len(self.joints):
-            raise RuntimeError(
-                f"robot {self.name}: expected nq = nu = {len(self.joints)}, found nq={model.nq}, "
-                f"nu={model.nu}; attributes may add only jointless (mocap) bodies"
-            )
-        self._sim = sim
-        b = sim.batch
-        self.qpos, self.qvel, self.ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
-        self.qfrc_applied = b.bind("qfrc_applied")
-        self._ee_pos = b.sensor(self.prefix + "ee_pos").data
-        self._ee_vel = b.sensor(self.prefix + "ee_vel").data
-        self.jnt_range = np.array([model.joint(self.prefix + j).range for j in self.joints])
-        self.jnt_limited = np.array([bool(model.joint(self.prefix + j).limited) for j in self.joints])
-        self.root_body_name = self.prefix + "base"
-        self._configs, self._config_ee = self._reachable_table(model, sim.rng)
-        self._bind_geoms(sim)
-        self._home_distance = np.linalg.norm(self._config_ee - self._config_ee[0], axis=1)
-        self._home_inside: tuple[float, np.ndarray] | None = None  # (radius, which rows lie within it of home)
-
-    def _bind_geoms(self, sim: Sim) -> None:
-        model = sim.model
-        own = [b for b in range(model.nbody) if model.body(b).name.startswith(self.prefix)]
-        geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] in own and (model.geom_contype[g] or model.geom_conaffinity[g])]
-        kind = model.geom_type[geoms]
-        capsule = np.isin(kind, [mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER])
-        exact = capsule | (kind == mujoco.mjtGeom.mjGEOM_SPHERE)
-        self._geom_ids = np.array(geoms, dtype=int)
-        self._geom_half = np.where(capsule, model.geom_size[geoms, 1], 0.0)
-        self._geom_radius = np.where(exact, model.geom_size[geoms, 0], model.geom_rbound[geoms])
-        self._geom_xpos, self._geom_xmat = sim.batch.bind("geom_xpos"), sim.batch.bind("geom_xmat")
-
-    def roadmap(self) -> JointSpaceRoadmap:
-        """The robot's joint-space roadmap (``calnet_core.api.roadmap``), built on first use."""
-        if self._roadmap is None:
-            if self._sim is None:
-                raise RuntimeError(f"robot {self.name}: the roadmap needs a bound simulation (bind first)")
-            self._roadmap = JointSpaceRoadmap(self, self._sim.model)
-        return self._roadmap
-
-    def surface_distance(self, ids: np.ndarray, points: np.ndarray) -> np.ndarray:
-        """(k,) distance from each point (k, 3) to the robot's surface in environment ``ids[j]``,
-        as of the last step or reset (negative inside): every geom of the robot that collides,
-        spheres, capsules and cylinders (as capsules) exactly, other shapes by their bounding
-        sphere. Attributes use it to keep objects clear of the whole robot, not only its end effector."""
-        _, _, _, offset = self._geom_offsets(ids, points)
-        return (np.linalg.norm(offset, axis=-1) - self._geom_radius[None, :]).min(axis=1)
-
-    def nearest_surface(self, ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``surface_distance`` and, (k, 3), the point of the robot's surface nearest each point."""
-        a, ab, t, offset = self._geom_offsets(ids, points)
-        length = np.linalg.norm(offset, axis=-1)
-        gap = length - self._geom_radius[None, :]
-        best = gap.argmin(axis=1)
-        rows = np.arange(len(points))
-        direction = offset[rows, best] / np.maximum(length[rows, best], 1e-12)[:, None]
-        nearest = a[rows, best] + t[rows, best][:, None] * ab[rows, best] + self._geom_radius[best][:, None] * direction
-        return gap[rows, best], nearest
-
-    def geom_segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The robot's colliding geoms as capsules: model geom ids (G,), half lengths along their
-        local z (G,; 0 for a sphere) and radii (G,; the bounding sphere's for other shapes)."""
-        return self._geom_ids, self._geom_half, self._geom_radius
-
-    def _geom_offsets(self, ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, ...]:
-        """Each geom's axis segment a + t (b - a) nearest each point, and the offset from it."""
-        g = self._geom_ids
-        centre = self._geom_xpos[ids][:, g]  # (k, G, 3)
-        axis = self._geom_xmat[ids][:, g][..., [2, 5, 8]]  # local z in the world
-        half = self._geom_half[None, :, None] * axis
-        a = centre - half
-        ab, t, offset = segment_offsets(points[:, None, :], a, centre + half)
-        return a, ab, t, offset
-
-    @property
-    def ee_pos(self) -> np.ndarray:
-        """(n, 3) end-effector positions in the world."""
-        return self._ee_pos
-
-    @property
-    def ee_vel(self) -> np.ndarray:
-        return self._ee_vel
-
-    @property
-    def ee_in_plane(self) -> np.ndarray:
-        """(n, dim) end-effector positions in the task's coordinates: x, y for a planar robot, x, y, z otherwise."""
-        return self._ee_pos[:, : self.dim]
-
-    @property
-    def ee_vel_in_plane(self) -> np.ndarray:
-        return self._ee_vel[:, : self.dim]
-
-    def agent_state(self) -> np.ndarray:
-        d = self.dim
-        return np.concatenate([self.qpos, self.qvel, self._ee_pos[:, :d], self._ee_vel[:, :d]], axis=1)
-
-    # --- actions --------------------------------------------------------------------------
-    def apply_action(self, action: np.ndarray) -> None:
-        """Write controls for an (n, nu) action in [-1, 1]: joint targets or joint forces."""
-        a = np.clip(action, -1.0, 1.0)
-        if self.control == "position":
-            target = self.qpos + self.params.position_step * a
-            lo, hi = self.jnt_range[:, 0], self.jnt_range[:, 1]
-            self.ctrl[:] = np.where(self.jnt_limited, np.clip(target, lo, hi), target)
-        else:
-            self.ctrl[:] = a
-
     # --- initial states and the workspace -------------------------------------------------
     @abstractmethod
     def reach_radius(self) -> float:
@@ -265,50 +158,96 @@ class Robot(ABC):
         lo, hi = self.jnt_range[:, 0], self.jnt_range[:, 1]
         return rng.uniform(lo, hi, size=(n, len(self.joints)))
 
-    def _reachable_table(self, model: mujoco.MjModel, rng: np.random.Generator, size: int = 4096) -> tuple[np.ndarray, np.ndarray]:
-        """Joint configurations and the end-effector position of each, by forward kinematics.
+    # --- the bound robot --------------------------------------------------------------------
+    def bind(self, sim: Sim) -> None:
+        """Called once after compiling: make the bound robot (``body``) on the batch."""
+        self._body = RobotBody(self, sim)
+        self._body.survey(sim)
 
-        Initial states within a radius of a point are drawn from this table, which serves any
-        robot without inverse kinematics. Row 0 is the home configuration.
-        """
-        configs = np.vstack([np.asarray(self.home_qpos), self.sample_configs(rng, size - 1)])
-        data = mujoco.MjData(model)
-        site = model.site(self.prefix + "ee").id
-        ee = np.empty((size, 3))
-        for i, q in enumerate(configs):
-            data.qpos[:] = q
-            mujoco.mj_kinematics(model, data)
-            ee[i] = data.site_xpos[site]
-        return configs, ee
+    @property
+    def body(self) -> RobotBody:
+        """The bound robot (``calnet_core.api.body``); there once ``bind`` ran."""
+        if self._body is None:
+            raise RuntimeError(f"robot {self.name}: not bound to a simulation yet (bind first)")
+        return self._body
+
+    # What attributes ask of the robot, answered by the bound robot (API 1.0 named them here).
+    @property
+    def qpos(self) -> np.ndarray:
+        """(n, nu) joint positions, a live view."""
+        return self.body.qpos
+
+    @property
+    def qvel(self) -> np.ndarray:
+        return self.body.qvel
+
+    @property
+    def ctrl(self) -> np.ndarray:
+        return self.body.ctrl
+
+    @property
+    def qfrc_applied(self) -> np.ndarray:
+        return self.body.qfrc_applied
+
+    @property
+    def jnt_range(self) -> np.ndarray:
+        """(nu, 2) joint ranges from the compiled model."""
+        return self.body.jnt_range
+
+    @property
+    def jnt_limited(self) -> np.ndarray:
+        return self.body.jnt_limited
+
+    @property
+    def root_body_name(self) -> str:
+        return self.body.root_body_name
+
+    @property
+    def ee_pos(self) -> np.ndarray:
+        """(n, 3) end-effector positions in the world."""
+        return self.body.ee_pos
+
+    @property
+    def ee_vel(self) -> np.ndarray:
+        return self.body.ee_vel
+
+    @property
+    def ee_in_plane(self) -> np.ndarray:
+        """(n, dim) end-effector positions in the task's coordinates."""
+        return self.body.ee_in_plane
+
+    @property
+    def ee_vel_in_plane(self) -> np.ndarray:
+        return self.body.ee_vel_in_plane
+
+    def agent_state(self) -> np.ndarray:
+        return self.body.agent_state()
+
+    def apply_action(self, action: np.ndarray) -> None:
+        """Write controls for an (n, nu) action in [-1, 1]: joint targets or joint forces."""
+        self.body.apply_action(action)
 
     def home_ee(self) -> np.ndarray:
-        return self._config_ee[0].copy()
+        return self.body.home_ee()
 
     def workspace_points(self, rng: np.random.Generator, n: int) -> np.ndarray:
         """n reachable end-effector positions, (n, 3): where attributes may place objects."""
-        return self._config_ee[rng.integers(0, len(self._config_ee), size=n)].copy()
+        return self.body.workspace_points(rng, n)
 
     def initial_qpos(self, rng: np.random.Generator, level: float, centers: np.ndarray, min_distance: float = 0.0) -> np.ndarray:
-        """One configuration per center whose end effector lies within level * reach_radius of it,
-        and farther than ``min_distance`` (the reverse curriculum keeps clear of the target).
+        """One configuration per center within level * reach_radius of it (``RobotBody.initial_qpos``)."""
+        return self.body.initial_qpos(rng, level, centers, min_distance)
 
-        level 0 gives the configuration nearest the center (almost fixed); level 1 covers the
-        workspace. Curriculum learning centers on the home position, reverse curriculum on the
-        target. When no configuration lies in that ring, the nearest one beyond ``min_distance``.
-        """
-        radius = max(level, 0.0) * self.reach_radius()
-        keys = rng.random((len(centers), len(self._config_ee)))
-        if min_distance <= 0 and np.all(centers == self._config_ee[0]):  # around home: distances computed once
-            if self._home_inside is None or self._home_inside[0] != radius:  # a radius holds for many resets
-                self._home_inside = (radius, self._home_distance <= radius)
-            inside = self._home_inside[1]
-            if inside.any():  # the same pick as below: the others' keys are -1 (a where, not a gather of the keys)
-                return self._configs[np.where(inside, keys, -1.0).argmax(axis=1)]
-            return self._configs[np.full(len(centers), self._home_distance.argmin())]
-        d = np.linalg.norm(self._config_ee[None, :, :] - centers[:, None, :], axis=2)
-        # a uniform pick among the rows inside the radius: the largest random key among them
-        allowed = d > min_distance if min_distance > 0 else np.ones_like(d, dtype=bool)
-        keys = np.where((d <= radius) & allowed, keys, -1.0)
-        nearest = np.where(allowed, d, np.inf).argmin(axis=1)
-        pick = np.where(keys.max(axis=1) >= 0, keys.argmax(axis=1), nearest)
-        return self._configs[pick]  # an index array's pick is a copy already
+    def surface_distance(self, ids: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """(k,) distance from each point to the robot's surface in environment ``ids[j]`` (``RobotBody``)."""
+        return self.body.surface_distance(ids, points)
+
+    def nearest_surface(self, ids: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.body.nearest_surface(ids, points)
+
+    def geom_segments(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self.body.geom_segments()
+
+    def roadmap(self) -> JointSpaceRoadmap:
+        """The robot's joint-space roadmap (``calnet_core.api.roadmap``), built on first use."""
+        return self.body.roadmap()

@@ -111,6 +111,7 @@ class TaskSpec(BaseModel):
             raise TaskFileError(one_line_validation(where, exc)) from exc
 
 
-def simple_task(robot: str, *attributes: str, control: ControlMode = "position", **kw: Any) -> TaskSpec:
-    """A task of ``robot`` with attributes by name, defaults everywhere: ``simple_task('ball2d', 'reaching', 'obstacle')``."""
-    return TaskSpec(robot=robot, control=control, attributes=[AttributeSpec(name=a) for a in attributes], **kw)
+def simple_task(robot: str, *attributes: str, control: ControlMode = "position", where: str = "task spec", **kw: Any) -> TaskSpec:
+    """A task of ``robot`` with attributes by name, defaults everywhere: ``simple_task('ball2d', 'reaching', 'obstacle')``.
+    ``kw`` sets other task fields; bad input is a one-line ``TaskFileError`` that says ``where``."""
+    return TaskSpec.from_dict({"robot": robot, "control": control, "attributes": [{"name": a} for a in attributes], **kw}, where=where)
