@@ -445,11 +445,11 @@ def assemble(
     order: Annotated[
         str,
         typer.Option(
-            help="'given': the order of the task (or of MODULES); 'auto': by fragility, the most fragile last, "
-            "near-ties tried on the task (docs/results.md); "
+            help="'auto' (the default): by fragility, the most fragile last, near-ties tried on the task "
+            "(docs/results.md); 'given': the order of the task (or of MODULES); "
             "'search': try every order on the task, keep the best clean success"
         ),
-    ] = "given",
+    ] = "auto",
     instances: Annotated[
         str,
         typer.Option(

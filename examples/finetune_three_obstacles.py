@@ -45,7 +45,7 @@ def main() -> None:
     task = composition_task(names)
     base = PolicyModule.load(args.modules.format(attr="base"))
     copies = [PolicyModule.load(args.modules.format(attr="obstacle")) for _ in names]  # three objects: one per obstacle
-    cascade = assemble(base, copies, task)
+    cascade = assemble(base, copies, task, order="given")  # three copies of one module: their task order
     print(line("zero-shot (three copies)", evaluate(cascade, task, args.episodes, seed=args.eval_seed)), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         cascade.save(Path(tmp) / "cascade.safetensors")

@@ -42,6 +42,7 @@ def main() -> None:
         base,
         [PolicyModule.load(MODULES / f"ball2d_{a}.safetensors") for a, _ in pool],
         task=TaskSpec.from_dict({**task, "attributes": attributes}, where="the pool's task"),
+        order="given",  # the pool's modules in the order listed
     )
     config = config.model_copy(update={"task": TaskSpec.from_dict({**task, "attributes": [*attributes, new]}, where="the training task")})
     train_attribute(config, frozen, run_dir=out)

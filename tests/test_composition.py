@@ -317,7 +317,8 @@ def test_training_records_activity_and_fragility_and_auto_order_sorts_by_fragili
     cascade.save(tmp_path / "c.safetensors")
     loaded = load_cascade(tmp_path / "c.safetensors")
     assert loaded.order == cascade.order and loaded.bindings == cascade.bindings
-    assert assemble(base, [speed, obstacle], task).order == {"rule": "given"}
+    assert assemble(base, [speed, obstacle], task).order == cascade.order  # auto is the default
+    assert assemble(base, [speed, obstacle], task, order="given").order == {"rule": "given"}
 
 
 @pytest.mark.slow
@@ -485,7 +486,7 @@ def test_a_run_ends_where_another_module_comes_and_upto_ends_a_run_early():
             AttributeSpec(name="obstacle"),
         ],
     )
-    shared, series = (assemble(base, [obstacle, door], task, instances=i) for i in ("shared", "series"))
+    shared, series = (assemble(base, [obstacle, door], task, order="given", instances=i) for i in ("shared", "series"))
     assert [shared.modules[b.module].meta.attribute for b in shared.bindings[1:]] == ["obstacle", "door", "obstacle"]
     obs = _obs(shared)
     np.testing.assert_array_equal(shared(obs), series(obs))  # no two instances of one module side by side

@@ -16,7 +16,7 @@ def assemble(
     modules: list[PolicyModule],
     task: TaskSpec | None = None,
     registry: Registry | None = None,
-    order: str = "given",
+    order: str = "auto",
     instances: str = "shared",
 ) -> Cascade:
     """Chain ``base`` and ``modules`` into a cascade on ``task``.
@@ -26,8 +26,9 @@ def assemble(
     non-base instance takes the next module of its attribute, and the last one of an attribute is
     reused for further instances: one obstacle module serves every obstacle.
 
-    ``order="given"`` keeps that order; ``"auto"`` reorders the stages after the base by the rule
-    of ``calnet_core.cascade.ordering`` and ``"search"`` by trying every order on the task (instances of
+    ``order="auto"`` (the default) reorders the stages after the base by the rule of
+    ``calnet_core.cascade.ordering`` (the most fragile module last, near-ties tried on the task);
+    ``"given"`` keeps the order above and ``"search"`` tries every order on the task (instances of
     one module keep their task order either way); the cascade file records how.
 
     ``instances``: how a run of one module's instances is fed (``"shared"``: all with the action
