@@ -609,9 +609,7 @@ def demo(
 
 
 def main() -> None:
-    if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
-        os.environ["MUJOCO_GL"] = "egl"  # offscreen rendering on a machine without a display
-    app()
+    app()  # the rendering backend is chosen in calnet_cli/__init__.py, before MuJoCo is imported
 
 
 if __name__ == "__main__":

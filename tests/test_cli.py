@@ -123,3 +123,24 @@ def test_force_starts_a_run_folder_clean_and_never_deletes_foreign_files(tmp_pat
     (run / "notes.txt").write_text("mine")
     _fails([*args, "--force"], "holds files calnet did not write (notes.txt)")
     assert (run / "notes.txt").read_text() == "mine" and (run / "module.safetensors").exists()
+
+
+def test_a_video_renders_offscreen_with_no_display_and_no_backend_chosen(tmp_path):
+    """MuJoCo reads MUJOCO_GL when it is first imported: the CLI picks EGL before that, on a
+    machine without a display, so `calnet eval --video` works with neither set."""
+    import os
+    from pathlib import Path
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "PYOPENGL_PLATFORM")}
+    module = Path(__file__).parent.parent / "examples" / "modules" / "ball2d_base.safetensors"
+    video = tmp_path / "v.mp4"
+    code = "import sys; from calnet_cli.main import main; sys.argv = ['calnet', *sys.argv[1:]]; main()"
+    r = subprocess.run(
+        [sys.executable, "-c", code, "eval", str(module), "--episodes", "2", "--video", str(video)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert video.stat().st_size > 10_000
