@@ -86,33 +86,3 @@ def ppo_update(
     out = {k: float(np.mean(v)) for k, v in stats.items()}
     out["explained_variance"] = explained_variance(old_v, ret)
     return out
-
-
-class ReferenceUpdater:
-    """``ppo_update`` with its Adam optimizer, behind the interface of ``calnet_core.learn.lean.LeanUpdater``."""
-
-    def __init__(self, policy: GaussianPolicy, value: ValueNet, learning_rate: float):
-        self.policy, self.value = policy, value
-        params = [*policy.parameters(), *value.parameters()]
-        self.optimizer = torch.optim.Adam(params, lr=learning_rate, eps=1e-5, fused=True)  # fused: fewer small CPU ops
-
-    def set_learning_rate(self, lr: float) -> None:
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
-
-    def release(self) -> None:
-        """Nothing to give back: the parameters keep their own storage (``LeanUpdater.release``)."""
-
-    def update(
-        self,
-        rollout: Rollout,
-        advantages: torch.Tensor,
-        returns: torch.Tensor,
-        config: PPOConfig,
-        generator: torch.Generator,
-        gate_sparsity: float = 0.0,
-        output_l2: float = 0.0,
-    ) -> dict[str, float]:
-        return ppo_update(
-            self.policy, self.value, self.optimizer, rollout, advantages, returns, config, generator, gate_sparsity, output_l2
-        )

@@ -640,38 +640,44 @@ def _same(a, b):
         assert np.array_equal(ta, tb) and np.array_equal(ua, ub)
 
 
+def _started(steps):
+    """An env with every attribute, ``steps`` random steps into its episodes."""
+    env = _all_attributes_env()
+    env.reset(seed=3)
+    _run(env, steps, seed=2)
+    return env
+
+
+def _steps_on_as(env, arrays, facts, steps):
+    """A new env, built as ``env`` was (a resume does) and reset elsewhere, given the snapshot
+    ``arrays, facts``, steps on as ``env`` does, bit for bit."""
+    expected = _run(env, steps)
+    other = _all_attributes_env()
+    other.reset(seed=11)
+    other.set_state(arrays, facts)
+    _same(_run(other, steps), expected)
+
+
 def test_a_restored_env_steps_on_bit_identically_with_every_attribute():
     """The declared episode state (episode_state) and the physics are the whole state: an env
     restored from a snapshot steps as the original does, through episode ends."""
-    env = _all_attributes_env()
-    env.reset(seed=3)
-    _run(env, 150, seed=2)
+    env = _started(150)
     arrays, facts = env.get_state()
     assert "attribute.door.phase" in arrays and "attribute.door.all_ids" not in arrays  # declared, not reflected
-    expected = _run(env, 250)
-    other = _all_attributes_env()  # built as the run built it (a resume does), then reset elsewhere
-    other.reset(seed=11)
-    other.set_state(arrays, facts)
-    _same(_run(other, 250), expected)
+    _steps_on_as(env, arrays, facts, 250)
 
 
 def test_a_snapshot_made_by_reflection_still_restores(monkeypatch):
     """Checkpoints written before the plugins declared episode_state hold every per-env array
     (views and constants too); they restore what is declared and ignore the rest."""
-    env = _all_attributes_env()
-    env.reset(seed=3)
-    _run(env, 120, seed=2)
+    env = _started(120)
     with monkeypatch.context() as m:
         for attribute in env.attributes:
             m.setattr(type(attribute), "episode_state", None)
         arrays, facts = env.get_state()
     arrays.update({f"robot.{k}": getattr(env.robot, k).copy() for k in ("qpos", "qvel", "ctrl", "qfrc_applied")})  # as they were saved
     assert "attribute.door.all_ids" in arrays
-    expected = _run(env, 200)
-    other = _all_attributes_env()  # built as the run built it (a resume does), then reset elsewhere
-    other.reset(seed=11)
-    other.set_state(arrays, facts)
-    _same(_run(other, 200), expected)
+    _steps_on_as(env, arrays, facts, 200)
 
 
 def test_an_episode_state_that_is_not_there_is_refused_naming_the_plugin(monkeypatch):
