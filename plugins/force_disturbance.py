@@ -9,18 +9,22 @@ s_i is the agent state plus the current disturbance, per joint, relative to each
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import numpy as np
 from pydantic import Field
 
-from calnet_core.api import Attribute, AttributeParams, AttributeStep, Sim, StateField, hookimpl
+from calnet_core.api import Attribute, AttributeParams, AttributeStep, Sim, StateField, TrainRange, hookimpl
 from calnet_plugins.schedule import random_phase
 
-CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.2"  # the calnet plugin API this plugin is written for
 
 
 class ForceDisturbanceParams(AttributeParams):
-    amplitude: float = Field(0.4, ge=0, le=10, description="peak force as a fraction of each joint's motor gear")
-    period: float = Field(3.0, gt=0, le=1e4, description="seconds per cycle")
+    amplitude: Annotated[float, TrainRange(0.2, 1.5)] = Field(
+        0.4, ge=0, le=10, description="peak force as a fraction of each joint's motor gear"
+    )
+    period: Annotated[float, TrainRange(1.5, 6.0)] = Field(3.0, gt=0, le=1e4, description="seconds per cycle")
     randomize_phase: bool = True
     randomize_scale: bool = Field(True, description="scale each episode's amplitude by a draw from [0.5, 1]")
 
@@ -42,6 +46,8 @@ class ForceDisturbance(Attribute):
         self.phase = np.zeros((sim.n, nu))
         self.scale = np.ones((sim.n, 1))
         self.current = np.zeros((sim.n, nu))
+        # (n, 1) each episode's amplitude and period, drawn where the task ranges over them (views)
+        self.amplitude, self.period = (self.value(k)[:, None] for k in ("amplitude", "period"))
 
     def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
         p = self.params
@@ -51,8 +57,7 @@ class ForceDisturbance(Attribute):
 
     def force_at(self, sim: Sim) -> np.ndarray:
         """The disturbance of every environment at its episode's time, as a fraction of each gear."""
-        p = self.params
-        return p.amplitude * self.scale * np.sin(2 * np.pi * (sim.time[:, None] / p.period + self.phase))
+        return self.amplitude * self.scale * np.sin(2 * np.pi * (sim.time[:, None] / self.period + self.phase))
 
     def before_step(self, sim: Sim) -> None:
         self.current[:] = self.force_at(sim)

@@ -13,9 +13,9 @@ import mujoco
 import numpy as np
 from pydantic import Field, model_validator
 
-from calnet_core.api import Attribute, AttributeParams, AttributeStep, Position, Sim, StateField, hookimpl
+from calnet_core.api import Attribute, AttributeParams, AttributeStep, Position, Sim, StateField, TrainRange, hookimpl
 
-CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.2"  # the calnet plugin API this plugin is written for
 
 ASIDE = 10.0  # an obstacle with no place in an episode is put this far above its target, out of reach (m)
 SOLVABLE_TOUCH = 0.05  # solvable: the end effector counts as at the target within this of its surface (m)
@@ -23,7 +23,7 @@ Fraction = Annotated[float, Field(ge=0, le=1)]
 
 
 class ObstacleParams(AttributeParams):
-    radius: float = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
+    radius: Annotated[float, TrainRange(0.05, 0.30)] = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
     collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
     terminate_on_collision: bool = False
     solvable: bool = Field(
@@ -128,11 +128,13 @@ class Obstacle(Attribute):
 
     def bind(self, sim: Sim) -> None:
         self.pos = self.mocap_pos(sim, "obstacle")
-        self.radius_column = np.full((sim.n, 1), self.params.radius)
+        self.radius = self.value("radius")  # (n,) each episode's radius, drawn where the task ranges over it
         self.all_ids = np.arange(sim.n)
 
     def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
         p, k = self.params, len(ids)
+        radius = self.radius[ids]
+        self.scale_geom(sim, "ball", ids, radius / p.radius)  # the ball was compiled at the parameter's radius
         if p.placement == "fixed":
             where = p.position if p.position is not None else self.robot.default_goal
             self.pos[ids] = sim.plane(np.broadcast_to(np.asarray(where, float), (k, 3)))
@@ -143,7 +145,7 @@ class Obstacle(Attribute):
             frac = sim.rng.uniform(*p.between_range, size=(k, 1))
             self.pos[ids] = sim.plane(home + frac * (goal - home) + sim.rng.normal(0.0, p.jitter, size=(k, 3)))
             return
-        keep_out = p.radius + self.robot.ee_radius + p.clearance
+        keep_out = radius + self.robot.ee_radius + p.clearance
         placed = np.zeros((k, 3))
         todo = np.arange(k)
         for _ in range(20):  # rejection rounds, each over all still unplaced environments
@@ -156,13 +158,17 @@ class Obstacle(Attribute):
             points = sim.plane(points)
             # clear of the whole robot as it starts (not only its end effector: an arm's links
             # would start inside the obstacle), and of the target
-            ok = (self.robot.surface_distance(ids[todo], points) > p.radius + p.clearance) & (
-                np.linalg.norm(points - goal[todo], axis=1) > keep_out - self.robot.ee_radius
+            ok = (self.robot.surface_distance(ids[todo], points) > radius[todo] + p.clearance) & (
+                np.linalg.norm(points - goal[todo], axis=1) > keep_out[todo] - self.robot.ee_radius
             )
             if p.solvable and ok.any():
                 fine = np.flatnonzero(ok)
                 ok[fine] = self.robot.roadmap().reachable(
-                    self.robot.qpos[ids[todo[fine]]], goal[todo[fine]], self.robot.ee_radius + SOLVABLE_TOUCH, points[fine], p.radius
+                    self.robot.qpos[ids[todo[fine]]],
+                    goal[todo[fine]],
+                    self.robot.ee_radius + SOLVABLE_TOUCH,
+                    points[fine],
+                    radius[todo[fine]][:, None],
                 )
             placed[todo[ok]] = points[ok]
             todo = todo[~ok]
@@ -179,7 +185,7 @@ class Obstacle(Attribute):
         near = touching
         if p.proximity_penalty > 0 or p.margin > 0:
             # the gap between the obstacle and the nearest part of the robot (an arm's links too)
-            gap = self.robot.surface_distance(self.all_ids, self.pos) - p.radius
+            gap = self.robot.surface_distance(self.all_ids, self.pos) - self.radius
             if p.margin > 0:
                 near = touching | (gap < p.margin)
         rewards = {"collision": -p.collision_penalty * near}
@@ -194,10 +200,10 @@ class Obstacle(Attribute):
     def observe(self, sim: Sim) -> np.ndarray:
         d = self.robot.dim
         pos = self.pos[:, :d]
-        parts = [pos, pos - self.robot.ee_in_plane, self.radius_column]
+        parts = [pos, pos - self.robot.ee_in_plane, self.radius[:, None]]
         if self.params.sees_nearest:
             gap, nearest = self.robot.nearest_surface(self.all_ids, self.pos)
-            parts += [pos - nearest[:, :d], (gap - self.params.radius)[:, None]]
+            parts += [pos - nearest[:, :d], (gap - self.radius)[:, None]]
         if self.params.sees_target:
             parts.append(sim.goal[:, :d] - self.robot.ee_in_plane)
         return np.concatenate(parts, axis=1)

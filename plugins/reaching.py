@@ -8,7 +8,7 @@ from pydantic import Field
 
 from calnet_core.api import Attribute, AttributeParams, AttributeStep, Position, Sim, StateField, hookimpl
 
-CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.2"  # the calnet plugin API this plugin is written for
 
 
 class ReachingParams(AttributeParams):

@@ -7,19 +7,23 @@ rate of change and the margin between the limit and the current speed.
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import numpy as np
 from pydantic import Field, model_validator
 
-from calnet_core.api import Attribute, AttributeParams, AttributeStep, Sim, StateField, hookimpl
+from calnet_core.api import Attribute, AttributeParams, AttributeStep, Sim, StateField, TrainRange, hookimpl
 from calnet_plugins.schedule import random_phase
 
-CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.2"  # the calnet plugin API this plugin is written for
 
 
 class SpeedLimitParams(AttributeParams):
-    base: float = Field(0.6, gt=0, le=100, description="mean speed limit (m/s)")
-    amplitude: float = Field(0.3, ge=0, le=100, description="amplitude of the limit's variation (m/s)")
-    period: float = Field(4.0, gt=0, le=1e4, description="seconds per cycle of the limit")
+    base: Annotated[float, TrainRange(0.25, 1.0)] = Field(0.6, gt=0, le=100, description="mean speed limit (m/s)")
+    amplitude: Annotated[float, TrainRange(0.0, 0.5, of="base")] = Field(
+        0.3, ge=0, le=100, description="amplitude of the limit's variation (m/s)"
+    )
+    period: Annotated[float, TrainRange(2.0, 8.0)] = Field(4.0, gt=0, le=1e4, description="seconds per cycle of the limit")
     randomize_phase: bool = True
     penalty: float = Field(0.1, ge=0, description="penalty for each step over the limit")
     excess_penalty: float = Field(1.0, ge=0, description="penalty per m/s over the limit, each step")
@@ -57,14 +61,15 @@ class SpeedLimit(Attribute):
 
     def bind(self, sim: Sim) -> None:
         self.phase = np.zeros(sim.n)
+        # (n,) each episode's limit, drawn where the task ranges over it
+        self.base, self.amplitude, self.period = (self.value(k) for k in ("base", "amplitude", "period"))
 
     def initialize_episode(self, sim: Sim, ids: np.ndarray) -> None:
         self.phase[ids] = random_phase(sim.rng, len(ids), self.params.randomize_phase)
 
     def limit(self, sim: Sim) -> tuple[np.ndarray, np.ndarray]:
-        p = self.params
-        angle = 2 * np.pi * (sim.time / p.period + self.phase)
-        return p.base + p.amplitude * np.sin(angle), p.amplitude * 2 * np.pi / p.period * np.cos(angle)
+        angle = 2 * np.pi * (sim.time / self.period + self.phase)
+        return self.base + self.amplitude * np.sin(angle), self.amplitude * 2 * np.pi / self.period * np.cos(angle)
 
     def speed(self) -> np.ndarray:
         return np.linalg.norm(self.robot.ee_vel, axis=1)

@@ -8,7 +8,7 @@ import mujoco
 
 from calnet_core.api import Robot, RobotParams, hookimpl
 
-CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.2"  # the calnet plugin API this plugin is written for
 
 LINKS = (0.5, 0.4)
 

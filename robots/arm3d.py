@@ -9,7 +9,7 @@ import numpy as np
 
 from calnet_core.api import Robot, RobotParams, hookimpl
 
-CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.2"  # the calnet plugin API this plugin is written for
 
 LINKS = (0.45, 0.4)
 SHOULDER_HEIGHT = 0.2

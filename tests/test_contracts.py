@@ -185,9 +185,9 @@ def test_a_plugin_for_another_major_api_version_is_refused_and_a_newer_minor_war
     assert PLUGIN_API.split(".")[0] == "1"
     registry = load_registry(extra_plugins=[("future", _versioned("2.0"))])
     (broken,) = [b for b in registry.broken if b.plugin == "future"]
-    assert "written for calnet plugin API 2.x; this calnet implements 1.1" in broken.error
+    assert "written for calnet plugin API 2.x; this calnet implements 1.2" in broken.error
     assert "wind_api" not in registry.attributes and "obstacle" in registry.attributes
-    with pytest.warns(PluginAPIWarning, match="plugin API 1.9, newer than this calnet's 1.1"):
+    with pytest.warns(PluginAPIWarning, match="plugin API 1.9, newer than this calnet's 1.2"):
         registry = load_registry(extra_plugins=[("newer", _versioned("1.9"))])
     assert "wind_api" in registry.attributes
     registry = load_registry(extra_plugins=[("junk", _versioned("one"))])
@@ -200,7 +200,7 @@ def test_the_built_in_plugins_state_the_api_they_are_written_for():
 
     for ep in md.entry_points(group="calnet"):
         if ep.dist is not None and ep.dist.name == "calnet":
-            assert importlib.import_module(ep.value).CALNET_PLUGIN_API == "1.1", ep.value
+            assert importlib.import_module(ep.value).CALNET_PLUGIN_API == "1.2", ep.value
 
 
 def test_gymnasium_ids_come_from_the_registry_for_any_robot():

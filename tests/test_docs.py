@@ -57,7 +57,7 @@ def registry():
 def test_every_python_block_is_a_plugin_that_states_its_api(registry):
     sources = blocks("python")
     assert len(sources) == 2
-    assert all('CALNET_PLUGIN_API = "1.1"' in source for source in sources)
+    assert all('CALNET_PLUGIN_API = "1.2"' in source for source in sources)
 
 
 def test_the_ceiling_attribute_composes_and_steps(registry):

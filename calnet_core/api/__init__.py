@@ -8,7 +8,7 @@ and states the version it is written for (``CALNET_PLUGIN_API = "1.0"``). The en
 these names (composition, the batched environment, learning) is not part of the API.
 """
 
-from calnet_core.api.attribute import Attribute, AttributeParams, AttributeStep
+from calnet_core.api.attribute import Attribute, AttributeParams, AttributeStep, TrainRange
 from calnet_core.api.hookspecs import PLUGIN_API, hookimpl
 from calnet_core.api.roadmap import JointSpaceRoadmap
 from calnet_core.api.robot import ControlMode, InitMode, Robot, RobotParams, StateField
@@ -34,5 +34,6 @@ __all__ = [
     "RobotParams",
     "Sim",
     "StateField",
+    "TrainRange",
     "hookimpl",
 ]

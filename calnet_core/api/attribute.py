@@ -15,6 +15,10 @@ environments. The environment calls the lifecycle in this order, every hook a no
   idempotent; forces added with ``sim.add_joint_force`` last one step); ``after_step(sim)`` after
   physics, returning an :class:`AttributeStep`;
 - ``observe(sim)``: the attribute's own part of its state s_i, laid out as ``state_fields()``.
+
+A parameter that changes the task (an obstacle's radius, a door's period) declares the range its
+modules are trained over with :class:`TrainRange`; run time code reads it per environment with
+``self.value(name)``, since a task may draw it per episode.
 """
 
 from __future__ import annotations
@@ -34,10 +38,41 @@ if TYPE_CHECKING:
     from calnet_core.api.sim import Sim
 
 
+@dataclass(frozen=True)
+class TrainRange:
+    """The range of a task parameter that this attribute's modules are trained over, as field metadata::
+
+        radius: Annotated[float, TrainRange(0.05, 0.30)] = Field(0.15, gt=0, description="...")
+
+    A training run draws the parameter from ``[low, high]`` for every environment at every episode
+    (unless its config narrows or widens the range), and the module file records the range, so that
+    ``calnet assemble`` can say when a task lies outside it. With ``of``, the range is a fraction of
+    another parameter's value in the same episode (``TrainRange(0.0, 0.5, of="base")``: up to half
+    the base). The parameter's own default is the task's value when nothing is drawn.
+    """
+
+    low: float
+    high: float
+    of: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.low <= self.high:
+            raise ValueError(f"a TrainRange needs low <= high, found ({self.low}, {self.high})")
+
+    def text(self) -> str:
+        span = f"{self.low:g}-{self.high:g}"
+        return f"{span} of {self.of}" if self.of else span
+
+
 class AttributeParams(BaseModel):
     """Base of attribute parameter models: unknown fields are an error, every field has a default."""
 
     model_config = STRICT
+
+    @classmethod
+    def train_ranges(cls) -> dict[str, TrainRange]:
+        """The declared training range of each parameter that has one (``TrainRange`` metadata)."""
+        return {name: m for name, info in cls.model_fields.items() for m in info.metadata if isinstance(m, TrainRange)}
 
 
 @dataclass
@@ -80,6 +115,20 @@ class Attribute:
         self.instance = instance
         self.prefix = f"{instance}/"
         self.robot = robot
+        self.ranges: dict[str, TrainRange] = {}
+        """The parameters this instance draws per episode, and their ranges (set at composition)."""
+        self.values: dict[str, np.ndarray] = {}
+        """Per environment, the current episode's value of each ranged parameter (set by the
+        environment before ``bind`` and at each reset, before ``initialize_episode``)."""
+
+    def value(self, name: str) -> np.ndarray:
+        """(n,) this episode's value of the ranged parameter ``name`` in each environment: the
+        parameter itself where the task draws nothing, else each environment's draw."""
+        try:
+            return self.values[name]
+        except KeyError:
+            declared = ", ".join(self.values) or "none"
+            raise KeyError(f"{name!r} is not a ranged parameter of {self.name!r} (declared with TrainRange: {declared})") from None
 
     # --- composition and build -------------------------------------------------------------
     def check(self, robot: Robot) -> None:
@@ -161,6 +210,20 @@ class Attribute:
         if sensor not in cache:
             cache[sensor] = sim.batch.sensor(self.name_of(sensor)).data
         return cache[sensor][:, 0] > 0
+
+    def scale_geom(self, sim: Sim, geom: str, ids: np.ndarray, scale: np.ndarray) -> None:
+        """Scale this attribute's ``geom`` in the environments ``ids`` by ``scale`` (k,) against its
+        compiled size: its size, bounding sphere and box, per environment (a ball's radius drawn
+        each episode). A no-op while every scale is 1 and the geom was never scaled."""
+        index = sim.model.geom(self.name_of(geom)).id
+        scale = np.asarray(scale, dtype=float).reshape(-1)
+        if sim.batch.expanded("geom_size") is None and np.all(scale == 1.0):
+            return
+        size, rbound, aabb = (sim.batch.expand(f) for f in ("geom_size", "geom_rbound", "geom_aabb"))
+        size[ids, index] = sim.model.geom_size[index] * scale[:, None]
+        rbound[ids, index] = sim.model.geom_rbound[index] * scale
+        aabb[ids, index, 3:] = sim.model.geom_aabb[index, 3:] * scale[:, None]
+        aabb[ids, index, :3] = sim.model.geom_aabb[index, :3] * scale[:, None]
 
     @staticmethod
     def yaw_quat(angle: np.ndarray) -> np.ndarray:

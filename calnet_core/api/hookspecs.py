@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     from calnet_core.api.robot import Robot
 
 PROJECT = "calnet"
-PLUGIN_API = "1.1"
+PLUGIN_API = "1.2"
 """The version of this contract (the hooks below, and the Robot and Attribute base classes). A
 plugin states the version it was written for as ``CALNET_PLUGIN_API = "1.0"`` in its module;
 another major version is refused at registration, a newer minor one loads with a warning, and a

@@ -76,9 +76,12 @@ class JointSpaceRoadmap:
         out[edges[:, 0], slot] = edges[:, 1]
         return out
 
-    def reachable(self, start_qpos: np.ndarray, goal: np.ndarray, touch: float, centres: np.ndarray, radius: float) -> np.ndarray:
+    def reachable(
+        self, start_qpos: np.ndarray, goal: np.ndarray, touch: float, centres: np.ndarray, radius: float | np.ndarray
+    ) -> np.ndarray:
         """(E,) bool: can the robot go from ``start_qpos`` (E, nq) to touch ``goal`` (E, 3)
-        (end effector within ``touch``) without touching a ball of ``radius`` at ``centres`` (E, 3)?
+        (end effector within ``touch``) without touching a ball of ``radius`` (or (E, 1), one per
+        ball) at ``centres`` (E, 3)?
         A breadth-first search from the start's nearest sample, through free samples only."""
         free = segment_gaps(centres, self.a, self.b, self.radius) > radius  # (E, S)
         start = np.linalg.norm(self.configs[None] - start_qpos[:, None], axis=-1).argmin(axis=1)

@@ -15,6 +15,7 @@ from pydantic import BaseModel, ValidationError
 
 from calnet_core.api.attribute import Attribute
 from calnet_core.api.robot import Robot
+from calnet_core.tasks import ranges
 from calnet_core.tasks.registry import Registry, get_registry
 from calnet_core.tasks.task import TaskSpec
 from calnet_core.util.checks import non_finite
@@ -70,6 +71,7 @@ def compose(spec: TaskSpec, registry: Registry | None = None) -> ComposedTask:
         assert a.id is not None
         params = validate_params(cls.Params, a.params, f"attribute {a.id!r} ({a.name})")
         attribute = cls(params, a.id, robot)
+        attribute.ranges = ranges.resolve(cls.Params, params, a.ranges, f"attribute {a.id!r} ({a.name})")
         attribute.check(robot)
         attributes.append(attribute)
 

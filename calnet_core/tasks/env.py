@@ -19,6 +19,7 @@ from mujoco import batch as mjbatch
 from calnet_core.api.attribute import AttributeStep
 from calnet_core.api.robot import InitMode, StateField
 from calnet_core.api.sim import Sim
+from calnet_core.tasks import ranges
 from calnet_core.tasks.compose import ComposedTask, compose
 from calnet_core.tasks.registry import Registry, get_registry
 from calnet_core.tasks.snapshot import check_episode_state, object_arrays, rng_state, set_object_arrays, set_rng_state
@@ -171,6 +172,7 @@ class BatchEnv:
         self.robot.bind(self.sim)
         check_episode_state(self.robot, num_envs, f"robot {self.robot.name!r}")
         for attribute in self.attributes:
+            ranges.start_values(attribute, num_envs)
             with self._blame(attribute, "bind"):
                 attribute.bind(self.sim)
             check_episode_state(attribute, num_envs, self._who[attribute.instance])
@@ -184,6 +186,7 @@ class BatchEnv:
         self.reward_term_names = [f"{a.instance}/{t}" for a in self.attributes for t in a.reward_terms]
         self._renderer: mujoco.Renderer | None = None
         self._render_data: mujoco.MjData | None = None
+        self._render_model: mujoco.MjModel | None = None
 
     # --- curriculum -------------------------------------------------------------------------
     @property
@@ -211,6 +214,7 @@ class BatchEnv:
         sim.steps[ids] = 0
         base, *others = self.attributes
         sim.goal[ids] = np.nan  # the base attribute sets it: checked below
+        ranges.draw(base, sim.rng, ids)
         with self._blame(base, "initialize_episode"):
             base.initialize_episode(sim, ids)  # sets sim.goal, which reverse curriculum centers on
         unset = int((~np.isfinite(sim.goal[ids]).all(axis=1)).sum())
@@ -227,6 +231,7 @@ class BatchEnv:
         self.batch.forward(ids)
         sim.start[ids] = robot.ee_pos[ids]
         for attribute in others:
+            ranges.draw(attribute, sim.rng, ids)  # this episode's parameters, then the hook that uses them
             with self._blame(attribute, "initialize_episode"):
                 attribute.initialize_episode(sim, ids)  # the reset-time hook: ids as at t = 0
         if others:  # the hooks may have moved things; with none, the state is the one just forwarded
@@ -386,6 +391,8 @@ class BatchEnv:
         arrays.update({f"robot.{k}": v for k, v in object_arrays(self.robot, n).items()})
         for attribute in self.attributes:
             arrays.update({f"attribute.{attribute.instance}.{k}": v for k, v in object_arrays(attribute, n).items()})
+            arrays.update({f"values.{attribute.instance}.{k}": v.copy() for k, v in attribute.values.items()})
+        arrays.update({f"model.{f}": v.copy() for f in sorted(mjbatch.MODEL_FIELDS) if (v := self.batch.expanded(f)) is not None})
         facts = {
             "rng": rng_state(sim.rng),
             "random_level": sim.random_level,
@@ -408,6 +415,12 @@ class BatchEnv:
         set_object_arrays(self.robot, under(arrays, "robot."), "robot")
         for attribute in self.attributes:
             set_object_arrays(attribute, under(arrays, f"attribute.{attribute.instance}."), attribute.instance)
+            for name, value in under(arrays, f"values.{attribute.instance}.").items():
+                if name not in attribute.values:
+                    raise ModuleFileError(f"the saved environments draw {attribute.instance}.{name}, which this task does not range over")
+                attribute.values[name][...] = value
+        for name, value in under(arrays, "model.").items():  # per-environment model fields (a geom's drawn size)
+            self.batch.expand(name)[...] = value
         set_rng_state(sim.rng, facts["rng"])
         sim.random_level, sim.init_mode = float(facts["random_level"]), facts["init_mode"]
         self.batch.forward(np.arange(self.num_envs))  # derived quantities (positions, sensors) of that state
@@ -415,13 +428,15 @@ class BatchEnv:
     # --- rendering --------------------------------------------------------------------------
     def render(self, env_index: int = 0, width: int = 480, height: int = 480, shadows: bool = False) -> np.ndarray:
         """An RGB image (height, width, 3) of one environment, from the task's camera."""
+        # the environment's own model: its per-environment fields (a geom's drawn size) written in
+        self._render_model = self.batch.get_model(env_index, self._render_model)
         if self._renderer is None or self._renderer.width != width or self._renderer.height != height:
             if self._renderer is not None:
                 self._renderer.close()
-            self._renderer = mujoco.Renderer(self.model, height, width)
+            self._renderer = mujoco.Renderer(self._render_model, height, width)
         data = self.batch.get_data(env_index, self._render_data)
         self._render_data = data
-        mujoco.mj_forward(self.model, data)
+        mujoco.mj_forward(self._render_model, data)
         self._renderer.update_scene(data, camera="view")
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = shadows
         return self._renderer.render()

@@ -13,7 +13,7 @@ from pydantic import Field
 
 from calnet_core.api import Attribute, AttributeParams, AttributeStep, IncompatibleError, StateField, hookimpl
 
-CALNET_PLUGIN_API = "1.1"  # the calnet plugin API this plugin is written for
+CALNET_PLUGIN_API = "1.2"  # the calnet plugin API this plugin is written for
 
 
 class KeepOutParams(AttributeParams):
