@@ -9,7 +9,9 @@ from __future__ import annotations
 import functools
 import json
 import os
-from collections.abc import Callable
+import warnings
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, NoReturn, ParamSpec, TypeVar
 
@@ -30,6 +32,25 @@ err_console = Console(stderr=True)
 def _fail(message: str) -> NoReturn:
     err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
     raise typer.Exit(code=2)
+
+
+@contextmanager
+def warnings_as_lines() -> Iterator[None]:
+    """calnet's own warnings (a task outside a module's training range) as one line each on stderr."""
+    from calnet_core.cascade.coverage import OutsideRangeWarning
+
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if issubclass(category, OutsideRangeWarning):
+            err_console.print(f"[bold yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
+        else:
+            shown(message, category, filename, lineno, file, line)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("default", OutsideRangeWarning)
+        warnings.showwarning = show
+        yield
 
 
 def one_line_errors(command: Callable[P, R]) -> Callable[P, R]:
@@ -458,6 +479,9 @@ def assemble(
             "the one before it"
         ),
     ] = "shared",
+    strict: Annotated[
+        bool, typer.Option(help="refuse a task whose parameters lie outside the ranges its modules were trained for (else: a warning)")
+    ] = False,
 ) -> None:
     """Chain a base and compensate modules into a cascade file; one module may serve several instances."""
     from calnet_core.cascade.assemble import assemble as build
@@ -473,7 +497,10 @@ def assemble(
         if key not in loaded:
             loaded[key] = PolicyModule.load(path)
     spec = TaskSpec.load(task) if task is not None else None
-    cascade = build(loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec, order=order, instances=instances)
+    with warnings_as_lines():
+        cascade = build(
+            loaded[base.resolve()], [loaded[p.resolve()] for p in modules or []], spec, order=order, instances=instances, strict=strict
+        )
     cascade.save(out)
     for line in cascade.describe():
         console.print(f"  {line}", highlight=False)
@@ -495,6 +522,9 @@ def eval_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
     video: Annotated[Path | None, typer.Option(help="also record a few episodes to this .mp4 or .gif")] = None,
     force: Annotated[bool, typer.Option(help="overwrite --video")] = False,
+    strict: Annotated[
+        bool, typer.Option(help="refuse a task whose parameters lie outside the ranges its modules were trained for (else: a warning)")
+    ] = False,
 ) -> None:
     """Evaluate a cascade: clean success (reached, no violation), success, each attribute's violation
     rate, return and length, with 95% intervals."""
@@ -518,9 +548,17 @@ def eval_cmd(
             console.print(f"{cascade.meta.env_id}: {episodes} episodes, return {result.text()}", highlight=False)
         return
     spec = TaskSpec.load(task) if task is not None else None
-    report = evaluate(
-        cascade, spec, episodes=episodes, num_envs=num_envs, seed=seed, deterministic=not stochastic, random_level=random_level
-    )
+    with warnings_as_lines():
+        report = evaluate(
+            cascade,
+            spec,
+            episodes=episodes,
+            num_envs=num_envs,
+            seed=seed,
+            deterministic=not stochastic,
+            random_level=random_level,
+            strict=strict,
+        )
     if as_json:
         print(report.model_dump_json(indent=2))
     else:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from calnet_core.cascade import ordering
+from calnet_core.cascade import coverage, ordering
 from calnet_core.cascade.chain import INSTANCE_MODES, Binding, Cascade, validate
 from calnet_core.policy.module import PolicyModule
 from calnet_core.tasks.compose import compose
@@ -18,6 +18,7 @@ def assemble(
     registry: Registry | None = None,
     order: str = "auto",
     instances: str = "shared",
+    strict: bool = False,
 ) -> Cascade:
     """Chain ``base`` and ``modules`` into a cascade on ``task``.
 
@@ -33,6 +34,9 @@ def assemble(
 
     ``instances``: how a run of one module's instances is fed (``"shared"``: all with the action
     before the run, their corrections summed; ``"series"``: the plain chain; the module docstring).
+
+    A task parameter outside the range its module was trained for is an ``OutsideRangeWarning``
+    (``calnet_core.cascade.coverage``); with ``strict`` it is refused (IncompatibleError).
     """
     if instances not in INSTANCE_MODES:
         raise IncompatibleError(f"instances must be one of {', '.join(INSTANCE_MODES)}, found {instances!r}")
@@ -83,7 +87,9 @@ def assemble(
                 f"modules for {unused} have no instance in the task (its attributes are {[a.name for a in task.attributes]})"
             )
     cascade = Cascade(task, unique, bindings, instances=instances)
-    validate(cascade, compose(task, registry))
+    composed = compose(task, registry)
+    validate(cascade, composed)
+    coverage.check(cascade, composed, strict)
     if order == "given" or len(unique) <= 2:
         return cascade
     if order == "auto":

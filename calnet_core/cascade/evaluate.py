@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, Field
 
+from calnet_core.cascade import coverage
 from calnet_core.cascade.chain import Cascade, FlatPolicy, check_flat, validate
 from calnet_core.policy.module import PolicyModule
 from calnet_core.tasks.compose import compose
@@ -131,8 +132,12 @@ def evaluate(
     random_level: float | None = None,
     registry: Registry | None = None,
     nthread: int = 1,
+    strict: bool = False,
 ) -> EvalReport:
-    """Run ``episodes`` episodes (at least; a whole number per environment) and summarize them."""
+    """Run ``episodes`` episodes (at least; a whole number per environment) and summarize them.
+
+    A task parameter outside the range a module was trained for is an ``OutsideRangeWarning``
+    (``calnet_core.cascade.coverage``), or with ``strict`` an IncompatibleError."""
     if not 0 < episodes <= MAX_EPISODES:
         raise CalnetError(f"episodes must be between 1 and {MAX_EPISODES:,}, found {episodes}")
     if not 0 < num_envs <= MAX_ENVS:
@@ -142,6 +147,8 @@ def evaluate(
         task = TaskSpec.from_dict({**task.to_dict(), "random_level": random_level}, where="--random-level")
     composed = compose(task, registry)
     check_policy(cascade, composed)
+    if isinstance(cascade, Cascade):
+        coverage.check(cascade, composed, strict)
     num_envs = min(num_envs, episodes)  # never more environments than episodes
     quota = math.ceil(episodes / num_envs)
     env = BatchEnv(composed, num_envs, seed=seed, nthread=nthread)

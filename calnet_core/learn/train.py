@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from calnet_core.api.attribute import Attribute
 from calnet_core.cascade.chain import Binding, Cascade, FlatPolicy, load_cascade, validate
 from calnet_core.cascade.evaluate import TrainingEval, check_policy, evaluate, evaluate_gym, report_numbers
 from calnet_core.cascade.ordering import activity, fragility
@@ -35,7 +36,7 @@ from calnet_core.learn.runlog import RunLog, rich_progress
 from calnet_core.learn.sources import FlatSource, GymSource
 from calnet_core.learn.state import TrainState, latest_checkpoint, module_path, state_path
 from calnet_core.learn.workers import Workers
-from calnet_core.policy.module import ModuleMeta, PolicyModule, ProviderInfo
+from calnet_core.policy.module import ModuleMeta, PolicyModule, ProviderInfo, RangeRecord
 from calnet_core.tasks.compose import ComposedTask, compose
 from calnet_core.tasks.env import BatchEnv
 from calnet_core.tasks.registry import Registry, get_registry
@@ -66,6 +67,11 @@ def value_inputs_for(task: ComposedTask, instance: str, config: TrainConfig) -> 
     return inputs, sum(sizes[i] for i in inputs)
 
 
+def train_ranges(attribute: Attribute) -> dict[str, RangeRecord]:
+    """What a module file records of the ranges its instance draws from in training."""
+    return {name: RangeRecord(low=r.low, high=r.high, of=r.of) for name, r in attribute.ranges.items()}
+
+
 def rebind(module: PolicyModule, task: ComposedTask, instance: str, config: TrainConfig) -> None:
     """Make a trained module belong to another task's ``instance`` for fine-tuning; its value
     network starts afresh when that task has other instances than the one it was trained on."""
@@ -73,6 +79,7 @@ def rebind(module: PolicyModule, task: ComposedTask, instance: str, config: Trai
     meta = module.meta
     meta.task, meta.instance = task.spec.to_dict(), instance
     meta.attribute_params = attribute.params.model_dump(mode="json")
+    meta.train_ranges = train_ranges(attribute)
     value_inputs, value_size = value_inputs_for(task, instance, config)
     if (meta.value_inputs, meta.value_input_size) != (value_inputs, value_size):
         meta.value_inputs, meta.value_input_size = value_inputs, value_size
@@ -89,6 +96,7 @@ def new_module(env: BatchEnv, instance: str, kind: str, config: TrainConfig, reg
         control=env.spec.control,
         attribute=attribute.name,
         attribute_params=attribute.params.model_dump(mode="json"),
+        train_ranges=train_ranges(attribute),
         instance=instance,
         state_fields=[(f.name, f.size) for f in env.state_fields[instance]],
         action_size=env.robot.nu,

@@ -62,6 +62,15 @@ class ProviderInfo(BaseModel):
     version: str
 
 
+class RangeRecord(BaseModel):
+    """A parameter range a module was trained over (``of``: a fraction of that parameter's value)."""
+
+    model_config = STRICT
+    low: float
+    high: float
+    of: str | None = None
+
+
 class ModuleMeta(BaseModel):
     """Everything a module file says about itself, stored as JSON in the safetensors header."""
 
@@ -80,6 +89,11 @@ class ModuleMeta(BaseModel):
     env_id: str | None = Field(None, description="the Gymnasium id of a plain PPO policy")
     attribute: str | None = Field(None, description="the attribute this module learned")
     attribute_params: dict[str, Any] = Field(default_factory=dict)
+    train_ranges: dict[str, RangeRecord] | None = Field(
+        None,
+        description="the parameters drawn per episode in training, with their ranges; the others were "
+        "trained at their value in attribute_params (None: a file from before ranges, every parameter a point)",
+    )
     instance: str = Field(description="the instance id the module was trained on (its observation key)")
     state_fields: list[tuple[str, Width]] = Field(max_length=MAX_WIDTH, description="(name, size) of each slice of s_i")
     action_size: int = Field(gt=0, le=MAX_WIDTH)

@@ -10,10 +10,10 @@ parameter model refuses (a door open for longer than its period) is drawn again.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, TypeAdapter, ValidationError
 
 from calnet_core.api.attribute import Attribute, TrainRange
 from calnet_core.util.errors import InvalidParamsError, one_line_validation
@@ -44,13 +44,13 @@ def resolve(params_cls: type[BaseModel], params: BaseModel, ranges: Any, where: 
             chosen[name] = TrainRange(low, high, own[name].of)
     base = params.model_dump()
     for name, span in chosen.items():
-        if span.of is not None:
-            if span.of not in base:
-                raise InvalidParamsError(f"{where}: the range of {name!r} is a fraction of {span.of!r}, which is not a parameter")
-            continue
-        for end in (span.low, span.high):
+        if span.of is not None and span.of not in base:
+            raise InvalidParamsError(f"{where}: the range of {name!r} is a fraction of {span.of!r}, which is not a parameter")
+        info = params_cls.model_fields[name]
+        field = TypeAdapter(Annotated[info.annotation, *info.metadata])  # the field's own constraints, not the model's
+        for end in (span.low, span.high) if span.of is None else ():
             try:
-                params_cls.model_validate({**base, name: end})
+                field.validate_python(end)
             except ValidationError as exc:
                 raise InvalidParamsError(one_line_validation(f"{where}: the range of {name} ({span.text()})", exc)) from exc
     return chosen

@@ -1,0 +1,149 @@
+"""Sweep an attribute module over its declared parameter ranges: clean success at each point, with
+the base alone beside it, and a plot.
+
+    python examples/range_sweep.py BASE MODULE [--param radius] [--points 6] [--seeds 4]
+        [--episodes 400] [--first 5000] [--out DIR]
+
+For each ranged parameter of the module's attribute (``--param`` to pick), ``--points`` values
+from the attribute's declared ``TrainRange``, ends included, the others at the plugin's defaults:
+the task is reaching plus the attribute with the plugin's default parameters (not the module's
+training aids, such as a collision that ends the episode), the cascade is assembled on it, and it is
+evaluated on ``--seeds`` evaluation seeds of ``--episodes`` episodes each, from ``--first`` on.
+A number is the pooled rate of all those episodes with its 95% Wilson interval; each seed's own
+rate is in the JSON. Writes ``DIR/range_sweep.json`` and ``DIR/range_sweep.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from calnet_core.cascade.assemble import assemble
+from calnet_core.cascade.chain import Binding, Cascade
+from calnet_core.cascade.coverage import OutsideRangeWarning
+from calnet_core.cascade.evaluate import Rate, evaluate, wilson
+from calnet_core.policy.module import PolicyModule
+from calnet_core.tasks.ranges import declared
+from calnet_core.tasks.registry import get_registry
+from calnet_core.tasks.task import TaskSpec
+
+
+def pooled(reports: list, pick) -> dict:
+    counts = [pick(r).count for r in reports]
+    n = sum(r.episodes for r in reports)
+    low, high = wilson(sum(counts), n)
+    return {"rate": sum(counts) / n, "low": low, "high": high, "per_seed": [pick(r).rate for r in reports], "episodes": n}
+
+
+def sweep_point(base: PolicyModule, module: PolicyModule, spec: TaskSpec, seeds: range, episodes: int) -> dict:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", OutsideRangeWarning)  # the sweep goes outside on purpose (an old module)
+        cascade = assemble(base, [module], spec)
+        ours = [evaluate(cascade, spec, episodes=episodes, seed=s) for s in seeds]
+        # the base alone on the same task: its module is left out of the cascade, not the attribute
+        alone = Cascade(spec, [base], [Binding(0, spec.attributes[0].id or "")])
+        base_reports = [evaluate(alone, spec, episodes=episodes, seed=s) for s in seeds]
+    instance = spec.attributes[1].id or ""
+    return {
+        "cascade": {
+            "clean_success": pooled(ours, lambda r: r.clean_success),
+            "violation": pooled(ours, lambda r: r.violations.get(instance, Rate(rate=0, low=0, high=0, count=0))),
+        },
+        "base_alone": {
+            "clean_success": pooled(base_reports, lambda r: r.clean_success),
+            "violation": pooled(base_reports, lambda r: r.violations.get(instance, Rate(rate=0, low=0, high=0, count=0))),
+        },
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("base", type=Path)
+    parser.add_argument("module", type=Path)
+    parser.add_argument("--param", action="append", help="a ranged parameter to sweep (repeat; default: every one)")
+    parser.add_argument("--points", type=int, default=6, help="values a parameter, its range's ends included")
+    parser.add_argument("--seeds", type=int, default=4)
+    parser.add_argument("--episodes", type=int, default=400)
+    parser.add_argument("--first", type=int, default=5000, help="the first evaluation seed (training evaluates on 2000)")
+    parser.add_argument("--out", type=Path, default=Path("range_sweep"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    base, module = PolicyModule.load(args.base), PolicyModule.load(args.module)
+    attribute = module.meta.attribute or ""
+    params_cls = get_registry().attribute(attribute).Params
+    ranges = declared(params_cls)
+    names = args.param or list(ranges)
+    defaults = params_cls().model_dump()
+    seeds = range(args.first, args.first + args.seeds)
+    results: dict = {
+        "base": str(args.base),
+        "module": str(args.module),
+        "attribute": attribute,
+        "trained_ranges": {k: v.model_dump() for k, v in (module.meta.train_ranges or {}).items()},
+        "seeds": list(seeds),
+        "episodes_per_seed": args.episodes,
+        "sweeps": {},
+    }
+    for name in names:
+        span = ranges[name]
+        rows = []
+        for value in np.linspace(span.low, span.high, args.points):
+            absolute = float(value) * (defaults[span.of] if span.of else 1.0)
+            spec = TaskSpec.from_dict(
+                {
+                    "robot": base.meta.robot,
+                    "control": base.meta.control,
+                    "attributes": [base.meta.task["attributes"][0], {"name": attribute, "params": {name: absolute}}],
+                },
+                where=f"{name} = {absolute:g}",
+            )
+            row = {"value": absolute, **sweep_point(base, module, spec, seeds, args.episodes)}
+            rows.append(row)
+            c, b = row["cascade"]["clean_success"], row["base_alone"]["clean_success"]
+            print(
+                f"{name} = {absolute:.3g}: clean success {c['rate']:.1%} [{c['low']:.1%}, {c['high']:.1%}], "
+                f"violation {row['cascade']['violation']['rate']:.1%}; base alone {b['rate']:.1%}",
+                flush=True,
+            )
+        results["sweeps"][name] = rows
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "range_sweep.json").write_text(json.dumps(results, indent=2) + "\n")
+    plot(results, args.out / "range_sweep.png")
+    print(f"written {args.out / 'range_sweep.json'} and {args.out / 'range_sweep.png'}")
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sweeps = results["sweeps"]
+    fig, axes = plt.subplots(1, len(sweeps), figsize=(4.2 * len(sweeps), 3.4), squeeze=False)
+    for ax, (name, rows) in zip(axes[0], sweeps.items(), strict=True):
+        x = [r["value"] for r in rows]
+        for key, label, colour in (("cascade", "cascade", "tab:blue"), ("base_alone", "base alone", "tab:gray")):
+            clean = [r[key]["clean_success"] for r in rows]
+            ax.plot(x, [c["rate"] for c in clean], "o-", color=colour, label=f"{label}: clean success")
+            ax.fill_between(x, [c["low"] for c in clean], [c["high"] for c in clean], color=colour, alpha=0.2)
+        ax.plot(x, [r["cascade"]["violation"]["rate"] for r in rows], "s--", color="tab:red", label="cascade: violation")
+        trained = results["trained_ranges"].get(name)
+        if trained and trained.get("of") is None:
+            ax.axvspan(trained["low"], trained["high"], color="tab:green", alpha=0.08, label="trained range")
+        ax.set_xlabel(name)
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(f"rate ({len(results['seeds'])} seeds x {results['episodes_per_seed']} episodes)")
+    axes[0][-1].legend(fontsize=7, loc="lower left")
+    fig.suptitle(f"{results['attribute']} module over its declared ranges", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+if __name__ == "__main__":
+    main()
