@@ -97,6 +97,21 @@ def test_the_wall_stands_across_the_way_turned_and_is_hit(registry):
         BatchEnv(spatial, num_envs=1, registry=registry)
 
 
+def test_the_walls_length_is_drawn_per_environment_and_its_slab_follows(registry):
+    task_toml = [b for b in blocks("toml") if 'name = "wall"' in b and "[[attributes]]" in b][0]
+    data = tomllib.loads(task_toml)
+    data["attributes"][1]["ranges"] = "declared"
+    env = BatchEnv(TaskSpec.from_dict(data), num_envs=16, seed=0, registry=registry)
+    obs, _ = env.reset()
+    wall = env.attributes[1]
+    assert ((wall.half_length >= 0.08) & (wall.half_length <= 0.2)).all() and np.ptp(wall.half_length) > 0.05
+    slab = env.model.geom("wall/slab").id
+    sizes = env.batch.expanded("geom_size")[:, slab]
+    np.testing.assert_allclose(sizes[:, 1], wall.half_length)  # the length alone
+    np.testing.assert_allclose(sizes[:, 0], wall.params.half_thickness)
+    np.testing.assert_allclose(obs["wall"][:, -1], wall.half_length, rtol=1e-6)
+
+
 def test_the_entry_point_tables_parse():
     tables = [tomllib.loads(b) for b in blocks("toml") if "entry-points" in b]
     assert tables

@@ -212,18 +212,21 @@ class Attribute:
         return cache[sensor][:, 0] > 0
 
     def scale_geom(self, sim: Sim, geom: str, ids: np.ndarray, scale: np.ndarray) -> None:
-        """Scale this attribute's ``geom`` in the environments ``ids`` by ``scale`` (k,) against its
-        compiled size: its size, bounding sphere and box, per environment (a ball's radius drawn
-        each episode). A no-op while every scale is 1 and the geom was never scaled."""
+        """Scale this attribute's ``geom`` in the environments ``ids`` against its compiled size, by
+        ``scale``: (k,) the same along every axis (a ball's radius drawn each episode), or (k, 3) per
+        size component (a wall's length alone). Its size, bounding box and bounding sphere follow, per
+        environment; a no-op while every scale is 1 and the geom was never scaled."""
         index = sim.model.geom(self.name_of(geom)).id
-        scale = np.asarray(scale, dtype=float).reshape(-1)
+        k = len(ids)
+        scale = np.asarray(scale, dtype=float)
+        scale = np.broadcast_to(scale.reshape(k, 1) if scale.ndim < 2 else scale, (k, 3))
         if sim.batch.expanded("geom_size") is None and np.all(scale == 1.0):
             return
         size, rbound, aabb = (sim.batch.expand(f) for f in ("geom_size", "geom_rbound", "geom_aabb"))
-        size[ids, index] = sim.model.geom_size[index] * scale[:, None]
-        rbound[ids, index] = sim.model.geom_rbound[index] * scale
-        aabb[ids, index, 3:] = sim.model.geom_aabb[index, 3:] * scale[:, None]
-        aabb[ids, index, :3] = sim.model.geom_aabb[index, :3] * scale[:, None]
+        size[ids, index] = sim.model.geom_size[index] * scale
+        rbound[ids, index] = sim.model.geom_rbound[index] * scale.max(axis=1)  # a bound, exact for a uniform scale
+        aabb[ids, index, :3] = sim.model.geom_aabb[index, :3] * scale
+        aabb[ids, index, 3:] = sim.model.geom_aabb[index, 3:] * scale
 
     @staticmethod
     def yaw_quat(angle: np.ndarray) -> np.ndarray:
