@@ -2,12 +2,13 @@
 the base alone beside it, and a plot.
 
     python examples/range_sweep.py BASE MODULE [--param radius] [--points 6] [--seeds 4]
-        [--episodes 400] [--first 5000] [--out DIR]
+        [--episodes 400] [--first 5000] [--out DIR] [--params JSON]
 
 For each ranged parameter of the module's attribute (``--param`` to pick), ``--points`` values
-from the attribute's declared ``TrainRange``, ends included, the others at the plugin's defaults:
+from the attribute's declared ``TrainRange``, ends included, the others at the plugin's defaults
+(one whose range is a fraction of the swept one keeps its default fraction):
 the task is reaching plus the attribute with the plugin's default parameters (not the module's
-training aids, such as a collision that ends the episode), the cascade is assembled on it, and it is
+training aids, such as a collision that ends the episode) and ``--params``, the cascade is assembled on it, and it is
 evaluated on ``--seeds`` evaluation seeds of ``--episodes`` episodes each, from ``--first`` on.
 A number is the pooled rate of all those episodes with its 95% Wilson interval; each seed's own
 rate is in the JSON. Writes ``DIR/range_sweep.json`` and ``DIR/range_sweep.png``.
@@ -71,6 +72,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--first", type=int, default=5000, help="the first evaluation seed (training evaluates on 2000)")
     parser.add_argument("--out", type=Path, default=Path("range_sweep"))
+    parser.add_argument(
+        "--params", type=json.loads, default={}, help="other parameters of the task's attribute, as JSON (door: '{\"sees_size\": true}')"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     base, module = PolicyModule.load(args.base), PolicyModule.load(args.module)
@@ -94,11 +98,15 @@ def main() -> None:
         rows = []
         for value in np.linspace(span.low, span.high, args.points):
             absolute = float(value) * (defaults[span.of] if span.of else 1.0)
+            # a parameter whose range is a fraction of this one keeps its default fraction (the
+            # speed limit's amplitude follows its base)
+            params = {n: defaults[n] / defaults[name] * absolute for n, r in ranges.items() if r.of == name and defaults[name]}
+            params = {**params, **args.params, name: absolute}
             spec = TaskSpec.from_dict(
                 {
                     "robot": base.meta.robot,
                     "control": base.meta.control,
-                    "attributes": [base.meta.task["attributes"][0], {"name": attribute, "params": {name: absolute}}],
+                    "attributes": [base.meta.task["attributes"][0], {"name": attribute, "params": params}],
                 },
                 where=f"{name} = {absolute:g}",
             )

@@ -21,7 +21,7 @@ CALNET_PLUGIN_API = "1.2"  # the calnet plugin API this plugin is written for
 
 
 class ForceDisturbanceParams(AttributeParams):
-    amplitude: Annotated[float, TrainRange(0.2, 1.5)] = Field(
+    amplitude: Annotated[float, TrainRange(0.5, 3.0)] = Field(
         0.4, ge=0, le=10, description="peak force as a fraction of each joint's motor gear"
     )
     period: Annotated[float, TrainRange(1.5, 6.0)] = Field(3.0, gt=0, le=1e4, description="seconds per cycle")
