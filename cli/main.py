@@ -359,7 +359,8 @@ def train_attribute_cmd(
     if state_only:
         sets.append("compensate.sees_prev_action=false")
     cfg = _config("attribute", config, sets, steps, seed, workers=workers)
-    params = dict(cfg.attribute.params) if cfg.attribute is not None and cfg.attribute.name == name else {}
+    same = cfg.attribute is not None and cfg.attribute.name == name
+    params = dict(cfg.attribute.params) if same else {}
     for item in param or []:
         key, sep, raw = item.partition("=")
         if not sep:
@@ -370,7 +371,8 @@ def train_attribute_cmd(
     get_registry().attribute(name)  # an unknown name fails here, with a suggestion
     from calnet_core.tasks.task import AttributeSpec
 
-    cfg = cfg.model_copy(update={"attribute": AttributeSpec(name=name, params=params)})
+    kept = cfg.attribute.model_dump(exclude={"name", "params"}, exclude_unset=True) if same else {}  # its id and ranges
+    cfg = cfg.model_copy(update={"attribute": AttributeSpec(name=name, params=params, **kept)})
     if task is not None:
         from calnet_core.tasks.task import TaskSpec
 

@@ -202,3 +202,19 @@ def test_cli_warns_in_one_line_and_strict_exits_nonzero(base_file, tmp_path):
         text=True,
     )
     assert evaluated.returncode == 2 and "outside the 0.15" in evaluated.stderr
+
+
+def test_cli_training_keeps_the_configs_ranges(base_file, tmp_path):
+    from typer.testing import CliRunner
+
+    from calnet_cli.main import app
+
+    config = tmp_path / "ranged.toml"
+    config.write_text('[attribute]\nname = "obstacle"\nparams = { collision_penalty = 30 }\nranges = { radius = [0.1, 0.2] }\n')
+    sets = [arg for item in TINY for arg in ("--set", item)]
+    args = ["train", "attribute", "obstacle", "--on", str(base_file), "--config", str(config), "--out", str(tmp_path / "run"), "-q", *sets]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    meta = PolicyModule.load(tmp_path / "run" / "module.safetensors").meta
+    assert meta.train_ranges == {"radius": RangeRecord(low=0.1, high=0.2)}
+    assert meta.attribute_params["collision_penalty"] == 30
