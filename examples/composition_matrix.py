@@ -200,6 +200,11 @@ def main() -> None:
         help="how a cascade feeds the instances of one module (three obstacles): 'shared', the "
         "default since it existed, or 'series', as every matrix before it",
     )
+    parser.add_argument(
+        "--ranges",
+        action="store_true",
+        help="every attribute instance draws its declared parameter ranges at every episode (ranges = 'declared')",
+    )
     parser.add_argument("--episodes", type=int, default=400)
     parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (training used 0 and 1)")
     parser.add_argument(
@@ -230,11 +235,13 @@ def main() -> None:
             modules = ModuleSet.from_pattern(set_name, pattern)
         except CalnetError as exc:
             raise SystemExit(f"module set {set_name!r}: {exc}") from None
-        modules.task_params, modules.instances = params, args.instances
+        modules.task_params, modules.instances, modules.ranges = params, args.instances, args.ranges
         for order in args.order or ["given"]:
             name = set_name if order == "given" else f"{set_name}, order {order}"
             name += ", instances in series" if args.instances == "series" else ""
+            name += ", parameters drawn from their ranges" if args.ranges else ""
             info = {"pattern": pattern, "order": order, "instances": args.instances, "episodes": args.episodes, "seed": args.seed}
+            info["ranges"] = args.ranges
             results[name] = evaluate_set(modules, composition_tasks(), episodes=args.episodes, seed=args.seed, order=order, on_cell=printed)
             save(args.json_dir / f"{slug(name)}.json", name, results[name], **info)
             if args.finetune:

@@ -22,6 +22,7 @@ from calnet_plugins.obstacle import ObstacleParams
 from calnet_plugins.speed_limit import SpeedLimitParams
 
 TINY = ["total_steps=256", "ppo.num_envs=8", "ppo.rollout_steps=16", "ppo.minibatch_size=64", "ppo.epochs=2", "checkpoint_every=0"]
+POINT = TrainConfig.load(None, [*TINY, 'attribute={name="obstacle", ranges={}}'], defaults_for("attribute"))  # at the default radius
 
 
 def task(name, ranges=None, **params):
@@ -135,10 +136,12 @@ def test_a_module_records_the_ranges_it_was_trained_over(base_file, tmp_path):
     train_attribute(config, base_file, tmp_path / "ranged", progress=False)
     module = PolicyModule.load(tmp_path / "ranged" / "module.safetensors")
     assert module.meta.train_ranges == {"radius": RangeRecord(low=0.1, high=0.2)}
-    point = train_attribute(
+    point = train_attribute(POINT, base_file, progress=False)
+    assert point.module.meta.train_ranges == {}
+    default = train_attribute(
         TrainConfig.load(None, [*TINY, 'attribute={name="obstacle"}'], defaults_for("attribute")), base_file, progress=False
     )
-    assert point.module.meta.train_ranges == {}
+    assert default.module.meta.train_ranges == {"radius": RangeRecord(low=0.05, high=0.30)}  # no ranges said: the declared ones
 
 
 def _assembled(base, module, spec, **kw):
@@ -164,9 +167,7 @@ def test_assembling_outside_a_modules_training_range_warns_and_strict_refuses(ba
 
 def test_a_module_file_from_before_ranges_holds_at_its_one_point(base_file):
     base = PolicyModule.load(base_file)
-    point = train_attribute(
-        TrainConfig.load(None, [*TINY, 'attribute={name="obstacle"}'], defaults_for("attribute")), base_file, progress=False
-    )
+    point = train_attribute(POINT, base_file, progress=False)
     point.module.meta.train_ranges = None  # as an old file loads
     assert _assembled(base, point.module, task("obstacle")) == []
     (line,) = _assembled(base, point.module, task("obstacle", radius=0.12))
@@ -174,9 +175,7 @@ def test_a_module_file_from_before_ranges_holds_at_its_one_point(base_file):
 
 
 def test_cli_warns_in_one_line_and_strict_exits_nonzero(base_file, tmp_path):
-    point = train_attribute(
-        TrainConfig.load(None, [*TINY, 'attribute={name="obstacle"}'], defaults_for("attribute")), base_file, tmp_path / "o", progress=False
-    )
+    point = train_attribute(POINT, base_file, tmp_path / "o", progress=False)
     assert point.module.meta.train_ranges == {}
     spec = tmp_path / "small.toml"
     task("obstacle", radius=0.12).save(spec)

@@ -94,9 +94,11 @@ class ModuleSet:
         modules: dict[str, PolicyModule],
         task_params: dict[str, dict[str, Any]] | None = None,
         instances: str = "shared",
+        ranges: bool = False,
     ):
         self.name, self.base, self.modules = name, base, modules
         self.task_params = task_params or {}  # attribute -> params set on each of its instances in every task
+        self.ranges = ranges  # every attribute instance draws its declared ranges at every episode
         self.instances = instances  # how the cascades feed a run of one module's instances (calnet_core.cascade.chain)
 
     @classmethod
@@ -109,13 +111,17 @@ class ModuleSet:
     def task(self, names: Iterable[str]) -> TaskSpec:
         """The composition task of ``names`` for this set's robot and control mode, with the set's
         ``task_params`` (for modules trained on a parameter that changes their state, such as the
-        obstacle's ``sees_target``)."""
+        obstacle's ``sees_target``), and with ``ranges`` every attribute drawing its declared
+        parameter ranges at every episode."""
         task = composition_task(names, self.base.meta.robot or "ball2d", self.base.meta.control or "position")
-        if not self.task_params:
+        if not self.task_params and not self.ranges:
             return task
         data = task.to_dict()
         for a in data["attributes"]:
             a["params"] = {**a.get("params", {}), **self.task_params.get(a["name"], {})}
+        if self.ranges:
+            for a in data["attributes"][1:]:
+                a["ranges"] = "declared"
         return TaskSpec.from_dict(data, where=f"module set {self.name!r}'s task")
 
     def cascade(self, names: tuple[str, ...], task: TaskSpec, registry: Registry | None = None, order: str = "given") -> Cascade:

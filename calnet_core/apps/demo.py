@@ -82,7 +82,7 @@ def _config(kind: str, budget: int, seed: int, quick: bool) -> TrainConfig:
         # a collision ends a training episode: a sharper signal than its per-step penalty alone;
         # the whole budget is used so that the learning rate anneals; GAE lambda 0.8 learns the
         # obstacle in about half the steps (examples/configs/obstacle_fast.toml, docs/results.md)
-        overrides += ['attribute={name="obstacle", params={terminate_on_collision=true}}', f"min_steps={budget}"]
+        overrides += ['attribute={name="obstacle", params={terminate_on_collision=true}, ranges={}}', f"min_steps={budget}"]
         if not quick:
             overrides += ["ppo.gae_lambda=0.8"]
     return TrainConfig.load(None, overrides, defaults_for(kind))  # type: ignore[arg-type]

@@ -406,7 +406,9 @@ def train_attribute(
 
     The training task is the cascade's task with the attribute appended, or ``config.task`` when
     given: its last instance is the new attribute and the others are the cascade's, in order
-    (a way to change, say, the base's reward while keeping its module)."""
+    (a way to change, say, the base's reward while keeping its module). An attribute that says
+    no ``ranges`` trains over its declared ones (``ranges = "declared"``); ``ranges = {}`` trains
+    at its parameters' values alone. A ``config.task`` is taken as it is."""
     frozen = on if isinstance(on, Cascade) else load_cascade(on, registry)
     if config.task is not None:
         task = config.task
@@ -423,6 +425,8 @@ def train_attribute(
     else:
         if config.attribute is None:
             raise ConfigError("attribute training needs an attribute, e.g. attribute = {name = 'obstacle'}")
+        if "ranges" not in config.attribute.model_fields_set:  # a module for the attribute's whole range
+            config = config.model_copy(update={"attribute": config.attribute.model_copy(update={"ranges": "declared"})})
         data = frozen.task.to_dict()
         data["attributes"].append(config.attribute.model_dump(mode="json", exclude_none=True))
         task = TaskSpec.from_dict(data, where="training task")
