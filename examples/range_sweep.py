@@ -158,12 +158,15 @@ def plot(results: dict, path: Path, others: list[dict] = ()) -> None:
     for ax, (name, rows) in zip(axes[0], sweeps.items(), strict=True):
         x = [r["value"] for r in rows]
         mine = label_of(results)
-        for key, label, colour in (("cascade", mine, "tab:blue"), ("base_alone", "base alone", "tab:gray")):
-            if key not in rows[0]:
+        # the base alone from this sweep, or else from the first compared one that has it (the same episodes)
+        with_base = next((r for r in [rows, *(o["sweeps"].get(name) or [] for o in others)] if r and "base_alone" in r[0]), None)
+        for key, label, colour, source in (("cascade", mine, "tab:blue", rows), ("base_alone", "base alone", "tab:gray", with_base)):
+            if not source:
                 continue
-            clean = [r[key]["clean_success"] for r in rows]
-            ax.plot(x, [c["rate"] for c in clean], "o-", color=colour, label=f"{label}: clean success")
-            ax.fill_between(x, [c["low"] for c in clean], [c["high"] for c in clean], color=colour, alpha=0.2)
+            clean = [r[key]["clean_success"] for r in source]
+            xs = [r["value"] for r in source]
+            ax.plot(xs, [c["rate"] for c in clean], "o-", color=colour, label=f"{label}: clean success")
+            ax.fill_between(xs, [c["low"] for c in clean], [c["high"] for c in clean], color=colour, alpha=0.2)
         ax.plot(x, [r["cascade"]["violation"]["rate"] for r in rows], "s--", color="tab:red", label=f"{mine}: violation")
         for other, colour in zip(others, ("tab:orange", "tab:purple", "tab:brown"), strict=False):
             theirs = other["sweeps"].get(name)

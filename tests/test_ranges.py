@@ -4,6 +4,7 @@ modules, and checked by the assembler and the evaluator."""
 import subprocess
 import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,10 +12,12 @@ import pytest
 from calnet_core.api import TrainRange
 from calnet_core.cascade.assemble import assemble
 from calnet_core.cascade.coverage import OutsideRangeWarning
+from calnet_core.cascade.evaluate import evaluate
 from calnet_core.learn.config import TrainConfig, defaults_for
 from calnet_core.learn.train import train_attribute, train_base
 from calnet_core.policy.module import PolicyModule, RangeRecord
 from calnet_core.tasks.env import BatchEnv
+from calnet_core.tasks.registry import get_registry
 from calnet_core.tasks.task import TaskSpec
 from calnet_core.util.errors import IncompatibleError, InvalidParamsError
 from calnet_plugins.door import DoorParams
@@ -217,3 +220,41 @@ def test_cli_training_keeps_the_configs_ranges(base_file, tmp_path):
     meta = PolicyModule.load(tmp_path / "run" / "module.safetensors").meta
     assert meta.train_ranges == {"radius": RangeRecord(low=0.1, high=0.2)}
     assert meta.attribute_params["collision_penalty"] == 30
+
+
+MODULES = Path(__file__).parents[1] / "examples" / "modules"
+
+
+@pytest.mark.parametrize(
+    ("attribute", "params"),
+    [
+        ("obstacle", {"radius": 0.05}),
+        ("obstacle", {"radius": 0.30}),
+        ("door", {"half_size": 0.25, "sees_size": True}),
+        ("door", {"period": 2.0, "sees_size": True}),
+        ("speed_limit", {"base": 1.0, "amplitude": 0.5}),
+        ("speed_limit", {"period": 2.0}),
+    ],
+)
+def test_the_range_trained_modules_hold_at_the_ends_of_their_ranges(attribute, params):
+    """examples/modules/ranges (docs/results.md, "Modules over their parameter ranges"): clean success
+    at least 85% at the ends of the declared ranges (measured 89.5-100% over 1,600 episodes)."""
+    base = PolicyModule.load(MODULES / "ball2d_base.safetensors")
+    module = PolicyModule.load(MODULES / "ranges" / f"ball2d_{attribute}.safetensors")
+    assert set(module.meta.train_ranges) == set(get_registry().attribute(attribute).Params.train_ranges())
+    spec = task(attribute, **params)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", OutsideRangeWarning)  # inside the module's ranges: no warning
+        report = evaluate(assemble(base, [module], spec), spec, episodes=100, seed=7000)
+    assert report.clean_success.rate >= 0.85, report.lines()
+
+
+def test_the_module_trained_at_one_point_does_not_hold_at_the_end_of_the_obstacles_range():
+    """The same check of the shipped obstacle module (trained at radius 0.15 alone) fails: it can fail."""
+    base = PolicyModule.load(MODULES / "ball2d_base.safetensors")
+    module = PolicyModule.load(MODULES / "ball2d_obstacle.safetensors")
+    spec = task("obstacle", radius=0.30)
+    with pytest.warns(OutsideRangeWarning, match="radius 0.3, outside the 0.15"):
+        cascade = assemble(base, [module], spec)
+    with pytest.warns(OutsideRangeWarning):  # evaluating it says so again
+        assert evaluate(cascade, spec, episodes=100, seed=7000).clean_success.rate < 0.5
