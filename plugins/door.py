@@ -31,7 +31,7 @@ class DoorParams(AttributeParams):
     period: Annotated[float, TrainRange(2.0, 8.0)] = Field(4.0, gt=0, le=1e4, description="seconds between openings")
     open_duration: Annotated[float, TrainRange(0.8, 3.0)] = Field(1.5, gt=0, le=1e4, description="seconds the door stays open each period")
     randomize_phase: bool = Field(True, description="draw the opening time each episode")
-    hit_penalty: float = Field(1.0, ge=0, description="penalty for each step touching the closed door")
+    hit_penalty: float = Field(1.0, ge=0, le=1e6, description="penalty for each step touching the closed door")
     margin: float = Field(
         0.0,
         ge=0,

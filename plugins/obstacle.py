@@ -24,7 +24,7 @@ Fraction = Annotated[float, Field(ge=0, le=1)]
 
 class ObstacleParams(AttributeParams):
     radius: Annotated[float, TrainRange(0.05, 0.30)] = Field(0.15, gt=0, le=5, description="radius of the obstacle ball (m)")
-    collision_penalty: float = Field(1.0, ge=0, description="penalty for each step in contact")
+    collision_penalty: float = Field(1.0, ge=0, le=1e6, description="penalty for each step in contact")
     terminate_on_collision: bool = False
     solvable: bool = Field(
         False,

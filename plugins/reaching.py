@@ -15,8 +15,8 @@ class ReachingParams(AttributeParams):
     target: Position | None = Field(None, description="target position; default: the robot's default goal")
     randomize_target: bool = Field(False, description="draw the target anywhere in the workspace each episode")
     target_radius: float = Field(0.08, gt=0, le=5, description="radius of the target ball (m)")
-    success_reward: float = Field(10.0, description="reward on touching the target (the paper's sparse reward)")
-    shaping: float = Field(0.0, ge=0, description="coefficient of a potential-based distance shaping term; 0: purely sparse")
+    success_reward: float = Field(10.0, ge=-1e6, le=1e6, description="reward on touching the target (the paper's sparse reward)")
+    shaping: float = Field(0.0, ge=0, le=1e6, description="coefficient of a potential-based distance shaping term; 0: purely sparse")
     terminate_on_success: bool = True
 
 

@@ -25,8 +25,8 @@ class SpeedLimitParams(AttributeParams):
     )
     period: Annotated[float, TrainRange(2.0, 8.0)] = Field(4.0, gt=0, le=1e4, description="seconds per cycle of the limit")
     randomize_phase: bool = True
-    penalty: float = Field(0.1, ge=0, description="penalty for each step over the limit")
-    excess_penalty: float = Field(1.0, ge=0, description="penalty per m/s over the limit, each step")
+    penalty: float = Field(0.1, ge=0, le=1e6, description="penalty for each step over the limit")
+    excess_penalty: float = Field(1.0, ge=0, le=1e6, description="penalty per m/s over the limit, each step")
     margin: float = Field(
         0.0,
         ge=0,

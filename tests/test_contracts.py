@@ -359,3 +359,68 @@ def test_a_base_attribute_that_does_not_set_the_goal_is_refused_naming_it(monkey
         PluginError, match=r"attribute instance 'reaching' .*must set sim.goal of every environment it resets, found 1 of 4"
     ):
         BatchEnv(simple_task("ball2d", "reaching"), 4, seed=0).reset(seed=0)
+
+
+class NaNObservation(Attribute):
+    name = "nan_observation"
+
+    def state_fields(self):
+        return [StateField("fine", 1), StateField("gust", 1)]
+
+    def observe(self, sim):
+        out = np.zeros((sim.n, 2))
+        out[1, 1] = np.nan if sim.steps.max() >= 3 else 0.0  # goes wrong at the third step, in environment 1
+        return out
+
+
+class HugeReward(Attribute):
+    name = "huge_reward"
+    reward_terms = ("push",)
+
+    def after_step(self, sim):
+        return AttributeStep(rewards={"push": np.where(np.arange(sim.n) == 2, np.inf, 0.0)})
+
+
+class HugeObservation(Attribute):
+    name = "huge_observation"
+
+    def state_fields(self):
+        return [StateField("far", 1)]
+
+    def observe(self, sim):
+        return np.full((sim.n, 1), 1e300)  # finite in float64, infinite in the float32 a policy sees
+
+
+@pytest.mark.parametrize(
+    ("cls", "message"),
+    [
+        (
+            NaNObservation,
+            r"nan_observation.*observe must return finite numbers \(in float32\), found nan in state field 'gust' of environment 1",
+        ),
+        (HugeReward, r"huge_reward.*reward term 'push' must be finite, found inf in environment 2"),
+        (HugeObservation, r"huge_observation.*found inf in state field 'far' of environment 0"),
+    ],
+)
+def test_a_non_finite_observation_or_reward_is_caught_where_the_plugin_returns_it(cls, message):
+    registry = load_registry(extra_plugins=[(cls.name, _plugin(cls))])
+    env = BatchEnv(
+        TaskSpec.from_dict({"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": cls.name}]}),
+        num_envs=3,
+        seed=0,
+        registry=registry,
+    )
+    with pytest.raises(PluginError, match=message):
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(np.zeros((3, 2)))
+
+
+def test_task_penalties_are_bounded_so_that_rewards_stay_finite():
+    from calnet_core.util.errors import InvalidParamsError
+
+    spec = TaskSpec.from_dict(
+        {"robot": "ball2d", "attributes": [{"name": "reaching"}, {"name": "obstacle", "params": {"collision_penalty": 1e308}}]}
+    )
+    with pytest.raises(InvalidParamsError, match="collision_penalty: Input should be less than or equal to 1000000"):
+        BatchEnv(spec, num_envs=1)

@@ -265,6 +265,8 @@ class BatchEnv:
             if not self._checked_step:
                 self._check_step(attribute, out)
             for name, value in out.rewards.items():
+                if not np.isfinite(value).all():
+                    self._refuse_non_finite_reward(attribute, name, value, diverged)
                 terms[f"{attribute.instance}/{name}"] = value
                 reward += value
             if out.terminated is not None:
@@ -282,7 +284,7 @@ class BatchEnv:
             terms = {k: np.where(diverged, 0.0, v) for k, v in terms.items()}  # new arrays: a plugin's stay as they are
         self._checked_step = True
         truncated = (sim.steps >= self.max_episode_steps) & ~terminated
-        obs = self._observe()
+        obs = self._observe(~diverged)
         info: dict[str, Any] = {
             "reward_terms": terms,
             "success": success,
@@ -329,17 +331,51 @@ class BatchEnv:
                 out[attribute.instance] = np.array(here, dtype=bool).reshape(self.num_envs)
         return out
 
-    def _observe(self) -> dict[str, np.ndarray]:
+    def _observe(self, healthy: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Every instance's s_i. An attribute's own part must be finite (in float32) in the
+        environments whose physics did not diverge (``healthy``; default all): else a PluginError
+        names the plugin, the state field and the environment."""
         agent = self.robot.agent_state()
+        width = agent.shape[1]
         out = {}
         for attribute in self.attributes:
             with self._blame(attribute, "observe"):
                 own = attribute.observe(self.sim)
             if not self._checked_observe:
                 self._check_observe(attribute, own)
-            out[attribute.instance] = (np.concatenate([agent, own], axis=1) if own.shape[1] else agent).astype(np.float32)
+            state = (np.concatenate([agent, own], axis=1) if own.shape[1] else agent).astype(np.float32)
+            if own.shape[1] and not np.isfinite(state[:, width:]).all():
+                self._refuse_non_finite(attribute, state[:, width:], healthy)
+            out[attribute.instance] = state
         self._checked_observe = True
         return out
+
+    def _refuse_non_finite_reward(self, attribute: Any, term: str, value: np.ndarray, diverged: np.ndarray) -> None:
+        bad = ~np.isfinite(np.asarray(value, dtype=float)) & ~diverged
+        if bad.any():
+            env = int(np.flatnonzero(bad)[0])
+            raise PluginError(
+                f"{self._who[attribute.instance]}: after_step's reward term {term!r} must be finite, "
+                f"found {value[env]} in environment {env}"
+            )
+
+    def _refuse_non_finite(self, attribute: Any, own: np.ndarray, healthy: np.ndarray | None) -> None:
+        bad = ~np.isfinite(own)
+        if healthy is not None:
+            bad &= healthy[:, None]
+        if not bad.any():
+            return  # only where the physics diverged: that episode ends, its state is not the plugin's
+        env, column = (int(i) for i in np.argwhere(bad)[0])
+        field, start = "?", 0
+        for f in attribute.state_fields():
+            if column < start + f.size:
+                field = f.name
+                break
+            start += f.size
+        raise PluginError(
+            f"{self._who[attribute.instance]}: observe must return finite numbers (in float32), found "
+            f"{own[env, column]} in state field {field!r} of environment {env}"
+        )
 
     # --- plugin contracts -----------------------------------------------------------------
     def _blame(self, attribute: Any, hook: str) -> _Blame:
