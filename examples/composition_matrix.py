@@ -9,6 +9,7 @@ Prints a markdown table (clean success first), writes one JSON file per set and 
     python examples/composition_matrix.py                                  # the shipped modules
     python examples/composition_matrix.py --set v1='runs/v1/{attr}/module.safetensors' --set ...
     python examples/composition_matrix.py --from-json docs/results/composition/*.json  # redraw only
+    python examples/composition_matrix.py --from-json S1000/*.json S1001/*.json  # one set's seeds, pooled
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from calnet_core.apps.composition import (
     finetune_cell,
     meets_targets,
     parse_task_params,
+    pooled_cells,
 )
 from calnet_core.util.errors import CalnetError
 
@@ -222,9 +224,12 @@ def main() -> None:
 
     torch.set_num_threads(1)  # small MLPs: one thread is fastest, and leaves the other core to a training
     results: dict[str, list[Cell]] = {}
-    for path in args.from_json or []:
+    runs: dict[str, list[list[Cell]]] = {}
+    for path in args.from_json or []:  # one set's files of several evaluation seeds are pooled
         data = json.loads(path.read_text())
-        results[data["name"]] = [Cell.model_validate(c) for c in data["cells"]]
+        runs.setdefault(data["name"], []).append([Cell.model_validate(c) for c in data["cells"]])
+    for name, cells in runs.items():
+        results[name if len(cells) == 1 else f"{name}, {len(cells)} seeds pooled"] = cells[0] if len(cells) == 1 else pooled_cells(cells)
     try:
         params = parse_task_params(args.task_param)
     except CalnetError as exc:

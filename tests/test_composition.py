@@ -542,3 +542,15 @@ def test_calnet_assemble_records_how_instances_are_fed_and_refuses_another_word(
     r = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "bad.safetensors"), "--instances", "parallel"])
     assert r.exit_code != 0 and "instances must be one of shared, series, found 'parallel'" in r.output
     assert "Traceback" not in r.output and not (tmp_path / "bad.safetensors").exists()
+
+
+def test_one_sets_cells_of_several_seeds_pool_into_the_episodes_of_all():
+    from calnet_core.apps.composition import pooled_cells
+
+    one = [Cell(names=("obstacle",), cascade=_report(0.9, {"obstacle": 0.05}), base_alone=_report(0.4, {"obstacle": 0.6}))]
+    two = [Cell(names=("obstacle",), cascade=_report(0.8, {"obstacle": 0.15}), base_alone=_report(0.4, {"obstacle": 0.6}))]
+    (cell,) = pooled_cells([one, two])
+    assert cell.cascade.episodes == 200
+    assert cell.cascade.clean_success.count == 170 and cell.cascade.clean_success.rate == pytest.approx(0.85)
+    assert cell.cascade.violations_by_attribute["obstacle"].rate == pytest.approx(0.10)
+    assert cell.cascade.clean_success.low < 0.85 < cell.cascade.clean_success.high

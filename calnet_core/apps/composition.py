@@ -19,7 +19,7 @@ from pydantic import BaseModel
 
 from calnet_core.cascade.assemble import assemble
 from calnet_core.cascade.chain import Cascade
-from calnet_core.cascade.evaluate import EvalReport, evaluate
+from calnet_core.cascade.evaluate import EvalReport, Mean, Rate, evaluate, wilson
 from calnet_core.learn.config import TrainConfig, defaults_for
 from calnet_core.learn.train import finetune
 from calnet_core.policy.module import PolicyModule
@@ -178,6 +178,56 @@ def _cell(
         cascade=evaluate(cascade, episodes=episodes, seed=seed, registry=registry),
         base_alone=evaluate(Cascade.of_base(modules.base), task, episodes=episodes, seed=seed, registry=registry),
     )
+
+
+def pooled_rate(rates: list[Rate], episodes: list[int]) -> Rate:
+    """One rate over all the episodes of several evaluations (counts added, a Wilson interval)."""
+    k, n = sum(r.count for r in rates), sum(episodes)
+    low, high = wilson(k, n)
+    return Rate(rate=k / n if n else 0.0, low=low, high=high, count=k)
+
+
+def pooled_report(reports: list[EvalReport]) -> EvalReport:
+    """Evaluations of one policy on one task with other seeds, as one of all their episodes (the
+    means of return and length weighted by episodes, their intervals those of the first)."""
+    first, n = reports[0], [r.episodes for r in reports]
+
+    def mean(pick: Callable[[EvalReport], Mean]) -> Mean:
+        value = sum(pick(r).mean * k for r, k in zip(reports, n, strict=True)) / sum(n)
+        half = (pick(first).high - pick(first).low) / 2 * (first.episodes / sum(n)) ** 0.5
+        return Mean(mean=value, low=value - half, high=value + half)
+
+    return first.model_copy(
+        update={
+            "clean_success": pooled_rate([r.clean_success for r in reports], n),
+            "success": pooled_rate([r.success for r in reports], n),
+            "violations": {k: pooled_rate([r.violations[k] for r in reports], n) for k in first.violations},
+            "violations_by_attribute": {
+                k: pooled_rate([r.violations_by_attribute[k] for r in reports], n) for k in first.violations_by_attribute
+            },
+            "diverged": pooled_rate([r.diverged for r in reports], n) if all(r.diverged for r in reports) else None,
+            "episodes": sum(n),
+            "episode_return": mean(lambda r: r.episode_return),
+            "episode_length": mean(lambda r: r.episode_length),
+        }
+    )
+
+
+def pooled_cells(runs: list[list[Cell]]) -> list[Cell]:
+    """The cells of one set evaluated on several seeds, each task's pooled over the seeds."""
+    by_task: dict[tuple[str, ...], list[Cell]] = {}
+    for cells in runs:
+        for c in cells:
+            by_task.setdefault(c.names, []).append(c)
+    return [
+        Cell(
+            names=names,
+            stages=cells[0].stages,
+            cascade=pooled_report([c.cascade for c in cells]),
+            base_alone=pooled_report([c.base_alone for c in cells]),
+        )
+        for names, cells in by_task.items()
+    ]
 
 
 def alone_rates(cells: list[Cell]) -> dict[str, float]:
