@@ -687,3 +687,31 @@ def test_an_episode_state_that_is_not_there_is_refused_naming_the_plugin(monkeyp
     monkeypatch.setattr(door, "episode_state", ("phase", "nothing_here"))
     with pytest.raises(PluginError, match=r"attribute instance 'door'.*episode_state names 'nothing_here', expected a writable numpy"):
         _all_attributes_env()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"seed": -1}, r"seed must be a whole number from 0 to 2\*\*63 - 1, or None, found -1"),
+        ({"num_envs": 2.5}, r"num_envs must be between 1 and \d+ \(a whole number\), found 2.5"),
+        ({"num_envs": True}, r"num_envs must be between 1 .* found True"),
+        ({"nthread": -5}, r"nthread must be a whole number of threads >= 0 \(0: every core\), found -5"),
+    ],
+)
+def test_bad_environment_arguments_are_one_line_calnet_errors(kwargs, message):
+    from calnet_core.util.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=message):
+        BatchEnv(simple_task("ball2d", "reaching"), **{"num_envs": 2, **kwargs})
+
+
+def test_a_bogus_init_mode_and_complex_actions_are_refused():
+    from calnet_core.util.errors import ActionError, ConfigError
+
+    env = BatchEnv(simple_task("ball2d", "reaching"), num_envs=2, seed=0)
+    with pytest.raises(ConfigError, match="init_mode must be one of curriculum, reverse, found 'bogus'"):
+        env.set_random_level(0.5, "bogus")
+    assert env.sim.init_mode == "curriculum"  # nothing changed
+    env.reset(seed=0)
+    with pytest.raises(ActionError, match="finite real numbers, found complex values"):
+        env.step(np.zeros((2, 2)) + 1j)

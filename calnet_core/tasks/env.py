@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import Any
+from typing import Any, get_args
 
 import gymnasium as gym
 import mujoco
@@ -113,8 +113,12 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
     if action is None:
         raise ActionError(f"expected an action array of shape {shape} of finite numbers, found None")
     try:
+        if np.asarray(action).dtype.kind == "c":
+            raise ActionError(f"expected an action array of shape {shape} of finite real numbers, found complex values")
         array = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError) as exc:
+        if isinstance(exc, ActionError):
+            raise
         raise ActionError(f"expected an action array of shape {shape} of finite numbers, found {type(action).__name__} ({exc})") from exc
     if array.shape != shape:
         raise ActionError(f"action shape mismatch: expected {shape}, found {array.shape}")
@@ -122,6 +126,11 @@ def as_actions(action: Any, shape: tuple[int, ...]) -> np.ndarray:
         where = np.argwhere(~np.isfinite(array))[0]
         raise ActionError(f"expected finite actions, found {array[tuple(where)]} at index {tuple(int(i) for i in where)}")
     return array
+
+
+def _check_seed(seed: Any) -> None:
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**63):
+        raise ConfigError(f"seed must be a whole number from 0 to 2**63 - 1, or None, found {seed!r}")
 
 
 class BatchEnv:
@@ -152,8 +161,11 @@ class BatchEnv:
         self.max_episode_steps = self.spec.max_episode_steps
         # persistent: each simulation keeps its MjData, so a step that ends at the velocity
         # stage leaves positions and sensors current at no extra cost
-        if not 1 <= num_envs <= MAX_ENVS:
-            raise ConfigError(f"num_envs must be between 1 and {MAX_ENVS}, found {num_envs}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or not 1 <= num_envs <= MAX_ENVS:
+            raise ConfigError(f"num_envs must be between 1 and {MAX_ENVS} (a whole number), found {num_envs!r}")
+        if isinstance(nthread, bool) or not isinstance(nthread, (int, np.integer)) or nthread < 0:
+            raise ConfigError(f"nthread must be a whole number of threads >= 0 (0: every core), found {nthread!r}")
+        _check_seed(seed)
         route_mujoco_log()
         self.batch = mjbatch.Batch(self.model, num_envs, nthread=nthread, persistent=True)
         self._time, self._qpos, self._qvel = (self.batch.bind(f) for f in ("time", "qpos", "qvel"))
@@ -197,12 +209,15 @@ class BatchEnv:
         """Change Algorithm 1's random level; it applies from each environment's next reset."""
         if not 0.0 <= level <= 1.0:
             raise ValueError(f"random level must be in [0, 1], found {level}")
+        if init_mode is not None and init_mode not in get_args(InitMode):
+            raise ConfigError(f"init_mode must be one of {', '.join(get_args(InitMode))}, found {init_mode!r}")
         self.sim.random_level = float(level)
         if init_mode is not None:
             self.sim.init_mode = init_mode
 
     # --- episodes ---------------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        _check_seed(seed)
         if seed is not None:
             self.sim.rng = np.random.default_rng(seed)
         self._reset_ids(np.arange(self.num_envs))
