@@ -174,7 +174,7 @@ def main() -> None:
         action="append",
         default=[],
         metavar="NAME=PATTERN",
-        help="a module set: PATTERN names its files with {attr} (base, obstacle, ...)",
+        help="a module set: PATTERN names its files with {attr} (base, obstacle, ...); patterns joined by | are tried in turn",
     )
     parser.add_argument(
         "--order", action="append", choices=["given", "auto", "search"], help="the assembler's order (repeat to compare; default: given)"

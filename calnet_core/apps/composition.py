@@ -104,9 +104,15 @@ class ModuleSet:
     @classmethod
     def from_pattern(cls, name: str, pattern: str, attributes: Iterable[str] = ATTRIBUTES) -> ModuleSet:
         """``pattern`` names each file with ``{attr}``: ``runs/v1/{attr}/module.safetensors``;
-        ``{attr}`` is ``base`` for the base module."""
-        base = PolicyModule.load(pattern.format(attr="base"))
-        return cls(name, base, {a: PolicyModule.load(pattern.format(attr=a)) for a in attributes if Path(pattern.format(attr=a)).is_file()})
+        ``{attr}`` is ``base`` for the base module. Patterns joined by ``|`` are tried in turn, the
+        first existing file taken (``ranges/ball2d_{attr}.safetensors|ball2d_{attr}.safetensors``)."""
+
+        def path(attr: str) -> Path:
+            tried = [Path(p.format(attr=attr)) for p in pattern.split("|")]
+            return next((t for t in tried if t.is_file()), tried[0])
+
+        base = PolicyModule.load(path("base"))
+        return cls(name, base, {a: PolicyModule.load(path(a)) for a in attributes if path(a).is_file()})
 
     def task(self, names: Iterable[str]) -> TaskSpec:
         """The composition task of ``names`` for this set's robot and control mode, with the set's
