@@ -172,20 +172,9 @@ def plot(results: dict, path: Path, others: list[dict] = ()) -> None:
             theirs = other["sweeps"].get(name)
             if theirs:
                 label = label_of(other)
-                ax.plot(
-                    [r["value"] for r in theirs],
-                    [r["cascade"]["clean_success"]["rate"] for r in theirs],
-                    "o-",
-                    color=colour,
-                    label=f"{label}: clean success",
-                )
-                ax.plot(
-                    [r["value"] for r in theirs],
-                    [r["cascade"]["violation"]["rate"] for r in theirs],
-                    "s:",
-                    color=colour,
-                    label=f"{label}: violation",
-                )
+                for key, style in (("clean_success", "o-"), ("violation", "s:")):
+                    values = [r["cascade"][key]["rate"] for r in theirs]
+                    ax.plot([r["value"] for r in theirs], values, style, color=colour, label=f"{label}: {key.replace('_', ' ')}")
         trained = results["trained_ranges"].get(name)
         if trained and trained.get("of") is None:
             ax.axvspan(trained["low"], trained["high"], color="tab:green", alpha=0.08, label="trained range")
