@@ -140,7 +140,7 @@ def show(
     image: Annotated[Path | None, typer.Option(help="write a rendered PNG here")] = None,
     steps: Annotated[int, typer.Option(min=0, max=1_000_000, help="random-action steps to take")] = 50,
     random_level: Annotated[float | None, typer.Option(help="random level of the initial state")] = None,
-    seed: int = 0,
+    seed: Annotated[int, typer.Option(min=0, max=2**63 - 1, help="seed of the random actions and the initial state")] = 0,
     save_task: Annotated[Path | None, typer.Option(help="write the task spec (TOML or JSON) here")] = None,
     force: Annotated[bool, typer.Option(help="overwrite --save-task and --image")] = False,
 ) -> None:
@@ -224,7 +224,7 @@ ConfigOpt = Annotated[Path | None, typer.Option("--config", "-c", help="a TOML t
 SetOpt = Annotated[list[str] | None, typer.Option("--set", "-s", help="override a config field: KEY=VALUE, e.g. ppo.learning_rate=1e-3")]
 OutOpt = Annotated[Path | None, typer.Option("--out", "-o", help="run folder (default: runs/<kind>-<time>)")]
 StepsOpt = Annotated[int | None, typer.Option("--steps", help="environment-step budget (total_steps)")]
-SeedOpt = Annotated[int | None, typer.Option("--seed", help="random seed")]
+SeedOpt = Annotated[int | None, typer.Option("--seed", min=0, max=2**63 - 1, help="random seed")]
 QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="no progress bar")]
 WorkersOpt = Annotated[
     int | None,
@@ -518,7 +518,7 @@ def eval_cmd(
     task: Annotated[Path | None, typer.Option(help="evaluate on this task (default: the file's own)")] = None,
     episodes: Annotated[int, typer.Option(min=1, max=10_000_000, help="number of episodes")] = 200,
     num_envs: Annotated[int, typer.Option(min=1, max=65_536, help="environments run together (at most one per episode)")] = 50,
-    seed: Annotated[int, typer.Option(help="seed of the initial states")] = 1000,
+    seed: Annotated[int, typer.Option(min=0, max=2**63 - 1, help="seed of the initial states")] = 1000,
     random_level: Annotated[float | None, typer.Option(help="random level of the initial state (default: the task's)")] = None,
     stochastic: Annotated[bool, typer.Option(help="sample actions instead of taking the mean")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="print the report as JSON")] = False,
@@ -625,7 +625,7 @@ def sweep(
 @one_line_errors
 def demo(
     out: Annotated[Path, typer.Option("--out", "-o", help="folder for the runs and the report")] = Path("calnet-demo"),
-    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    seed: Annotated[int, typer.Option(min=0, max=2**63 - 1, help="random seed")] = 0,
     quick: Annotated[bool, typer.Option(help="tiny budgets: a smoke run of the pipeline")] = False,
     video: Annotated[bool, typer.Option(help="record a video of the zero-shot cascade")] = True,
     force: Annotated[bool, typer.Option(help="start an existing demo folder again (its old files are removed)")] = False,
@@ -649,7 +649,28 @@ def demo(
 
 
 def main() -> None:
-    app()  # the rendering backend is chosen in calnet_cli/__init__.py, before MuJoCo is imported
+    """The ``calnet`` command. A bad option or argument is one line too, as calnet's own errors
+    are, rather than a framed box (the rendering backend is chosen in calnet_cli/__init__.py,
+    before MuJoCo is imported)."""
+    import sys
+
+    # click's exception classes, from the click typer runs on (its own copy in newer typers)
+    usage_error, click_exception = typer.BadParameter.__mro__[1:3]
+    no_args_is_help = getattr(sys.modules[usage_error.__module__], "NoArgsIsHelpError", ())
+    try:
+        code = app(standalone_mode=False)
+    except no_args_is_help as exc:  # `calnet` alone: the help, as before
+        exc.show()
+        sys.exit(exc.exit_code)
+    except click_exception as exc:
+        ctx = getattr(exc, "ctx", None)
+        where = f" (see {ctx.command_path} --help)" if isinstance(exc, usage_error) and ctx is not None else ""
+        err_console.print(f"[bold red]error:[/] {' '.join(exc.format_message().split())}{where}", highlight=False, soft_wrap=True)
+        sys.exit(exc.exit_code)
+    except typer.Abort:
+        err_console.print("[bold yellow]aborted[/]")
+        sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -144,3 +145,21 @@ def test_a_video_renders_offscreen_with_no_display_and_no_backend_chosen(tmp_pat
     )
     assert r.returncode == 0, r.stdout + r.stderr
     assert video.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["eval", "examples/modules/ball2d_base.safetensors", "--episodes", "0"], "error: Invalid value for '--episodes'"),
+        (["eval", "examples/modules/ball2d_base.safetensors", "--seed", "-1"], "error: Invalid value for '--seed'"),
+        (["show", "reaching", "--seed", "-1"], "error: Invalid value for '--seed'"),
+        (["eval", "--bogus"], "error: No such option: --bogus"),
+        (["evl"], "error: No such command 'evl'"),
+    ],
+)
+def test_a_bad_option_or_command_is_one_line_with_exit_code_2(args, expected):
+    root = Path(__file__).parents[1]
+    done = subprocess.run([sys.executable, "-m", "calnet_cli.main", *args], capture_output=True, text=True, cwd=root)
+    assert done.returncode == 2
+    assert done.stderr.startswith(expected) and done.stderr.count("\n") == 1, done.stderr  # one line, no box
+    assert "--help)" in done.stderr
