@@ -95,11 +95,3 @@ def _accepted(attribute: Attribute, base: dict[str, Any], env: int) -> bool:
     except ValidationError:
         return False
     return True
-
-
-def contains(span: TrainRange | None, value: float, of_value: float | None = None, tolerance: float = 1e-9) -> bool:
-    """Is ``value`` (a fraction's parameter at ``of_value``) inside ``span``; None is a point nothing is in."""
-    if span is None:
-        return False
-    scale = 1.0 if span.of is None else float(of_value if of_value is not None else 0.0)
-    return span.low * scale - tolerance <= value <= span.high * scale + tolerance
