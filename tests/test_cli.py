@@ -1,6 +1,7 @@
 """The CLI: listings, and one-line errors with a non-zero exit for bad input."""
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -153,7 +154,7 @@ def test_a_video_renders_offscreen_with_no_display_and_no_backend_chosen(tmp_pat
         (["eval", "examples/modules/ball2d_base.safetensors", "--episodes", "0"], "error: Invalid value for '--episodes'"),
         (["eval", "examples/modules/ball2d_base.safetensors", "--seed", "-1"], "error: Invalid value for '--seed'"),
         (["show", "reaching", "--seed", "-1"], "error: Invalid value for '--seed'"),
-        (["eval", "--bogus"], "error: No such option: --bogus"),
+        (["eval", "--bogus"], "error: No such option[: ']+--bogus"),  # click 8.1 quotes it
         (["evl"], "error: No such command 'evl'"),
     ],
 )
@@ -161,5 +162,5 @@ def test_a_bad_option_or_command_is_one_line_with_exit_code_2(args, expected):
     root = Path(__file__).parents[1]
     done = subprocess.run([sys.executable, "-m", "calnet_cli.main", *args], capture_output=True, text=True, cwd=root)
     assert done.returncode == 2
-    assert done.stderr.startswith(expected) and done.stderr.count("\n") == 1, done.stderr  # one line, no box
+    assert re.match(expected, done.stderr) and done.stderr.count("\n") == 1, done.stderr  # one line, no box
     assert "--help)" in done.stderr
