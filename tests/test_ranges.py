@@ -258,3 +258,15 @@ def test_the_module_trained_at_one_point_does_not_hold_at_the_end_of_the_obstacl
         cascade = assemble(base, [module], spec)
     with pytest.warns(OutsideRangeWarning):  # evaluating it says so again
         assert evaluate(cascade, spec, episodes=100, seed=7000).clean_success.rate < 0.5
+
+
+def test_a_configs_ranges_survive_its_run_folder_copy(tmp_path):
+    """config.toml is what a resume reads: an explicit 'no ranges' must stay that, not become the default."""
+    for ranges, expected in (("{}", {}), ('"declared"', "declared"), ("{ radius = [0.1, 0.2] }", {"radius": (0.1, 0.2)})):
+        path = tmp_path / "c.toml"
+        path.write_text(f'[attribute]\nname = "obstacle"\nranges = {ranges}\n')
+        config = TrainConfig.load(path, None, defaults_for("attribute"))
+        path.write_text(config.to_toml())
+        assert TrainConfig.load(path, None, defaults_for("attribute")).attribute.ranges == expected
+    path.write_text('[attribute]\nname = "obstacle"\n')
+    assert TrainConfig.load(path, None, defaults_for("attribute")).attribute.ranges is None  # training takes it as declared

@@ -425,7 +425,7 @@ def train_attribute(
     else:
         if config.attribute is None:
             raise ConfigError("attribute training needs an attribute, e.g. attribute = {name = 'obstacle'}")
-        if "ranges" not in config.attribute.model_fields_set:  # a module for the attribute's whole range
+        if config.attribute.ranges is None:  # a module for the attribute's whole range
             config = config.model_copy(update={"attribute": config.attribute.model_copy(update={"ranges": "declared"})})
         data = frozen.task.to_dict()
         data["attributes"].append(config.attribute.model_dump(mode="json", exclude_none=True))

@@ -11,7 +11,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, Field, SerializerFunctionWrapHandler, ValidationError, model_serializer, model_validator
+from pydantic import BaseModel, Field, ValidationError, model_validator
 
 from calnet_core.api.robot import ControlMode, InitMode
 from calnet_core.util.checks import MAX_EPISODE_STEPS, MAX_SUBSTEPS, STRICT
@@ -28,19 +28,12 @@ class AttributeSpec(BaseModel):
     name: str = Field(description="the attribute plugin's name, e.g. 'obstacle'")
     id: str | None = Field(None, description="instance id (observation key, MJCF prefix); default: the name, numbered when repeated")
     params: dict[str, Any] = Field(default_factory=dict, description="the plugin's parameters")
-    ranges: Literal["declared"] | dict[str, tuple[float, float]] = Field(
-        default_factory=dict,
+    ranges: Literal["declared"] | dict[str, tuple[float, float]] | None = Field(
+        None,
         description="parameters drawn per environment at every episode: 'declared' (the plugin's "
         "TrainRange of each), a table of some of them with a range of their own ({radius = [0.1, 0.2]}), or "
-        "none (the default: the parameters as given)",
+        "none (None or {}: the parameters as given; attribute training takes None as 'declared')",
     )
-
-    @model_serializer(mode="wrap")
-    def _plain(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
-        data = handler(self)
-        if data.get("ranges") == {}:  # a task that draws nothing reads (and is written) as before ranges existed
-            del data["ranges"]
-        return data
 
 
 class TaskSpec(BaseModel):
